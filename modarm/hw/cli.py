@@ -1,0 +1,91 @@
+"""Hardware subcommands: ``modarm ports`` and ``modarm emulate``.
+
+The main CLI calls :func:`add_subcommands`; ``python -m modarm.hw.cli`` runs the
+same subcommands on their own.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from modarm.errors import ConfigError
+
+
+def add_subcommands(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``ports`` and ``emulate`` to ``subparsers``; each sets ``func(args) -> int``."""
+    ports = subparsers.add_parser("ports", help="list the serial ports pyserial sees")
+    ports.set_defaults(func=cmd_ports)
+
+    emulate = subparsers.add_parser(
+        "emulate", help="emulate a valve bank on a pseudo-terminal (prints its path)",
+        description="Emulate a valve bank behind a pseudo-terminal. The first line printed is "
+                    "the port path to give `modarm run --port`. Stop with Ctrl-C.")
+    emulate.add_argument("--protocol", choices=("firmata", "modarm"), default="firmata",
+                         help="firmata: StandardFirmata 2.5 board; modarm: docs/protocol.md "
+                              "controller (default: firmata)")
+    emulate.add_argument("--drop", type=int, default=0, metavar="N",
+                         help="drop every N-th reply")
+    emulate.add_argument("--corrupt", type=int, default=0, metavar="N",
+                         help="flip one bit in every N-th reply")
+    emulate.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",
+                         help="send every reply MS milliseconds late")
+    emulate.add_argument("--disconnect-after", type=int, default=0, metavar="N",
+                         help="close the port after N commands (the device vanishes)")
+    emulate.add_argument("--record", metavar="PATH",
+                         help="on exit, write the received-command timeline as JSON")
+    emulate.set_defaults(func=cmd_emulate)
+
+
+def cmd_ports(args: argparse.Namespace) -> int:
+    """Print ``device<TAB>description`` per port, or ``no serial ports found``."""
+    from modarm.hw.serial_backend import list_ports
+
+    found = list_ports()
+    for device, description in found:
+        print(f"{device}\t{description}")
+    if not found:
+        print("no serial ports found")
+    return 0
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    """Run the emulator in the foreground until Ctrl-C (or its own disconnect)."""
+    from modarm.hw.emulator import DeviceEmulator, Faults
+
+    for name in ("drop", "corrupt", "disconnect_after"):
+        if getattr(args, name) < 0:
+            raise ConfigError(f"--{name.replace('_', '-')} must be >= 0, got "
+                              f"{getattr(args, name)}")
+    if args.delay_ms < 0:
+        raise ConfigError(f"--delay-ms must be >= 0, got {args.delay_ms}")
+    faults = Faults(drop_every=args.drop, corrupt_every=args.corrupt, delay_ms=args.delay_ms,
+                    disconnect_after=args.disconnect_after)
+    emulator = DeviceEmulator(args.protocol, faults=faults)
+    print(emulator.path, flush=True)
+    print(f"emulating a {args.protocol} valve bank; Ctrl-C to stop", file=sys.stderr, flush=True)
+    try:
+        emulator.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emulator.stop()
+        if args.record:
+            emulator.write_timeline(args.record)
+            print(f"timeline written to {args.record}", file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m modarm.hw.cli {ports,emulate} ...``."""
+    parser = argparse.ArgumentParser(prog="python -m modarm.hw.cli")
+    add_subcommands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,481 @@
+"""A valve-bank emulator behind a real pseudo-terminal, for both protocols.
+
+``DeviceEmulator(protocol)`` opens a pty pair; :attr:`DeviceEmulator.path`
+(``/dev/pts/N``) is opened by pyserial exactly like ``/dev/ttyACM0``, so tests and
+rehearsals exercise the real serial stack.  The emulator behaves like
+
+* ``"firmata"``: a board running StandardFirmata 2.5 (answers the version and
+  firmware queries, tracks pin modes and pin levels; a HIGH output pin is an
+  energised valve);
+* ``"modarm"``: a controller speaking ``docs/protocol.md`` (ACK/NAK, a heartbeat
+  watchdog that vents on its own, pressure readback from a first-order model).
+
+It records a timeline of what it received (monotonic time, decoded command,
+output levels afterwards) and can inject faults (:class:`Faults`).  Run it in a
+background thread (:meth:`DeviceEmulator.start`, for tests) or in the
+foreground (:meth:`DeviceEmulator.run`, for ``modarm emulate``).
+"""
+from __future__ import annotations
+
+import errno
+import json
+import math
+import os
+import pty
+import random
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from modarm.hw import firmata as fm
+from modarm.hw import lineproto as lp
+
+PROTOCOLS = ("firmata", "modarm")
+FIRMATA_VERSION = (2, 5)
+FIRMATA_FIRMWARE = "StandardFirmata.ino"
+_TICK_S = 0.002  # select timeout: bounds watchdog, model and delayed-reply jitter
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults the emulator injects (all off by default).
+
+    Parameters
+    ----------
+    drop_every : int
+        Drop every N-th reply (0: never).
+    drop_probability : float
+        Drop each reply with this probability (seeded).
+    corrupt_every : int
+        Flip one bit in every N-th reply that was not dropped (0: never).
+    corrupt_probability : float
+        Flip one bit in each reply with this probability (seeded).
+    delay_ms : float, ms
+        Send every reply this late.
+    disconnect_after : int
+        Close the pty right after the N-th command is received (0: never).
+    disconnect_after_s : float, s
+        Close the pty this long after start (0: never).
+    seed : int
+        Seed of the probabilistic faults.
+    """
+
+    drop_every: int = 0
+    drop_probability: float = 0.0
+    corrupt_every: int = 0
+    corrupt_probability: float = 0.0
+    delay_ms: float = 0.0
+    disconnect_after: int = 0
+    disconnect_after_s: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TimelineEvent:
+    """One thing the device received or did.
+
+    ``t`` is ``time.monotonic()`` (s) when the bytes were read; ``command`` the
+    decoded command (``SET_PIN_MODE``, ``DIGITAL_PORT``, ``SET``, ``HB`` ...) or a
+    device event (``WATCHDOG_VENT``, ``DISCONNECT``, ``BAD_FRAME``); ``outputs``
+    the level (0/1) of every output pin/channel after it.
+    """
+
+    t: float
+    command: str
+    args: tuple = ()
+    raw: bytes = b""
+    outputs: dict[int, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        """JSON-ready form (raw bytes as hex)."""
+        return {"t": self.t, "command": self.command, "args": list(self.args),
+                "raw": self.raw.hex(" "), "outputs": {str(k): v for k, v in self.outputs.items()}}
+
+
+# --------------------------------------------------------------------------- device models
+class _FirmataBoard:
+    """StandardFirmata's behaviour for the messages modarm uses."""
+
+    def __init__(self, channels: int):
+        self.channels = channels
+        self.modes: dict[int, int] = {}
+        self.levels: dict[int, int] = {}
+        self._parser = fm.FirmataParser(from_host=True)
+
+    def outputs(self) -> dict[int, int]:
+        return {pin: self.levels.get(pin, 0) for pin in sorted(self.modes)
+                if self.modes[pin] == fm.MODE_OUTPUT}
+
+    def vent(self) -> None:
+        for pin in self.levels:
+            self.levels[pin] = 0
+
+    def receive(self, data: bytes) -> list[tuple[str, tuple, bytes, list[bytes]]]:
+        """(command, args, raw, replies) for every message completed by ``data``."""
+        events = []
+        for msg in self._parser.feed(data):
+            replies: list[bytes] = []
+            if isinstance(msg, fm.VersionQuery):
+                name, args = "VERSION_QUERY", ()
+                replies.append(fm.encode_version_report(*FIRMATA_VERSION))
+            elif isinstance(msg, fm.FirmwareQuery):
+                name, args = "FIRMWARE_QUERY", ()
+                replies.append(fm.encode_firmware_report(*FIRMATA_VERSION, FIRMATA_FIRMWARE))
+            elif isinstance(msg, fm.SetPinMode):
+                name, args = "SET_PIN_MODE", (msg.pin, msg.mode)
+                if msg.pin < self.channels:
+                    self.modes[msg.pin] = msg.mode
+                    if msg.mode == fm.MODE_OUTPUT:
+                        self.levels[msg.pin] = 0  # StandardFirmata writes LOW first
+            elif isinstance(msg, fm.DigitalPortMessage):
+                name, args = "DIGITAL_PORT", (msg.port, msg.mask)
+                for bit in range(8):  # only OUTPUT pins follow the port byte
+                    pin = 8 * msg.port + bit
+                    if self.modes.get(pin) == fm.MODE_OUTPUT:
+                        self.levels[pin] = (msg.mask >> bit) & 1
+            elif isinstance(msg, fm.SetDigitalPinValue):
+                name, args = "SET_DIGITAL_PIN", (msg.pin, msg.value)
+                if self.modes.get(msg.pin) == fm.MODE_OUTPUT:
+                    self.levels[msg.pin] = msg.value & 1
+            else:
+                name, args = type(msg).__name__.upper(), ()
+            events.append((name, args, fm.encode(msg), replies))
+        return events
+
+    def tick(self, now: float) -> str | None:
+        return None  # StandardFirmata has no watchdog: a silent host leaves pins as they are
+
+
+class _ModarmController:
+    """A controller speaking docs/protocol.md, with a first-order pressure model."""
+
+    def __init__(self, channels: int, supply_kpa: float, tau_s: float,
+                 proportional: bool, readback: bool):
+        self.hello = lp.HelloReply(lp.PROTOCOL_VERSION, channels, proportional, readback)
+        self.supply_kpa, self.tau_s = supply_kpa, tau_s
+        self.setpoints = {ch: 0.0 for ch in range(channels)}   # kPa
+        self.pressures = {ch: 0.0 for ch in range(channels)}   # kPa, modelled
+        self.session = False      # a HELLO was accepted and not tripped since
+        self.tripped = False      # the watchdog vented; needs a new HELLO
+        self.watchdog_s = lp.DEFAULT_WATCHDOG_MS / 1000
+        self.last_valid = 0.0
+        self._last_tick: float | None = None
+        self._lines = lp.LineSplitter()
+
+    def outputs(self) -> dict[int, int]:
+        return {ch: int(sp > 0) for ch, sp in self.setpoints.items()}
+
+    def vent(self) -> None:
+        for ch in self.setpoints:
+            self.setpoints[ch] = 0.0
+
+    def receive(self, data: bytes, now: float) -> list[tuple[str, tuple, bytes, list[bytes]]]:
+        events = []
+        for line in self._lines.feed(data):
+            try:
+                frame = lp.parse_frame(line)
+            except lp.FrameError as exc:
+                replies = [] if exc.seq is None else [lp.encode_frame(exc.seq, lp.NAK, exc.reason)]
+                events.append(("BAD_FRAME", (exc.reason,), line, replies))
+                continue
+            self.last_valid = now  # any valid frame feeds the watchdog
+            reply = self._execute(frame)
+            events.append((frame.command, frame.args, line,
+                           [lp.encode_frame(frame.seq, *reply)]))
+        return events
+
+    def _execute(self, frame: lp.Frame) -> tuple:
+        """Reply (command, *args) to one valid frame; state changes only when valid."""
+        cmd, args = frame.command, frame.args
+        if cmd == lp.HELLO:
+            try:
+                version, watchdog_ms = int(args[0]), int(args[1])
+            except (IndexError, ValueError):
+                return lp.NAK, lp.NAK_ARG
+            if version != lp.PROTOCOL_VERSION or not (
+                    lp.MIN_WATCHDOG_MS <= watchdog_ms <= lp.MAX_WATCHDOG_MS):
+                return lp.NAK, lp.NAK_ARG
+            self.vent()
+            self.watchdog_s, self.session, self.tripped = watchdog_ms / 1000, True, False
+            return (lp.ACK, *self.hello.args())
+        if cmd == lp.VENT:
+            self.vent()
+            return (lp.ACK,)
+        if cmd == lp.READ:
+            if not self.hello.readback:
+                return lp.NAK, lp.NAK_CMD
+            try:
+                channels = [int(a) for a in args] or sorted(self.pressures)
+            except ValueError:
+                return lp.NAK, lp.NAK_ARG
+            if any(ch not in self.pressures for ch in channels):
+                return lp.NAK, lp.NAK_CHAN
+            return (lp.ACK, *(x for ch in channels for x in (ch, f"{self.pressures[ch]:.1f}")))
+        if cmd not in (lp.SET, lp.PSET, lp.HB):
+            return lp.NAK, lp.NAK_CMD
+        if cmd == lp.PSET and not self.hello.proportional:
+            return lp.NAK, lp.NAK_CMD
+        if not self.session:
+            return lp.NAK, (lp.NAK_WDT if self.tripped else lp.NAK_NOHELLO)
+        if cmd == lp.HB:
+            return (lp.ACK,)
+        try:
+            values = [(int(ch), float(v)) for ch, v in lp.pairs(args)]
+        except ValueError:
+            return lp.NAK, lp.NAK_ARG
+        if not values:
+            return lp.NAK, lp.NAK_ARG
+        if any(ch not in self.setpoints for ch, _ in values):
+            return lp.NAK, lp.NAK_CHAN
+        if cmd == lp.SET and any(v not in (0.0, 1.0) for _, v in values):
+            return lp.NAK, lp.NAK_ARG
+        if cmd == lp.PSET and any(v < 0 or not math.isfinite(v) for _, v in values):
+            return lp.NAK, lp.NAK_ARG
+        for ch, v in values:  # all checked first, so a frame applies whole or not at all
+            self.setpoints[ch] = v * self.supply_kpa if cmd == lp.SET else min(v, self.supply_kpa)
+        return (lp.ACK,)
+
+    def tick(self, now: float) -> str | None:
+        if self._last_tick is not None:
+            gain = 1.0 - math.exp(-(now - self._last_tick) / self.tau_s)
+            for ch, sp in self.setpoints.items():
+                self.pressures[ch] += (sp - self.pressures[ch]) * gain
+        self._last_tick = now
+        if self.session and now - self.last_valid > self.watchdog_s:
+            self.vent()
+            self.session, self.tripped = False, True
+            return "WATCHDOG_VENT"
+        return None
+
+
+# --------------------------------------------------------------------------- emulator
+class DeviceEmulator:
+    """A device behind a pseudo-terminal (see the module docstring).
+
+    Parameters
+    ----------
+    protocol : {"firmata", "modarm"}
+    faults : Faults
+    channels : int, optional
+        Firmata: pins 0..channels-1 exist (default 20, an Uno); modarm: channels
+        0..channels-1 (default 16).
+    supply_kpa : float, kPa
+        Pressure an energised on/off channel reaches (modarm model).
+    tau_s : float, s
+        Time constant of the first-order pressure model (modarm).
+    proportional, readback : bool
+        Features the modarm controller reports in its HELLO reply.
+    """
+
+    def __init__(self, protocol: str = "firmata", *, faults: Faults = Faults(),
+                 channels: int | None = None,
+                 supply_kpa: float = 400.0, tau_s: float = 0.05, proportional: bool = True,
+                 readback: bool = True):
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"unknown protocol {protocol!r} (known: {', '.join(PROTOCOLS)})")
+        if channels is None:  # an Uno's 20 digital pins; a 16-valve controller
+            channels = 20 if protocol == "firmata" else 16
+        self.protocol, self.faults = protocol, faults
+        self._device = (_FirmataBoard(channels) if protocol == "firmata" else
+                        _ModarmController(channels, supply_kpa, tau_s, proportional, readback))
+        self._master, self._slave = pty.openpty()
+        # Raw on both ends: no echo, no CR/LF translation, no ^C or XON handling.
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        os.set_blocking(self._master, False)  # a host that stops reading must not hang us
+        self.path = os.ttyname(self._slave)
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._timeline: list[TimelineEvent] = []
+        self._received = bytearray()
+        self._sent = bytearray()
+        self._pending: list[tuple[float, bytes]] = []  # (due time, reply) for delay_ms
+        self._rng = random.Random(faults.seed)
+        self._replies = 0
+        self._commands = 0
+        self.connected = True
+        self.started_at = time.monotonic()
+
+    # -- observation (thread-safe copies)
+    @property
+    def timeline(self) -> list[TimelineEvent]:
+        with self._lock:
+            return list(self._timeline)
+
+    @property
+    def received(self) -> bytes:
+        """Every byte the host sent, in order."""
+        with self._lock:
+            return bytes(self._received)
+
+    @property
+    def sent(self) -> bytes:
+        """Every reply byte actually written to the host (after faults)."""
+        with self._lock:
+            return bytes(self._sent)
+
+    def outputs(self) -> dict[int, int]:
+        """Current level (0/1) of every output pin (firmata) or channel (modarm)."""
+        with self._lock:
+            return self._device.outputs()
+
+    def vented(self) -> bool:
+        """True when no output is energised."""
+        return not any(self.outputs().values())
+
+    def pressures_kpa(self) -> dict[int, float]:
+        """Modelled pressure per channel (modarm), kPa; empty for firmata."""
+        with self._lock:
+            return dict(getattr(self._device, "pressures", {}))
+
+    def wait_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
+        """Poll ``condition`` until it holds or ``timeout_s`` passes; return it."""
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.002)
+        return True
+
+    def write_timeline(self, path: str | Path) -> None:
+        """Write the timeline as JSON (``{"protocol", "path", "events": [...]}``)."""
+        doc = {"protocol": self.protocol, "path": self.path, "started_at": self.started_at,
+               "events": [e.as_dict() for e in self.timeline]}
+        Path(path).write_text(json.dumps(doc, indent=1) + "\n")
+
+    # -- running
+    def start(self) -> "DeviceEmulator":
+        """Serve in a daemon thread; returns self."""
+        self._thread = threading.Thread(target=self.run, name=f"emulator {self.path}",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop serving and release the pty (idempotent)."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+        self._close_pty()
+
+    def __enter__(self) -> "DeviceEmulator":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def run(self) -> None:
+        """Serve until :meth:`stop` (or the fault-injected disconnect)."""
+        try:
+            while not self._stop.is_set() and self.connected:
+                self._serve_once()
+        finally:
+            if self.connected and self._thread is None:
+                self._close_pty()
+
+    def _serve_once(self) -> None:
+        try:
+            ready, _, _ = select.select([self._master], [], [], _TICK_S)
+        except (OSError, ValueError):
+            self._disconnect("pty closed")
+            return
+        now = time.monotonic()
+        if ready:
+            try:
+                data = os.read(self._master, 4096)
+            except BlockingIOError:
+                data = b""
+            except OSError as exc:
+                if exc.errno != errno.EIO:  # EIO: no host has the slave open; keep serving
+                    raise
+                data = b""
+            if data:
+                self._handle(data, now)
+        with self._lock:
+            event = self._device.tick(now)
+            if event:
+                self._record(now, event, (), b"")
+        self._flush_due(now)
+        if (self.faults.disconnect_after_s
+                and now - self.started_at >= self.faults.disconnect_after_s):
+            self._disconnect(f"after {self.faults.disconnect_after_s} s")
+
+    def _handle(self, data: bytes, now: float) -> None:
+        with self._lock:
+            self._received += data
+            events = (self._device.receive(data) if self.protocol == "firmata"
+                      else self._device.receive(data, now))
+            for command, args, raw, replies in events:
+                self._record(now, command, args, raw)
+                if command != "BAD_FRAME":
+                    self._commands += 1
+                for reply in replies:
+                    self._queue_reply(reply, now)
+                if self.faults.disconnect_after and self._commands >= self.faults.disconnect_after:
+                    self._disconnect(f"after {self._commands} commands")
+                    return
+
+    def _record(self, now: float, command: str, args: tuple, raw: bytes) -> None:
+        self._timeline.append(TimelineEvent(now, command, tuple(args), raw,
+                                            self._device.outputs()))
+
+    def _queue_reply(self, reply: bytes, now: float) -> None:
+        self._replies += 1
+        f = self.faults
+        if ((f.drop_every and self._replies % f.drop_every == 0)
+                or (f.drop_probability and self._rng.random() < f.drop_probability)):
+            return
+        if ((f.corrupt_every and self._replies % f.corrupt_every == 0)
+                or (f.corrupt_probability and self._rng.random() < f.corrupt_probability)):
+            reply = self._corrupt(reply)
+        self._pending.append((now + f.delay_ms / 1000.0, reply))
+        self._flush_due(now)
+
+    def _corrupt(self, reply: bytes) -> bytes:
+        # Keep the first byte ('$' or the Firmata command) and a final '\n' intact so
+        # that the framing survives and only the checksum/content reveals the fault.
+        last = len(reply) - 1 if reply.endswith(b"\n") else len(reply)
+        if last <= 1:
+            return reply
+        data = bytearray(reply)
+        data[self._rng.randrange(1, last)] ^= 1 << self._rng.randrange(7)
+        return bytes(data)
+
+    def _flush_due(self, now: float) -> None:
+        with self._lock:
+            due = [r for t, r in self._pending if t <= now]
+            self._pending = [(t, r) for t, r in self._pending if t > now]
+            for reply in due:
+                try:
+                    os.write(self._master, reply)
+                    self._sent += reply
+                except BlockingIOError:
+                    pass  # the host is not reading: a real device would drop it too
+                except OSError:
+                    self._disconnect("write failed")
+                    return
+
+    def _disconnect(self, why: str) -> None:
+        """The cable is pulled: outputs drop (gate pull-downs vent), the pty closes."""
+        with self._lock:
+            if not self.connected:
+                return
+            self._device.vent()
+            self._pending.clear()
+            self._record(time.monotonic(), "DISCONNECT", (why,), b"")
+            self._close_pty()
+
+    def _close_pty(self) -> None:
+        with self._lock:
+            self.connected = False
+            for fd in (self._master, self._slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+            self._master = self._slave = -1

@@ -1,0 +1,433 @@
+"""modarm's own line protocol for custom valve controllers (spec: ``docs/protocol.md``).
+
+One frame per ASCII line::
+
+    $<seq>,<CMD>[,<arg>...]*<CC>\\n
+
+``seq`` is a decimal 0..255 that the reply repeats, ``CC`` two upper-case hex
+digits of CRC-8 (polynomial 0x07, init 0x00, no reflection, no final XOR:
+"CRC-8/SMBUS", check value ``crc8(b"123456789") == 0xF4``) over every byte
+strictly between ``$`` and ``*``.
+
+The encode/parse functions are pure; :class:`LineSession` adds the host side
+(sequence numbers, ACK wait, retries) over any object with ``read(n)``,
+``write(data)`` and, optionally, ``in_waiting`` (a pyserial ``Serial`` whose read
+timeout is short, a few ms: it is the polling slice of every wait).
+"""
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator, Mapping, Protocol
+
+from modarm.errors import HardwareError
+
+PROTOCOL_VERSION = 1
+SEQ_MODULO = 256
+MAX_LINE = 96  # bytes, '$' to '\n' inclusive; longer lines are discarded whole
+
+# Host -> controller commands.
+HELLO, SET, PSET, VENT, HB, READ = "HELLO", "SET", "PSET", "VENT", "HB", "READ"
+COMMANDS = (HELLO, SET, PSET, VENT, HB, READ)
+# Controller -> host replies.
+ACK, NAK = "ACK", "NAK"
+# NAK reasons.  Only CRC is transient (the host retries); the rest are refusals.
+NAK_CRC, NAK_SYNTAX, NAK_CMD, NAK_ARG, NAK_CHAN, NAK_NOHELLO, NAK_WDT = (
+    "CRC", "SYNTAX", "CMD", "ARG", "CHAN", "NOHELLO", "WDT")
+
+DEFAULT_WATCHDOG_MS = 500
+MIN_WATCHDOG_MS, MAX_WATCHDOG_MS = 50, 10_000
+
+_TOKEN = re.compile(rb"[A-Za-z0-9.+\-]+")
+_COMMAND = re.compile(rb"[A-Z]+")
+_SEQ = re.compile(rb"0|[1-9][0-9]{0,2}")
+
+
+# --------------------------------------------------------------------------- CRC
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8_TABLE = _crc8_table(0x07)
+
+
+def crc8(data: bytes) -> int:
+    """CRC-8/SMBUS of ``data``: poly 0x07, init 0x00, MSB first, no final XOR.
+
+    >>> hex(crc8(b"123456789"))
+    '0xf4'
+    """
+    crc = 0
+    for byte in data:
+        crc = _CRC8_TABLE[crc ^ byte]
+    return crc
+
+
+# --------------------------------------------------------------------------- frames
+@dataclass(frozen=True)
+class Frame:
+    """One decoded line: ``seq`` 0..255, ``command`` (``SET``, ``ACK`` ...) and text args."""
+
+    seq: int
+    command: str
+    args: tuple[str, ...] = ()
+
+
+class FrameError(ValueError):
+    """A line that is not a valid frame.
+
+    ``reason`` is ``"CRC"`` (well formed, wrong checksum) or ``"SYNTAX"``; ``seq``
+    is the sequence number when it could still be read (a NAK can carry it).
+    """
+
+    def __init__(self, reason: str, message: str, seq: int | None = None):
+        super().__init__(message)
+        self.reason, self.seq = reason, seq
+
+
+def encode_frame(seq: int, command: str, *args: object) -> bytes:
+    """Bytes of one frame, ``\\n`` included.
+
+    Parameters
+    ----------
+    seq : int
+        0..255.
+    command : str
+        Upper-case letters (``SET``, ``ACK`` ...).
+    *args
+        Each ``str(arg)`` must be made of ``A-Z a-z 0-9 . + -``.
+
+    Examples
+    --------
+    >>> encode_frame(1, "HELLO", 1, 500)
+    b'$1,HELLO,1,500*B3\\n'
+    """
+    if not 0 <= seq < SEQ_MODULO:
+        raise ValueError(f"seq {seq} out of range 0..{SEQ_MODULO - 1}")
+    body = ",".join([str(seq), command, *(str(a) for a in args)]).encode("ascii")
+    fields = body.split(b",")
+    if not _COMMAND.fullmatch(fields[1]) or not all(_TOKEN.fullmatch(f) for f in fields[2:]):
+        raise ValueError(f"bad command or argument in {body!r} (allowed: A-Z a-z 0-9 . + -)")
+    line = b"$" + body + b"*%02X\n" % crc8(body)
+    if len(line) > MAX_LINE:
+        raise ValueError(f"frame of {len(line)} bytes exceeds MAX_LINE={MAX_LINE}")
+    return line
+
+
+def parse_frame(line: bytes) -> Frame:
+    """Decode one line (with or without its ``\\r\\n``/``\\n``).
+
+    Raises
+    ------
+    FrameError
+        ``reason == "CRC"`` when the checksum does not match, else ``"SYNTAX"``.
+    """
+    text = line.rstrip(b"\r\n")
+    if not text.startswith(b"$") or len(text) < 4 or text[-3:-2] != b"*":
+        raise FrameError(NAK_SYNTAX, f"not a $...*CC frame: {line!r}")
+    body, check = text[1:-3], text[-2:]
+    fields = body.split(b",")
+    seq = int(fields[0]) if _SEQ.fullmatch(fields[0]) and int(fields[0]) < SEQ_MODULO else None
+    try:
+        expected = int(check, 16)
+    except ValueError:
+        raise FrameError(NAK_SYNTAX, f"checksum {check!r} is not hex", seq) from None
+    if crc8(body) != expected:
+        raise FrameError(NAK_CRC, f"CRC {crc8(body):02X} != {check.decode('ascii', 'replace')} "
+                         f"in {line!r}", seq)
+    if seq is None or len(fields) < 2 or not _COMMAND.fullmatch(fields[1]):
+        raise FrameError(NAK_SYNTAX, f"bad sequence number or command in {line!r}", seq)
+    if not all(_TOKEN.fullmatch(f) for f in fields[2:]):
+        raise FrameError(NAK_SYNTAX, f"bad argument in {line!r}", seq)
+    return Frame(seq, fields[1].decode(), tuple(f.decode() for f in fields[2:]))
+
+
+class LineSplitter:
+    """Cut a byte stream into lines; drop over-long lines whole.
+
+    A line is everything up to and including ``\\n``.  Bytes before a line's
+    ``$`` (line noise) stay in the line so that the parser reports them.
+    """
+
+    def __init__(self, max_line: int = MAX_LINE):
+        self.max_line = max_line
+        self._buf = bytearray()
+        self._overflow = False
+        self.dropped = 0  # over-long lines thrown away
+
+    def feed(self, data: bytes) -> Iterator[bytes]:
+        """Consume ``data``; yield each complete line."""
+        self._buf += data
+        while (end := self._buf.find(b"\n")) >= 0:
+            line = bytes(self._buf[:end + 1])
+            del self._buf[:end + 1]
+            if self._overflow or len(line) > self.max_line:
+                self._overflow = False
+                self.dropped += 1
+                continue
+            yield line
+        if len(self._buf) > self.max_line:
+            # Keep memory bounded; the rest of this line is dropped at its '\n'.
+            self._buf.clear()
+            self._overflow = True
+
+    def pending(self) -> bytes:
+        """Bytes of an unfinished line (and forget them)."""
+        rest = bytes(self._buf)
+        self._buf.clear()
+        return rest
+
+
+# --------------------------------------------------------------------------- arguments
+def kpa_from_mpa(pressure_mpa: float) -> int:
+    """Set-point in whole kPa (the wire unit of ``PSET``)."""
+    return int(round(pressure_mpa * 1000.0))
+
+
+def pairs(args: Iterable[str]) -> list[tuple[str, str]]:
+    """``a,b,c,d`` -> ``[(a, b), (c, d)]``; raises ValueError on an odd count."""
+    args = list(args)
+    if len(args) % 2:
+        raise ValueError(f"expected channel/value pairs, got {len(args)} arguments")
+    return list(zip(args[0::2], args[1::2]))
+
+
+@dataclass(frozen=True)
+class HelloReply:
+    """What a controller says about itself in its ``ACK`` to ``HELLO``.
+
+    ``channels`` valid channels are ``0 .. channels-1``; ``proportional`` it accepts
+    ``PSET``; ``readback`` it answers ``READ`` with measured pressures.
+    """
+
+    version: int
+    channels: int
+    proportional: bool
+    readback: bool
+
+    @classmethod
+    def from_args(cls, args: tuple[str, ...]) -> "HelloReply":
+        if len(args) != 3:
+            raise ValueError(f"HELLO reply needs version,channels,features; got {args}")
+        features = "" if args[2] == "-" else args[2]
+        return cls(int(args[0]), int(args[1]), "P" in features, "R" in features)
+
+    def args(self) -> tuple[str, ...]:
+        features = ("P" if self.proportional else "") + ("R" if self.readback else "")
+        return str(self.version), str(self.channels), features or "-"
+
+
+# --------------------------------------------------------------------------- host session
+class Port(Protocol):
+    """What :class:`LineSession` needs from a serial port."""
+
+    def read(self, size: int = 1) -> bytes: ...
+
+    def write(self, data: bytes) -> int | None: ...
+
+
+IoCallback = Callable[[str, bytes, str], None]
+
+
+class LinkLostError(HardwareError):
+    """The serial link failed (port vanished, I/O error)."""
+
+
+class NoReplyError(HardwareError):
+    """No valid reply after every retry of the budget."""
+
+
+class RefusedError(HardwareError):
+    """The controller answered NAK (not a transient CRC error)."""
+
+    def __init__(self, message: str, reason: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+class LineSession:
+    """Host side of the protocol: numbering, ACK wait, retries, logging.
+
+    Parameters
+    ----------
+    port : Port
+        An open port; its read timeout is the polling slice (keep it a few ms).
+    reply_timeout_s : float, s
+        How long one attempt waits for its ACK/NAK.
+    retries : int
+        Extra attempts after the first (the retry budget); a retry reuses the seq,
+        so a late ACK of an earlier attempt still completes the request.
+    on_io : callable(direction, data, note), optional
+        Receives every frame written (``"tx"``) and every line read (``"rx"``).
+    clock : callable, s
+        Monotonic clock (injectable for tests).
+    """
+
+    def __init__(self, port: Port, *, reply_timeout_s: float = 0.05, retries: int = 3,
+                 on_io: IoCallback | None = None, clock: Callable[[], float] = time.monotonic,
+                 first_seq: int = 0):
+        if reply_timeout_s <= 0 or retries < 0:
+            raise ValueError("reply_timeout_s must be > 0 and retries >= 0")
+        self.port = port
+        self.reply_timeout_s, self.retries = reply_timeout_s, retries
+        self.on_io = on_io or (lambda direction, data, note: None)
+        self.clock = clock
+        self._seq = first_seq % SEQ_MODULO
+        self._lines = LineSplitter()
+        self.last_tx_s = float("-inf")  # monotonic time of the last frame written
+        self.retries_used = 0            # total over the session (telemetry)
+
+    # -- raw I/O
+    def _write(self, data: bytes, note: str) -> None:
+        try:
+            # No flush(): on POSIX pyserial it is tcdrain(), which waits for the far
+            # end to read; write() has already handed every byte to the OS.
+            self.port.write(data)
+        except OSError as exc:  # pyserial's SerialException is an OSError
+            raise LinkLostError(f"serial link lost while writing {note}: {exc}") from exc
+        self.last_tx_s = self.clock()
+        self.on_io("tx", data, note)
+
+    def _read_chunk(self, block: bool) -> bytes:
+        try:
+            waiting = getattr(self.port, "in_waiting", 0)
+            if waiting:
+                return self.port.read(waiting)
+            return self.port.read(1) if block else b""
+        except OSError as exc:
+            raise LinkLostError(f"serial link lost while reading: {exc}") from exc
+
+    def drain(self) -> list[Frame]:
+        """Read what is waiting without blocking; log it; return the valid frames."""
+        frames = []
+        for line in self._lines.feed(self._read_chunk(block=False)):
+            frame = self._log_line(line, "unsolicited")
+            if frame is not None:
+                frames.append(frame)
+        return frames
+
+    def _log_line(self, line: bytes, context: str) -> Frame | None:
+        try:
+            frame = parse_frame(line)
+        except FrameError as exc:
+            self.on_io("rx", line, f"{context}: invalid ({exc.reason}), ignored")
+            return None
+        self.on_io("rx", line, f"{frame.command} seq={frame.seq}"
+                   + (f" {','.join(frame.args)}" if frame.args else ""))
+        return frame
+
+    def flush_pending(self) -> None:
+        """Log the bytes of an unfinished line (call before closing)."""
+        rest = self._lines.pending()
+        if rest:
+            self.on_io("rx", rest, "incomplete line at close")
+
+    # -- requests
+    def request(self, command: str, *args: object) -> Frame:
+        """Send one command, wait for its ACK, retry within the budget.
+
+        Returns
+        -------
+        Frame
+            The ACK (its ``args`` carry any reply data).
+
+        Raises
+        ------
+        RefusedError
+            NAK other than CRC.
+        NoReplyError
+            No valid ACK after ``1 + retries`` attempts.
+        LinkLostError
+            The port failed.
+        """
+        seq = self._seq
+        self._seq = (self._seq + 1) % SEQ_MODULO
+        frame = encode_frame(seq, command, *args)
+        why = "no reply"
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.retries_used += 1
+            note = f"{command} seq={seq}" + (f" retry {attempt}" if attempt else "")
+            self._write(frame, note)
+            reply, why = self._await(seq, command)
+            if reply is not None:
+                return reply
+        raise NoReplyError(
+            f"controller did not acknowledge {command} (seq {seq}) after {self.retries + 1} "
+            f"attempts of {self.reply_timeout_s * 1000:.0f} ms each (last: {why}); "
+            "check the cable, the baud rate and the controller firmware")
+
+    def _await(self, seq: int, command: str) -> tuple[Frame | None, str]:
+        """Wait for the reply to ``seq``: (ACK frame, "") or (None, why to retry)."""
+        deadline = self.clock() + self.reply_timeout_s
+        while True:
+            for line in self._lines.feed(self._read_chunk(block=True)):
+                frame = self._log_line(line, f"awaiting {command} seq={seq}")
+                if frame is None:
+                    # Likely our own reply, garbled: retrying now is faster than
+                    # waiting out the timeout, and every command is idempotent.
+                    return None, "corrupted reply"
+                if frame.seq != seq or frame.command not in (ACK, NAK):
+                    continue  # a late reply to an earlier request
+                if frame.command == ACK:
+                    return frame, ""
+                reason = frame.args[0] if frame.args else "?"
+                if reason == NAK_CRC:
+                    return None, "controller saw a bad CRC"
+                raise RefusedError(f"controller refused {command} (seq {seq}): NAK {reason}"
+                                   + _NAK_HINTS.get(reason, ""), reason)
+            if self.clock() >= deadline:
+                return None, "timeout"
+
+    # -- commands
+    def hello(self, watchdog_ms: int = DEFAULT_WATCHDOG_MS) -> HelloReply:
+        """Start a session: the controller vents everything and arms its watchdog."""
+        if not MIN_WATCHDOG_MS <= watchdog_ms <= MAX_WATCHDOG_MS:
+            raise ValueError(f"watchdog {watchdog_ms} ms outside "
+                             f"{MIN_WATCHDOG_MS}..{MAX_WATCHDOG_MS} ms")
+        reply = self.request(HELLO, PROTOCOL_VERSION, int(watchdog_ms))
+        try:
+            return HelloReply.from_args(reply.args)
+        except ValueError as exc:
+            raise HardwareError(f"controller sent a malformed HELLO reply: {exc}") from exc
+
+    def set_valves(self, levels: Mapping[int, bool]) -> None:
+        """On/off valves, all channels in one frame (applied together)."""
+        self.request(SET, *(x for ch, on in sorted(levels.items()) for x in (ch, int(on))))
+
+    def set_pressures(self, kpa: Mapping[int, int]) -> None:
+        """Proportional set-points in whole kPa, all channels in one frame."""
+        self.request(PSET, *(x for ch, p in sorted(kpa.items()) for x in (ch, int(p))))
+
+    def vent_all(self) -> None:
+        """Every channel to vent."""
+        self.request(VENT)
+
+    def heartbeat(self) -> None:
+        """Keep the controller's watchdog from venting."""
+        self.request(HB)
+
+    def read_pressures(self, channels: Iterable[int] = ()) -> dict[int, float]:
+        """Measured pressures, kPa, per channel (all channels when empty)."""
+        reply = self.request(READ, *sorted(channels))
+        try:
+            return {int(ch): float(p) for ch, p in pairs(reply.args)}
+        except ValueError as exc:
+            raise HardwareError(f"controller sent a malformed READ reply {reply.args}: {exc}") \
+                from exc
+
+
+_NAK_HINTS = {
+    NAK_WDT: " (its watchdog vented everything: the host was silent longer than the "
+             "watchdog timeout)",
+    NAK_NOHELLO: " (no HELLO yet: the controller restarted?)",
+    NAK_CHAN: " (channel not on this controller: check the valve map)",
+    NAK_CMD: " (command not supported by this controller)",
+}

@@ -1,0 +1,292 @@
+"""Constitutive laws: rubber threads and thin McKibben muscles.
+
+Pure physics (numpy + CasADi).  Reading files lives in :mod:`modarm.config.materials`.
+Every law exposes ``energy(l, ...)`` as a CasADi expression, the exact integral of its
+tension, so that the equilibrium is the stationary point of one energy (paper eq. 7).
+Units: mm, N, MPa, N·mm.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+
+# --------------------------------------------------------------------------- threads
+@dataclass(frozen=True)
+class ThreadFit:
+    """Least-squares polynomial fit of thread load against normalised length.
+
+    ``load(λ) = Σ_{k=1..order} c_k ((λ-1)/s)^k`` for 1 < λ ≤ λ_max (no constant term:
+    the load vanishes continuously at the natural length, λ = 1), continued linearly
+    (C¹) beyond the last calibrated stretch, and zero when slack (λ ≤ 1).
+
+    Attributes
+    ----------
+    coefficients : tuple of float
+        c_1 … c_order, N.
+    scale : float
+        s = λ_max − 1 used to condition the fit (dimensionless).
+    lambda_max : float
+        Largest calibrated normalised length.
+    order : int
+        Polynomial order chosen by the paper's rule.
+    residual_norm : float
+        ‖fit − data‖₂ at the chosen order, N.
+    max_load : float
+        Largest measured load, N.
+    """
+
+    coefficients: tuple[float, ...]
+    scale: float
+    lambda_max: float
+    order: int
+    residual_norm: float
+    max_load: float
+
+    @classmethod
+    def fit(cls, stretch: np.ndarray, load: np.ndarray, max_order: int = 12,
+            tolerance: float = 0.01) -> "ThreadFit":
+        """The paper's procedure (§II-B): the smallest order ≤ ``max_order`` whose
+        error-vector norm is below ``tolerance`` × the largest measured load.
+
+        Raises
+        ------
+        ValueError
+            When no order up to ``max_order`` meets the tolerance.
+        """
+        stretch, load = np.asarray(stretch, float), np.asarray(load, float)
+        lam_max = float(stretch.max())
+        s = lam_max - 1.0
+        x = (stretch - 1.0) / s
+        target = tolerance * float(np.abs(load).max())
+        best = None
+        for order in range(1, min(max_order, len(stretch) - 1) + 1):
+            basis = np.vstack([x ** k for k in range(1, order + 1)]).T
+            coef, *_ = np.linalg.lstsq(basis, load, rcond=None)
+            res = float(np.linalg.norm(basis @ coef - load))
+            best = (order, coef, res)
+            if res < target:
+                return cls(tuple(float(c) for c in coef), s, lam_max, order, res,
+                           float(np.abs(load).max()))
+        raise ValueError(
+            f"no polynomial of order <= {max_order} fits the table within "
+            f"{tolerance:.0%} of the largest load (best: order {best[0]}, "
+            f"error norm {best[2]:.3g} N > {target:.3g} N)")
+
+    # Polynomial in x = (λ-1)/s and its integral, Horner form; works on SX and floats.
+    def _poly(self, x):
+        acc = 0
+        for c in reversed(self.coefficients):
+            acc = (acc + c) * x
+        return acc
+
+    def _poly_integral(self, x):
+        """∫_0^x load du  in units of N (per unit x)."""
+        acc = 0
+        for k, c in reversed(list(enumerate(self.coefficients, start=1))):
+            acc = (acc + c / (k + 1)) * x
+        return acc * x
+
+    def _slope_at_end(self) -> float:
+        return sum(k * c for k, c in enumerate(self.coefficients, start=1))  # d load / dx at x=1
+
+    def load(self, stretch):
+        """Thread tension (N) at normalised length λ; floats or CasADi."""
+        x = (stretch - 1.0) / self.scale
+        inside = self._poly(x)
+        beyond = self._poly(1.0) + self._slope_at_end() * (x - 1.0)
+        if isinstance(stretch, (ca.SX, ca.MX)):
+            return ca.if_else(x <= 0, 0, ca.if_else(x <= 1, inside, beyond))
+        x = np.asarray(x, float)
+        return np.where(x <= 0, 0.0, np.where(x <= 1, inside, beyond))
+
+    def energy(self, length, natural_length: float):
+        """Stored energy (N·mm) of a thread of natural length l0 (mm) at ``length``:
+        l0 · ∫_1^λ load dλ', exact for the polynomial and its linear continuation."""
+        lam = length / natural_length
+        x = (lam - 1.0) / self.scale
+        e_in = self._poly_integral(x)
+        f1, k1 = self._poly(1.0), self._slope_at_end()
+        e_beyond = self._poly_integral(1.0) + f1 * (x - 1.0) + 0.5 * k1 * (x - 1.0) ** 2
+        per_x = natural_length * self.scale  # dl = l0 s dx
+        if isinstance(length, (ca.SX, ca.MX)):
+            return per_x * ca.if_else(x <= 0, 0, ca.if_else(x <= 1, e_in, e_beyond))
+        x = np.asarray(x, float)
+        return per_x * np.where(x <= 0, 0.0, np.where(x <= 1, e_in, e_beyond))
+
+
+@dataclass(frozen=True)
+class RubberThread:
+    """A rubber thread: natural length and its fitted load law."""
+
+    natural_length_mm: float
+    fit: ThreadFit
+
+    def tension(self, length):
+        return self.fit.load(length / self.natural_length_mm)
+
+    def energy(self, length):
+        return self.fit.energy(length, self.natural_length_mm)
+
+
+def default_thread_law(stretch: np.ndarray, k: float = 5.231) -> np.ndarray:
+    """physics.md §7 synthetic law f = k(λ − λ⁻²), N, for λ > 1 (an assumption)."""
+    stretch = np.asarray(stretch, float)
+    return np.where(stretch > 1, k * (stretch - stretch ** -2.0), 0.0)
+
+
+# --------------------------------------------------------------------------- muscles
+@dataclass(frozen=True)
+class PassiveTube:
+    """What an idle muscle does when stretched: its rubber tube pulls back (tension
+    only) and its braid locks at l_rest / cos α0.
+
+    Parameters
+    ----------
+    stiffness_n : float
+        Tube tension per unit strain, N (physics.md §7 default 3 N: an assumption).
+    braid_angle_deg : float
+        Rest braid angle α0, degrees (30° for Tondu–Lopez a = 9, b = 4).
+    lock_stiffness_n : float
+        Tension per unit strain past the braid lock, N (an assumption: 'very stiff').
+    """
+
+    stiffness_n: float = 3.0
+    braid_angle_deg: float = 30.0
+    lock_stiffness_n: float = 2000.0
+
+    @property
+    def lock_strain(self) -> float:
+        """Contraction ε at the braid lock (negative: a stretch)."""
+        return 1.0 - 1.0 / math.cos(math.radians(self.braid_angle_deg))
+
+    def energy_density(self, eps):
+        """Energy per unit rest length (N) at contraction ε = 1 − l/l_rest."""
+        stretch = ca.fmax(-eps, 0)
+        over = ca.fmax(self.lock_strain - eps, 0)
+        return 0.5 * self.stiffness_n * stretch ** 2 + 0.5 * self.lock_stiffness_n * over ** 2
+
+
+@dataclass(frozen=True)
+class TonduLopezMuscle:
+    """Thin McKibben muscle, Tondu–Lopez static law (physics.md §7 defaults).
+
+    tension = π r0² P [a (1 − k ε)² − b] where positive, else slack; ε = 1 − l/l_rest.
+
+    Parameters
+    ----------
+    r0_mm : float
+        Inner radius, mm.
+    a, b, k : float
+        Law constants (dimensionless).
+    passive : PassiveTube
+        The idle tube and braid lock.
+    """
+
+    r0_mm: float = 1.5
+    a: float = 9.0
+    b: float = 4.0
+    k: float = 1.5
+    passive: PassiveTube = field(default_factory=PassiveTube)
+
+    @property
+    def free_contraction(self) -> float:
+        return (1.0 - math.sqrt(self.b / self.a)) / self.k
+
+    def tension(self, length: float, rest_length: float, pressure_mpa: float) -> float:
+        """Active + passive tension (N), numeric."""
+        e = 1.0 - length / rest_length
+        active = math.pi * self.r0_mm ** 2 * pressure_mpa * (self.a * (1 - self.k * e) ** 2 - self.b)
+        active = active if e < self.free_contraction else 0.0
+        p = self.passive
+        passive = p.stiffness_n * max(-e, 0.0) + p.lock_stiffness_n * max(p.lock_strain - e, 0.0)
+        return max(active, 0.0) + passive
+
+    def energy_density(self, eps, pressure_mpa):
+        """Energy per unit rest length (N): −∫_0^ε tension dε' (contraction lowers it)."""
+        e = ca.fmin(eps, self.free_contraction)
+        k = self.k
+        integral = self.a * (1 - (1 - k * e) ** 3) / (3 * k) - self.b * e
+        return -math.pi * self.r0_mm ** 2 * pressure_mpa * integral + self.passive.energy_density(eps)
+
+    def energy(self, length, rest_length, pressure_mpa):
+        """Energy (N·mm) of a muscle of rest length ``rest_length`` (mm) at ``length``."""
+        return rest_length * self.energy_density(1 - length / rest_length, pressure_mpa)
+
+
+@dataclass(frozen=True)
+class TableMuscle:
+    """A muscle from a user's measured table (pressure, contraction, tension).
+
+    The tension at each measured pressure is interpolated linearly in contraction,
+    integrated to an energy density on a fine grid, and the energy is a cubic
+    B-spline over (pressure, contraction): smooth, and its derivative is the
+    tension the solver sees.  Pressure 0 is added with zero active tension when the
+    table lacks it.
+
+    Parameters
+    ----------
+    pressures_mpa : tuple of float
+        Measured pressure levels, increasing.
+    contraction : tuple of tuple of float
+        Per level, increasing contractions ε (dimensionless, 1 − l/l_rest).
+    tension_n : tuple of tuple of float
+        Per level, the measured tension, N (values beyond the last contraction: 0).
+    passive : PassiveTube
+        Added to the table's active tension for stretches (ε < 0).
+    """
+
+    pressures_mpa: tuple[float, ...]
+    contraction: tuple[tuple[float, ...], ...]
+    tension_n: tuple[tuple[float, ...], ...]
+    passive: PassiveTube = field(default_factory=PassiveTube)
+
+    def __post_init__(self):
+        object.__setattr__(self, "_spline", self._build())
+
+    def _build(self):
+        eps_grid = np.linspace(-0.3, 0.45, 151)
+        levels = list(self.pressures_mpa)
+        curves = [np.interp(eps_grid, c, t, left=np.nan, right=0.0)
+                  for c, t in zip(self.contraction, self.tension_n)]
+        # below the smallest measured contraction, continue with the first slope
+        for c, t, curve in zip(self.contraction, self.tension_n, curves):
+            slope = (t[1] - t[0]) / (c[1] - c[0]) if len(c) > 1 else 0.0
+            low = eps_grid < c[0]
+            curve[low] = t[0] + slope * (eps_grid[low] - c[0])
+            np.maximum(curve, 0.0, out=curve)
+        if levels[0] > 0:
+            levels.insert(0, 0.0)
+            curves.insert(0, np.zeros_like(eps_grid))
+        dens = []
+        for curve in curves:
+            cum = np.concatenate([[0.0], np.cumsum(0.5 * (curve[1:] + curve[:-1]) * np.diff(eps_grid))])
+            i0 = np.interp(0.0, eps_grid, cum)
+            dens.append(-(cum - i0))
+        grid = np.array(dens)  # (levels, eps)
+        self_levels = np.array(levels)
+        return ca.interpolant("muscle_table", "bspline", [self_levels, eps_grid],
+                              grid.ravel(order="F"))
+
+    @property
+    def max_pressure(self) -> float:
+        return float(max(self.pressures_mpa))
+
+    def energy_density(self, eps, pressure_mpa):
+        spline = object.__getattribute__(self, "_spline")
+        return spline(ca.vertcat(pressure_mpa, eps)) + self.passive.energy_density(eps)
+
+    def energy(self, length, rest_length, pressure_mpa):
+        return rest_length * self.energy_density(1 - length / rest_length, pressure_mpa)
+
+
+@dataclass(frozen=True)
+class Materials:
+    """The materials of one module: its threads and its muscles."""
+
+    thread: RubberThread
+    muscle: TonduLopezMuscle | TableMuscle
+    source: str = "built-in defaults (physics.md §7: assumptions, not measurements)"

@@ -1,0 +1,493 @@
+"""Record a run for the rerun viewer: the one module of modarm that imports rerun.
+
+The sink is an observer (:class:`modarm.run.backend.RunSink`): the sequencer and
+the backend feed it, it never feeds anything back.  Everything goes to a private
+:class:`rerun.RecordingStream` (never the global one, so two sinks in one process,
+or a test and a run, cannot mix their data) on one timeline, ``run_time``
+(a duration, seconds since the start of the run).
+
+Why it buffers
+--------------
+One ``rr.log`` call costs ~80 µs.  A 100 Hz run with eight valves and four modules
+has ~30 scalars per tick, so logging them one by one would cost ~2.4 ms per 10 ms
+tick, more than the physics.  The sink therefore appends plain Python floats to
+buffers and sends each entity as one column chunk (``rr.send_columns``) every
+``flush_every_s`` seconds of run time and on :meth:`RerunSink.close`.  The 3D
+geometry (struts, threads, muscles, vertices, tip frame) is decimated to
+``geometry_hz`` and sent the same way, one ``LineStrips3D``/``Points3D`` column
+partitioned per frame.  Only static things (styling, base marker) use ``rr.log``,
+once each.
+
+Entity tree (``<m>`` is a module name from the arm YAML)::
+
+    arm                      ViewCoordinates (right-handed, z up = along the arm), static
+    arm/base                 base ring (LineStrips3D), static
+    arm/<m>/struts           LineStrips3D, 2 points per strut
+    arm/<m>/threads          LineStrips3D, 2 points per thread
+    arm/<m>/muscles          LineStrips3D, 4 points per muscle, coloured by pressure
+    arm/<m>/vertices         Points3D
+    arm/tip                  Transform3D (translation + rotation about z) with TransformAxes3D
+    plots/valves/<V>         Scalars, 0 vented / 1 energised
+    plots/pressure/<V>       Scalars, MPa
+    plots/psi/<m>            Scalars, deg
+    plots/height/<m>         Scalars, mm
+    plots/tip_rotation       Scalars, deg
+    plots/cap_angle          Scalars, deg (when the task environment reports it)
+    plots/grip_force         Scalars, N (when reported)
+    events/steps             TextLog
+    events/messages          TextLog
+    events/io                TextLog (bytes as hex)
+
+Analytics: the rerun SDK and viewer may send anonymous usage data.  rerun 0.41
+skips it when the ``CI`` environment variable is set, or after
+``rerun analytics disable``; see ``docs/rerun.md``.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+import uuid
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import rerun as rr
+
+from modarm.errors import ConfigError
+from modarm.run.backend import ValveCommand
+
+TIMELINE = "run_time"
+#: Where ``rr.spawn()`` puts the viewer (and ``--connect``'s usual value).
+DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+# Display styling (mm, RGB).  Struts are stiff and thick, threads thin rubber.
+_STRUT_COLOR = (70, 90, 140)
+_THREAD_COLOR = (200, 170, 110)
+_VERTEX_COLOR = (40, 40, 40)
+_BASE_COLOR = (120, 120, 120)
+_GREY = np.array([150.0, 150.0, 150.0])
+_RED = np.array([220.0, 30.0, 30.0])
+_STRUT_RADIUS_MM = 2.5
+_THREAD_RADIUS_MM = 0.6
+_MUSCLE_RADIUS_MM = 1.5
+_VERTEX_RADIUS_MM = 2.0
+
+
+def pressure_colors(pressure_mpa: np.ndarray, pmax_mpa: float = 0.4) -> np.ndarray:
+    """Map muscle pressures to colours, grey at 0 MPa to red at ``pmax_mpa``.
+
+    Parameters
+    ----------
+    pressure_mpa : ndarray (M,), MPa
+        Muscle pressures; values outside ``[0, pmax_mpa]`` are clipped.
+    pmax_mpa : float, MPa
+        Pressure drawn fully red.
+
+    Returns
+    -------
+    ndarray (M, 3), uint8
+        RGB colours.
+    """
+    s = np.clip(np.asarray(pressure_mpa, dtype=float) / pmax_mpa, 0.0, 1.0)[:, None]
+    return np.rint(_GREY + s * (_RED - _GREY)).astype(np.uint8)
+
+
+def _time_column(times_s: Sequence[float]) -> rr.TimeColumn:
+    # rerun converts float seconds with a truncating cast (0.29 s -> 289999999 ns);
+    # rounding to whole nanoseconds ourselves keeps tick times exact.
+    ns = np.rint(np.asarray(times_s, dtype=float) * 1e9).astype(np.int64)
+    return rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))
+
+
+@dataclass
+class _ModuleTopology:
+    """Per-module index sets into the stacked geometry arrays (fixed for a run)."""
+
+    vertices: np.ndarray  # (Vm,) int
+    struts: np.ndarray    # (Sm, 2) int
+    threads: np.ndarray   # (Tm, 2) int
+    muscles: np.ndarray   # (Mm, 4) int
+    muscle_rows: np.ndarray  # (Mm,) int, rows of muscle_pressure_mpa
+
+
+@dataclass
+class _GeometryBuffer:
+    """Frames of one module's geometry waiting for the next flush."""
+
+    struts: list[np.ndarray] = field(default_factory=list)        # each (Sm, 2, 3)
+    threads: list[np.ndarray] = field(default_factory=list)       # each (Tm, 2, 3)
+    muscles: list[np.ndarray] = field(default_factory=list)       # each (Mm, 4, 3)
+    muscle_colors: list[np.ndarray] = field(default_factory=list)  # each (Mm, 3)
+    vertices: list[np.ndarray] = field(default_factory=list)      # each (Vm, 3)
+
+
+class RerunSink:
+    """A :class:`~modarm.run.backend.RunSink` that writes a rerun recording.
+
+    Parameters
+    ----------
+    rrd_path : str or None
+        Write the recording to this ``.rrd`` file (complete once :meth:`close` returns).
+    spawn : bool
+        Start a local rerun viewer and stream to it.
+    connect_url : str or None
+        Stream to a running viewer, e.g. ``rerun+http://127.0.0.1:9876/proxy``.
+    recording_name : str
+        Name shown in the viewer's recording list.
+    geometry_hz : float, Hz
+        Highest rate at which the 3D geometry is logged; scalars are logged every tick.
+    pmax_mpa : float, MPa
+        Muscle pressure drawn fully red (0 MPa is grey).
+    flush_every_s : float, s of run time
+        Buffered rows are sent at least this often (the live viewer lags by up to this).
+    base_radius_mm : float, mm
+        Radius of the base ring drawn at z = 0.
+    application_id : str
+        rerun application id (viewer blueprints are stored per application).
+
+    Raises
+    ------
+    ConfigError
+        If no output is chosen (no file, no viewer), or a rate is not positive.
+
+    Notes
+    -----
+    Headless by default: no viewer is started unless ``spawn`` or ``connect_url``.
+    Several outputs may be combined (file and viewer together).
+    """
+
+    def __init__(self, rrd_path: str | None = None, *, spawn: bool = False,
+                 connect_url: str | None = None, recording_name: str = "modarm run",
+                 geometry_hz: float = 25.0, pmax_mpa: float = 0.4,
+                 flush_every_s: float = 1.0, base_radius_mm: float = 60.0,
+                 application_id: str = "modarm") -> None:
+        if rrd_path is None and not spawn and connect_url is None:
+            raise ConfigError("RerunSink needs an output: give rrd_path, spawn=True or "
+                              "connect_url (e.g. rerun+http://127.0.0.1:9876/proxy)")
+        for name, value in (("geometry_hz", geometry_hz), ("pmax_mpa", pmax_mpa),
+                            ("flush_every_s", flush_every_s)):
+            if not value > 0:
+                raise ConfigError(f"RerunSink {name} must be > 0, got {value!r}")
+        self.rrd_path = rrd_path
+        self.geometry_period_s = 1.0 / geometry_hz
+        self.pmax_mpa = pmax_mpa
+        self.flush_every_s = flush_every_s
+        self.base_radius_mm = base_radius_mm
+
+        self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+        sinks: list[object] = []
+        if rrd_path is not None:
+            sinks.append(rr.FileSink(str(rrd_path)))
+        if spawn:
+            # Start the viewer only and connect to it with a gRPC sink, so that
+            # set_sinks can combine it with the file.
+            rr.spawn(connect=False, recording=self._rec)
+            sinks.append(rr.GrpcSink(DEFAULT_VIEWER_URL))
+        if connect_url is not None and not (spawn and connect_url == DEFAULT_VIEWER_URL):
+            sinks.append(rr.GrpcSink(connect_url))
+        self._rec.set_sinks(*sinks)
+        # run_time is the only timeline: log_tick/log_time would only clutter the
+        # time panel for the few rr.log calls (all static anyway).
+        self._rec.set_log_tick_enabled(False)
+        self._rec.set_log_time_enabled(False)
+        self._rec.send_recording_name(recording_name)
+
+        self._scalars: dict[str, tuple[list[float], list[float]]] = {}
+        self._paths: dict[tuple[str, str], str] = {}
+        self._events: dict[str, tuple[list[float], list[str], list[str]]] = defaultdict(
+            lambda: ([], [], []))
+        self._valve_state: dict[str, float] = {}
+        self._module_names: list[str] = []
+        self._topology: list[_ModuleTopology] | None = None
+        self._topology_key: tuple | None = None
+        self._geometry: list[_GeometryBuffer] = []
+        self._geometry_times: list[float] = []
+        self._tip_times: list[float] = []
+        self._tip_translation: list[Sequence[float]] = []
+        self._tip_rotation_deg: list[float] = []
+        self._next_geometry_t = -np.inf
+        self._last_flush_t: float | None = None
+        self._last_t = 0.0
+        self._closed = False
+        #: Cumulative wall time (s) per activity, for bench/rerun_sink_bench.py.
+        self.timings: dict[str, float] = defaultdict(float)
+        self._log_static()
+
+    # ------------------------------------------------------------------ RunSink
+
+    def step(self, t_s: float, name: str, cycle: int, planned_s: float) -> None:
+        """Record the start of sequence step ``name`` (times in s)."""
+        self._event("events/steps", t_s, f"{name} (cycle {cycle}, planned {planned_s:.3f} s, "
+                    f"late {t_s - planned_s:+.3f} s)", "INFO")
+        self._tick(t_s)
+
+    def valves(self, t_s: float, commands: Mapping[str, ValveCommand]) -> None:
+        """Record valve commands (0 vented / 1 energised) at run time ``t_s`` (s)."""
+        for valve, command in commands.items():
+            state = 1.0 if command.energised else 0.0
+            self._valve_state[valve] = state
+            self._scalar(self._path("valves", valve), t_s, state, f"{valve} (0/1)")
+        self._tick(t_s)
+
+    def io(self, t_s: float, direction: str, data: bytes, note: str = "") -> None:
+        """Record bytes sent (``tx``) or received (``rx``) on the device link."""
+        text = f"{direction} {bytes(data).hex(' ')}" + (f"  {note}" if note else "")
+        self._event("events/io", t_s, text, "DEBUG")
+        self._tick(t_s)
+
+    def message(self, t_s: float, text: str) -> None:
+        """Record a free-text message from the run."""
+        self._event("events/messages", t_s, text, "INFO")
+        self._tick(t_s)
+
+    def state(self, t_s: float, state: Mapping[str, object]) -> None:
+        """Buffer one tick of telemetry (see the module docstring for what is drawn).
+
+        Parameters
+        ----------
+        t_s : float, s
+            Run time of this tick.
+        state : mapping
+            ``pressures_mpa`` {valve: MPa}, ``modules`` [{name, psi_deg, height_mm}],
+            ``tip_rotation_deg``, ``tip_position_mm`` (3,), optional ``cap_angle_deg``,
+            ``grip_force_n`` and ``geometry`` (stacked world-frame arrays, mm).
+        """
+        t0 = time.perf_counter()
+        for valve, p in state.get("pressures_mpa", {}).items():  # type: ignore[union-attr]
+            self._scalar(self._path("pressure", valve), t_s, float(p), f"{valve} (MPa)")
+        # Valve states are commands, known only when they change; repeating them each
+        # tick makes the plot a clean step and keeps every plot on the same samples.
+        for valve, v in self._valve_state.items():
+            self._scalar(self._path("valves", valve), t_s, v, f"{valve} (0/1)")
+        modules = state.get("modules", ())
+        for module in modules:  # type: ignore[union-attr]
+            name = module["name"]
+            self._scalar(self._path("psi", name), t_s, float(module["psi_deg"]),
+                         f"ψ {name} (deg)")
+            self._scalar(self._path("height", name), t_s, float(module["height_mm"]),
+                         f"h {name} (mm)")
+        for key, path, label in (("tip_rotation_deg", "plots/tip_rotation", "tip rotation (deg)"),
+                                 ("cap_angle_deg", "plots/cap_angle", "cap angle (deg)"),
+                                 ("grip_force_n", "plots/grip_force", "grip force (N)")):
+            if state.get(key) is not None:
+                self._scalar(path, t_s, float(state[key]), label)  # type: ignore[arg-type]
+        if t_s >= self._next_geometry_t:
+            # Schedule on the ideal grid, not on t_s, so 100 Hz ticks decimate
+            # evenly to 25 Hz instead of drifting by float jitter.
+            self._next_geometry_t = (np.floor(t_s / self.geometry_period_s + 1e-6) + 1.0) \
+                * self.geometry_period_s - 1e-9
+            self._buffer_frame(t_s, state, [m["name"] for m in modules])  # type: ignore[index]
+        self.timings["buffer"] += time.perf_counter() - t0
+        self._tick(t_s)
+
+    def close(self) -> None:
+        """Send everything buffered and finish the recording (file complete).  Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        t0 = time.perf_counter()
+        self.flush()
+        try:
+            # Bounded: a viewer that went away must not hang the end of a run.
+            self._rec.flush(timeout_sec=10.0)
+        except Exception as err:  # rerun raises a plain error on timeout
+            warnings.warn(f"rerun flush incomplete at close: {err}", RuntimeWarning, stacklevel=2)
+        # disconnect() finalises file sinks (footer written) and closes viewer links.
+        self._rec.disconnect()
+        self.timings["close"] += time.perf_counter() - t0
+
+    def __enter__(self) -> "RerunSink":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- buffering
+
+    def flush(self) -> None:
+        """Send all buffered rows now (normally automatic, every ``flush_every_s``)."""
+        t0 = time.perf_counter()
+        # Nearly every series is sampled on the same ticks: build each distinct time
+        # column once per flush instead of once per series.
+        time_columns: list[tuple[list[float], rr.TimeColumn]] = []
+        for path, (times, values) in self._scalars.items():
+            if not times:
+                continue
+            column = next((c for ts, c in time_columns if ts == times), None)
+            if column is None:
+                column = _time_column(times)
+                time_columns.append((list(times), column))
+            self._rec.send_columns(path, [column],
+                                   rr.Scalars.columns(scalars=np.asarray(values)))
+            times.clear()
+            values.clear()
+        t1 = time.perf_counter()
+        self._flush_geometry()
+        t2 = time.perf_counter()
+        for path, (times, texts, levels) in self._events.items():
+            if times:
+                self._rec.send_columns(path, [_time_column(times)],
+                                       rr.TextLog.columns(text=texts, level=levels))
+                times.clear()
+                texts.clear()
+                levels.clear()
+        t3 = time.perf_counter()
+        self.timings["flush_scalars"] += t1 - t0
+        self.timings["flush_geometry"] += t2 - t1
+        self.timings["flush_events"] += t3 - t2
+
+    def _tick(self, t_s: float) -> None:
+        if self._closed:
+            raise RuntimeError("RerunSink used after close()")
+        self._last_t = t_s
+        if self._last_flush_t is None:
+            self._last_flush_t = t_s
+        elif t_s - self._last_flush_t >= self.flush_every_s:
+            self._last_flush_t = t_s
+            self.flush()
+
+    def _path(self, plot: str, name: str) -> str:
+        # Cached: escaping and formatting ~40 paths per tick would cost more than
+        # buffering the values.
+        key = (plot, name)
+        path = self._paths.get(key)
+        if path is None:
+            path = self._paths[key] = f"plots/{plot}/{_part(name)}"
+        return path
+
+    def _scalar(self, path: str, t_s: float, value: float, label: str) -> None:
+        buffer = self._scalars.get(path)
+        if buffer is None:
+            # First sample of this series: name it once, statically.
+            self._rec.log(path, rr.SeriesLines(names=label, widths=1.5), static=True)
+            buffer = self._scalars[path] = ([], [])
+        buffer[0].append(t_s)
+        buffer[1].append(value)
+
+    def _event(self, path: str, t_s: float, text: str, level: str) -> None:
+        times, texts, levels = self._events[path]
+        times.append(t_s)
+        texts.append(text)
+        levels.append(level)
+
+    # ----------------------------------------------------------------- geometry
+
+    def _buffer_frame(self, t_s: float, state: Mapping[str, object], names: list[str]) -> None:
+        if state.get("tip_position_mm") is not None:
+            self._tip_times.append(t_s)
+            self._tip_translation.append(np.asarray(state["tip_position_mm"], dtype=float))
+            self._tip_rotation_deg.append(float(state.get("tip_rotation_deg", 0.0)))  # type: ignore[arg-type]
+        geometry = state.get("geometry")
+        if geometry is None:
+            return
+        topology = self._topology_for(geometry, names)  # type: ignore[arg-type]
+        vertices = np.asarray(geometry["vertices"], dtype=float)  # type: ignore[index]
+        pressure = np.asarray(geometry["muscle_pressure_mpa"], dtype=float)  # type: ignore[index]
+        self._geometry_times.append(t_s)
+        for topo, buf in zip(topology, self._geometry):
+            buf.struts.append(vertices[topo.struts])
+            buf.threads.append(vertices[topo.threads])
+            buf.muscles.append(vertices[topo.muscles])
+            buf.muscle_colors.append(pressure_colors(pressure[topo.muscle_rows], self.pmax_mpa))
+            buf.vertices.append(vertices[topo.vertices])
+
+    def _topology_for(self, geometry: Mapping[str, np.ndarray],
+                      names: list[str]) -> list[_ModuleTopology]:
+        """Split the stacked index arrays by module, once (they are fixed for a run)."""
+        owner = np.asarray(geometry["module_of_vertex"], dtype=int)
+        struts = np.asarray(geometry["struts"], dtype=int).reshape(-1, 2)
+        threads = np.asarray(geometry["threads"], dtype=int).reshape(-1, 2)
+        muscles = np.asarray(geometry["muscles"], dtype=int).reshape(-1, 4)
+        key = (tuple(names), owner.shape, struts.shape, threads.shape, muscles.shape)
+        if self._topology is not None and key == self._topology_key:
+            return self._topology
+        if self._topology is not None:
+            self._flush_geometry()  # frames buffered so far belong to the old layout
+        n_modules = max(len(names), int(owner.max()) + 1 if owner.size else 0)
+        self._module_names = [_part(names[i]) if i < len(names) else f"module_{i}"
+                              for i in range(n_modules)]
+        # A muscle may join two modules; it is drawn with the module of its strut a.
+        self._topology = [
+            _ModuleTopology(vertices=np.flatnonzero(owner == i),
+                            struts=struts[owner[struts[:, 0]] == i],
+                            threads=threads[owner[threads[:, 0]] == i],
+                            muscles=muscles[owner[muscles[:, 1]] == i],
+                            muscle_rows=np.flatnonzero(owner[muscles[:, 1]] == i))
+            for i in range(n_modules)]
+        self._topology_key = key
+        self._geometry = [_GeometryBuffer() for _ in range(n_modules)]
+        for name in self._module_names:
+            self._log_module_style(name)
+        return self._topology
+
+    def _flush_geometry(self) -> None:
+        if self._tip_times:
+            theta = np.radians(np.asarray(self._tip_rotation_deg)) / 2.0
+            zeros = np.zeros_like(theta)
+            # Rotation about the arm axis z as quaternions (x, y, z, w): vectorised,
+            # unlike one RotationAxisAngle object per row.
+            quaternion = np.column_stack([zeros, zeros, np.sin(theta), np.cos(theta)])
+            self._rec.send_columns("arm/tip", [_time_column(self._tip_times)],
+                                   rr.Transform3D.columns(
+                                       translation=np.asarray(self._tip_translation),
+                                       quaternion=quaternion))
+            self._tip_times.clear()
+            self._tip_translation.clear()
+            self._tip_rotation_deg.clear()
+        if not self._geometry_times:
+            return
+        times = [_time_column(self._geometry_times)]
+        n_frames = len(self._geometry_times)
+        for name, buf in zip(self._module_names, self._geometry):
+            base = f"arm/{name}"
+            for kind, frames, colors in (("struts", buf.struts, None),
+                                         ("threads", buf.threads, None),
+                                         ("muscles", buf.muscles, buf.muscle_colors)):
+                per_frame = len(frames[0])
+                if per_frame == 0:
+                    continue
+                strips = np.concatenate(frames)
+                columns = rr.LineStrips3D.columns(
+                    strips=strips, colors=None if colors is None else np.concatenate(colors))
+                self._rec.send_columns(f"{base}/{kind}", times,
+                                       columns.partition([per_frame] * n_frames))
+                frames.clear()
+                if colors is not None:
+                    colors.clear()
+            if len(buf.vertices[0]):
+                self._rec.send_columns(f"{base}/vertices", times, rr.Points3D.columns(
+                    positions=np.concatenate(buf.vertices)).partition(
+                        [len(buf.vertices[0])] * n_frames))
+            buf.vertices.clear()
+        self._geometry_times.clear()
+
+    # ------------------------------------------------------------------- static
+
+    def _log_static(self) -> None:
+        log = self._rec.log
+        log("arm", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        angle = np.linspace(0.0, 2.0 * np.pi, 49)
+        ring = np.column_stack([self.base_radius_mm * np.cos(angle),
+                                self.base_radius_mm * np.sin(angle), np.zeros_like(angle)])
+        log("arm/base", rr.LineStrips3D([ring], colors=[_BASE_COLOR], radii=1.0,
+                                        labels=["base"]), static=True)
+        log("arm/tip", rr.TransformAxes3D(axis_length=30.0), static=True)
+
+    def _log_module_style(self, name: str) -> None:
+        # Colours and radii that never change are static; the per-frame columns then
+        # carry only positions (and the muscles' pressure colours).
+        log = self._rec.log
+        log(f"arm/{name}/struts", rr.LineStrips3D.from_fields(
+            colors=[_STRUT_COLOR], radii=_STRUT_RADIUS_MM), static=True)
+        log(f"arm/{name}/threads", rr.LineStrips3D.from_fields(
+            colors=[_THREAD_COLOR], radii=_THREAD_RADIUS_MM), static=True)
+        log(f"arm/{name}/muscles", rr.LineStrips3D.from_fields(
+            radii=_MUSCLE_RADIUS_MM), static=True)
+        log(f"arm/{name}/vertices", rr.Points3D.from_fields(
+            colors=[_VERTEX_COLOR], radii=_VERTEX_RADIUS_MM), static=True)
+
+
+def _part(name: str) -> str:
+    """One entity-path part from a YAML name (``/`` or spaces must not split the tree)."""
+    return rr.escape_entity_path_part(str(name))

@@ -1,0 +1,248 @@
+"""The paper's study (§II-C): all 27 arrangements swept in pressure, ranked by the
+selection rule of physics.md §8.
+
+One energy graph over the 18 possible muscle orbits serves every arrangement (which
+orbits are installed is a parameter), so the whole study costs one graph build.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .physics.arrangements import Arrangement, all_arrangements
+from .physics.continuation import Branch, follow
+from .physics.energy import ModuleEnergy
+from .physics.geometry import min_strut_distance, vertices
+from .physics.materials import Materials
+from .physics.solver import Problem, solve
+
+TWIST_THRESHOLD_DEG = 30.0  # physics.md §8: candidates must twist more than this
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Inputs of the study (units: mm, MPa)."""
+
+    materials: Materials
+    strut_length_mm: float = 130.0
+    contact_mm: float = 9.0
+    pmax_mpa: float = 0.4
+    dp_mpa: float = 0.05
+
+
+@dataclass(frozen=True)
+class ArrangementResult:
+    arrangement: Arrangement
+    branch: Branch | None          # None for a degenerate arrangement
+    h0_mm: float
+
+    @property
+    def end_reason(self) -> str:
+        return "degenerate" if self.branch is None else self.branch.end_reason
+
+    @property
+    def end_pressure(self) -> float:
+        return 0.0 if self.branch is None else self.branch.end.pressure_mpa
+
+    @property
+    def end_psi_deg(self) -> float:
+        return 0.0 if self.branch is None else math.degrees(self.branch.end.eq.x[7])
+
+    @property
+    def end_height_ratio(self) -> float:
+        return 1.0 if self.branch is None else self.branch.end.eq.x[6] / self.h0_mm
+
+    @property
+    def height_change(self) -> float:
+        """Largest |h/h0 − 1| along the branch (Fig. 7's 'range of height change')."""
+        if self.branch is None:
+            return 0.0
+        pts = list(self.branch.points) + [self.branch.end]
+        return max(abs(p.eq.x[6] / self.h0_mm - 1.0) for p in pts)
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    config: StudyConfig
+    rest_q: np.ndarray
+    rest_min_distance: float
+    results: tuple[ArrangementResult, ...]
+    optimum: tuple[str, str] | None
+    solves: int = 0
+    classes: tuple[tuple[ArrangementResult, ArrangementResult], ...] = field(default_factory=tuple)
+
+    def by_name(self, name: str) -> ArrangementResult:
+        return next(r for r in self.results if r.arrangement.name == name)
+
+
+def study_energy(config: StudyConfig) -> tuple[ModuleEnergy, list]:
+    orbits = sorted({o for a in all_arrangements() for o in a.orbits})
+    return ModuleEnergy(config.strut_length_mm, config.materials, orbits), orbits
+
+
+def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | None = None,
+              energy: tuple[ModuleEnergy, list] | None = None) -> StudyResult:
+    """Sweep the 27 arrangements and apply the selection rule.
+
+    Parameters
+    ----------
+    progress : callable (done, total, name), optional
+        Called after each arrangement.
+    energy : (ModuleEnergy, orbits), optional
+        A graph built by :func:`study_energy` (lets a caller time the sweep alone).
+    """
+    E, orbits = energy or study_energy(config)
+    problem = Problem(E.fgh, E.scale, E.L, E.f)
+    rest = solve(problem, E.rest.q, E.params(0.0, installed=np.zeros(len(orbits))))
+    if not rest.ok:
+        raise RuntimeError(f"the rest shape is not a stable equilibrium: {rest.message}")
+    h0 = float(rest.x[6])
+    L = config.strut_length_mm
+
+    def distance(x):
+        return min_strut_distance(vertices(x, L))
+
+    results, solves = [], 1
+    arrangements = all_arrangements()
+    for k, arr in enumerate(arrangements, start=1):
+        if arr.degenerate:
+            results.append(ArrangementResult(arr, None, h0))
+        else:
+            inst = np.array([1.0 if o in arr.orbits else 0.0 for o in orbits])
+            branch = follow(problem, rest.x, lambda p, inst=inst: E.params(p * inst, installed=inst),
+                            distance, pmax=config.pmax_mpa, dp=config.dp_mpa,
+                            contact_mm=config.contact_mm)
+            solves += branch.solves
+            results.append(ArrangementResult(arr, branch, h0))
+        if progress:
+            progress(k, len(arrangements), arr.name)
+    classes = _mirror_classes(results)
+    return StudyResult(config, rest.x, distance(rest.x), tuple(results), _select(classes),
+                       solves, classes)
+
+
+def _mirror_classes(results) -> tuple:
+    """One (positive, mirror) row per mirror class: 10 pairs and 7 self-mirror."""
+    by_name = {r.arrangement.name: r for r in results}
+    rows, seen = [], set()
+    for r in results:
+        name = r.arrangement.name
+        if name in seen:
+            continue
+        m = by_name[r.arrangement.mirror().name]
+        seen.update({name, m.arrangement.name})
+        rows.append((r, m) if r.end_psi_deg >= m.end_psi_deg else (m, r))
+    return tuple(rows)
+
+
+def _select(classes) -> tuple[str, str] | None:
+    """physics.md §8: among classes twisting more than 30°, the smallest height change."""
+    candidates = [(pos, neg) for pos, neg in classes if pos.end_psi_deg > TWIST_THRESHOLD_DEG]
+    if not candidates:
+        return None
+    pos, neg = min(candidates, key=lambda c: c[0].height_change)
+    return pos.arrangement.name, neg.arrangement.name
+
+
+# ---------------------------------------------------------------------------- output
+def _point_dict(pressure, x, h0, dist):
+    return {"pressure_mpa": round(float(pressure), 6), "psi_deg": float(math.degrees(x[7])),
+            "height_ratio": float(x[6] / h0), "min_strut_distance_mm": float(dist)}
+
+
+def to_json(res: StudyResult) -> dict:
+    """The study as the documented JSON interface (README, 'Study JSON')."""
+    q = res.rest_q
+    out = {
+        "rest": {"r1_mm": float(q[0]), "theta1_deg": math.degrees(q[1]), "phi1_deg": math.degrees(q[2]),
+                 "r2_mm": float(q[3]), "theta2_deg": math.degrees(q[4]), "phi2_deg": math.degrees(q[5]),
+                 "h_mm": float(q[6]), "psi_deg": math.degrees(q[7]),
+                 "min_strut_distance_mm": res.rest_min_distance},
+        "settings": {"strut_length_mm": res.config.strut_length_mm, "contact_mm": res.config.contact_mm,
+                     "pmax_mpa": res.config.pmax_mpa, "dp_mpa": res.config.dp_mpa,
+                     "materials": res.config.materials.source},
+        "arrangements": [],
+        "optimum": ({"positive": res.optimum[0], "negative": res.optimum[1]} if res.optimum
+                    else {"positive": None, "negative": None}),
+    }
+    for r in res.results:
+        a = r.arrangement
+        entry = {"name": a.name, "mirror": a.mirror().name, "self_mirror": a.self_mirror,
+                 "degenerate": a.degenerate,
+                 "degenerate_orbits": [o.name for o in a.orbits if o.degenerate]}
+        if r.branch is None:
+            entry["points"] = [_point_dict(0.0, res.rest_q, r.h0_mm, res.rest_min_distance)]
+        else:
+            entry["points"] = [_point_dict(p.pressure_mpa, p.eq.x, r.h0_mm, p.min_strut_distance_mm)
+                               for p in r.branch.points]
+        entry["end"] = {"reason": r.end_reason, "pressure_mpa": round(r.end_pressure, 6),
+                        "psi_deg": r.end_psi_deg, "height_ratio": r.end_height_ratio,
+                        "height_change_max": r.height_change}
+        if r.branch is not None and r.branch.notes:
+            entry["end"]["note"] = "; ".join(r.branch.notes)
+        out["arrangements"].append(entry)
+    return out
+
+
+TABLE_HEADER = ("arrangement", "mirror", "psi_deg", "height_%", "max_dh_%", "end", "at_MPa")
+
+
+def table_rows(res: StudyResult) -> list[tuple]:
+    rows = []
+    for pos, neg in sorted(res.classes, key=lambda c: -c[0].end_psi_deg):
+        mirror = "(self)" if pos is neg else neg.arrangement.name
+        rows.append((pos.arrangement.name, mirror, f"{pos.end_psi_deg:.2f}",
+                     f"{100 * (pos.end_height_ratio - 1):+.2f}", f"{100 * pos.height_change:.2f}",
+                     pos.end_reason, f"{pos.end_pressure:.4f}"))
+    return rows
+
+
+def format_table(res: StudyResult) -> str:
+    rows = [TABLE_HEADER] + table_rows(res)
+    widths = [max(len(str(r[i])) for r in rows) for i in range(len(TABLE_HEADER))]
+    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    if res.optimum:
+        lines.append(f"optimum (|psi| > {TWIST_THRESHOLD_DEG:.0f} deg, smallest height change): "
+                     f"{res.optimum[0]} and its mirror {res.optimum[1]}")
+    else:
+        lines.append(f"no arrangement twists more than {TWIST_THRESHOLD_DEG:.0f} deg")
+    return "\n".join(lines)
+
+
+def write_csv(res: StudyResult, path: str) -> None:
+    """One row per arrangement and grid point reached (long format)."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["name", "mirror", "self_mirror", "degenerate", "pressure_mpa", "psi_deg",
+                    "height_ratio", "min_strut_distance_mm", "end_reason", "end_pressure_mpa"])
+        for e in to_json(res)["arrangements"]:
+            for p in e["points"] + [dict(e["end"], min_strut_distance_mm="")]:
+                w.writerow([e["name"], e["mirror"], e["self_mirror"], e["degenerate"], p["pressure_mpa"],
+                            f"{p['psi_deg']:.6f}", f"{p['height_ratio']:.6f}",
+                            p["min_strut_distance_mm"] if p["min_strut_distance_mm"] == ""
+                            else f"{p['min_strut_distance_mm']:.4f}",
+                            e["end"]["reason"], e["end"]["pressure_mpa"]])
+
+
+def write_plots(res: StudyResult, directory: str) -> list[str]:
+    """Fig. 6 (ψ vs pressure, 17 classes) and Fig. 7 (height change vs largest torsion)."""
+    from .plots import study_figures  # matplotlib is an optional extra
+    return study_figures(res, directory)
+
+
+def terminal_progress(stream=sys.stderr) -> Callable[[int, int, str], None] | None:
+    if not stream.isatty():
+        return None
+
+    def show(done: int, total: int, name: str) -> None:
+        stream.write(f"\rstudy: {done:2d}/{total} {name:<22}")
+        if done == total:
+            stream.write("\r" + " " * 40 + "\r")
+        stream.flush()
+    return show
