@@ -195,15 +195,21 @@ TABLE_HEADER = ("arrangement", "mirror", "psi_deg", "height_%", "max_dh_%", "end
 def table_rows(res: StudyResult) -> list[tuple]:
     rows = []
     for pos, neg in sorted(res.classes, key=lambda c: -c[0].end_psi_deg):
-        mirror = "(self)" if pos is neg else neg.arrangement.name
+        mirror = "(self)" if pos.arrangement.self_mirror else neg.arrangement.name
         rows.append((pos.arrangement.name, mirror, f"{pos.end_psi_deg:.2f}",
                      f"{100 * (pos.end_height_ratio - 1):+.2f}", f"{100 * pos.height_change:.2f}",
                      pos.end_reason, f"{pos.end_pressure:.4f}"))
     return rows
 
 
-def format_table(res: StudyResult) -> str:
-    rows = [TABLE_HEADER] + table_rows(res)
+def format_table_subset(res: StudyResult, names: set[str]) -> str:
+    """The table restricted to the classes containing one of ``names``."""
+    return format_table(res, names)
+
+
+def format_table(res: StudyResult, only: set[str] | None = None) -> str:
+    body = [r for r in table_rows(res) if only is None or r[0] in only or r[1] in only]
+    rows = [TABLE_HEADER] + body
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(TABLE_HEADER))]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))

@@ -294,6 +294,8 @@ class _Reader:
 
     def convert(self, node: Node, tp: Any, path: str, nullable: bool = False) -> Any:
         origin, args = typing.get_origin(tp), typing.get_args(tp)
+        if tp is Deferred:
+            return Deferred(node, self.file, path)
         if tp is Any:
             return self.construct(node, path)
         if origin in (Union, types.UnionType):
@@ -424,6 +426,30 @@ def _syntax_error(err: yaml.YAMLError, text: str, filename: str) -> ConfigError:
 
 
 T = typing.TypeVar("T")
+
+
+@dataclasses.dataclass(frozen=True)
+class Deferred:
+    """A YAML subtree kept for a schema known only later (a plugin's ``params``).
+
+    :func:`load_deferred` converts it with the same strictness, file and field paths
+    as if the schema had been known when the file was read.
+    """
+
+    node: Any = dataclasses.field(repr=False, compare=False)
+    file: str = ""
+    path: str = ""
+
+
+def load_deferred(deferred: "Deferred", schema: type[T]) -> T:
+    """Convert a :class:`Deferred` subtree into the dataclass ``schema``."""
+    loader = yaml.SafeLoader("")
+    try:
+        reader = _Reader(loader, deferred.file)
+        reader.lines[deferred.path] = _line(deferred.node)
+        return reader.dataclass(deferred.node, schema, deferred.path)
+    finally:
+        loader.dispose()
 
 
 def load_text(text: str, schema: type[T], filename: str = "<string>") -> T:

@@ -6,6 +6,7 @@ same subcommands on their own.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from modarm.errors import ConfigError
@@ -61,6 +62,10 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     faults = Faults(drop_every=args.drop, corrupt_every=args.corrupt, delay_ms=args.delay_ms,
                     disconnect_after=args.disconnect_after)
     emulator = DeviceEmulator(args.protocol, faults=faults)
+    # Ctrl-C and `kill` both end the run cleanly (and write --record); set SIGINT
+    # explicitly because a shell's background job inherits it ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     print(emulator.path, flush=True)
     print(f"emulating a {args.protocol} valve bank; Ctrl-C to stop", file=sys.stderr, flush=True)
     try:
@@ -73,6 +78,10 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             emulator.write_timeline(args.record)
             print(f"timeline written to {args.record}", file=sys.stderr)
     return 0
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:

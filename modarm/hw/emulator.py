@@ -29,7 +29,7 @@ import time
 import tty
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 from modarm.hw import firmata as fm
 from modarm.hw import lineproto as lp
@@ -114,9 +114,11 @@ class _FirmataBoard:
         for pin in self.levels:
             self.levels[pin] = 0
 
-    def receive(self, data: bytes) -> list[tuple[str, tuple, bytes, list[bytes]]]:
-        """(command, args, raw, replies) for every message completed by ``data``."""
-        events = []
+    def receive(self, data: bytes, now: float) -> Iterator[tuple[str, tuple, bytes, list[bytes]]]:
+        """(command, args, raw, replies) for every message completed by ``data``.
+
+        A generator: the caller records each message's effect before the next runs.
+        """
         for msg in self._parser.feed(data):
             replies: list[bytes] = []
             if isinstance(msg, fm.VersionQuery):
@@ -143,8 +145,7 @@ class _FirmataBoard:
                     self.levels[msg.pin] = msg.value & 1
             else:
                 name, args = type(msg).__name__.upper(), ()
-            events.append((name, args, fm.encode(msg), replies))
-        return events
+            yield name, args, fm.encode(msg), replies
 
     def tick(self, now: float) -> str | None:
         return None  # StandardFirmata has no watchdog: a silent host leaves pins as they are
@@ -173,20 +174,18 @@ class _ModarmController:
         for ch in self.setpoints:
             self.setpoints[ch] = 0.0
 
-    def receive(self, data: bytes, now: float) -> list[tuple[str, tuple, bytes, list[bytes]]]:
-        events = []
+    def receive(self, data: bytes, now: float) -> Iterator[tuple[str, tuple, bytes, list[bytes]]]:
+        """Like :meth:`_FirmataBoard.receive`, one event per line."""
         for line in self._lines.feed(data):
             try:
                 frame = lp.parse_frame(line)
             except lp.FrameError as exc:
                 replies = [] if exc.seq is None else [lp.encode_frame(exc.seq, lp.NAK, exc.reason)]
-                events.append(("BAD_FRAME", (exc.reason,), line, replies))
+                yield "BAD_FRAME", (exc.reason,), line, replies
                 continue
             self.last_valid = now  # any valid frame feeds the watchdog
             reply = self._execute(frame)
-            events.append((frame.command, frame.args, line,
-                           [lp.encode_frame(frame.seq, *reply)]))
-        return events
+            yield frame.command, frame.args, line, [lp.encode_frame(frame.seq, *reply)]
 
     def _execute(self, frame: lp.Frame) -> tuple:
         """Reply (command, *args) to one valid frame; state changes only when valid."""
@@ -408,9 +407,7 @@ class DeviceEmulator:
     def _handle(self, data: bytes, now: float) -> None:
         with self._lock:
             self._received += data
-            events = (self._device.receive(data) if self.protocol == "firmata"
-                      else self._device.receive(data, now))
-            for command, args, raw, replies in events:
+            for command, args, raw, replies in self._device.receive(data, now):
                 self._record(now, command, args, raw)
                 if command != "BAD_FRAME":
                     self._commands += 1
@@ -479,3 +476,59 @@ class DeviceEmulator:
                 except OSError:
                     pass
             self._master = self._slave = -1
+
+
+# --------------------------------------------------------------------------- latency
+def measure_command_latency(protocol: str = "firmata", n: int = 50, period_s: float = 0.01,
+                            *, busy_wait_s: float = 0.001) -> dict[str, float]:
+    """Send ``n`` timed commands through :class:`SerialBackend` to an emulator.
+
+    A minimal real-time loop stands in for the sequencer's: ``time.sleep`` until
+    ``busy_wait_s`` before each planned time, then spin, then ``apply``.  What is
+    measured is the emulator's receive time minus the planned time, i.e. the
+    backend's own overhead plus the pty hop (and this loop's wake-up error).
+
+    Returns
+    -------
+    dict
+        ``median_ms``, ``p95_ms``, ``max_ms`` and ``n``.
+    """
+    from modarm.hw.serial_backend import SerialBackend  # the backend is a layer above us
+    from modarm.run.backend import ValveCommand, ValveSpec
+
+    class _Counter:
+        tx_bytes = 0
+
+        def io(self, t_s, direction, data, note=""):
+            self.tx_bytes += len(data) if direction == "tx" else 0
+
+        def message(self, t_s, text):
+            pass
+
+    valves = (ValveSpec("V1", ("bench",), 2, 0.4),)
+    with DeviceEmulator(protocol) as emulator:
+        backend = SerialBackend(emulator.path, protocol=protocol, readback_s=None)
+        sink = _Counter()
+        backend.open(valves, 0.4, sink)
+        try:
+            # Firmata has no ACK: let the emulator finish the handshake's messages.
+            emulator.wait_until(lambda: len(emulator.received) >= sink.tx_bytes, 1.0)
+            first = len(emulator.timeline)
+            start = time.monotonic() + 0.02
+            planned = [start + k * period_s for k in range(n)]
+            for k, t_plan in enumerate(planned):
+                pause = t_plan - busy_wait_s - time.monotonic()
+                if pause > 0:
+                    time.sleep(pause)
+                while time.monotonic() < t_plan:
+                    pass
+                backend.apply(t_plan - start, {"V1": ValveCommand(k % 2 == 0, 0.4)})
+            emulator.wait_until(lambda: len(emulator.timeline) >= first + n, 1.0)
+        finally:
+            backend.close()
+        received = [e.t for e in emulator.timeline[first:first + n]]
+    if len(received) != n:
+        raise RuntimeError(f"emulator saw {len(received)} of {n} commands")
+    lat = sorted((r - p) * 1000.0 for r, p in zip(received, planned))
+    return {"n": n, "median_ms": lat[n // 2], "p95_ms": lat[min(n - 1, int(0.95 * n))],
+            "max_ms": lat[-1]}

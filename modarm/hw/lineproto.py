@@ -42,6 +42,7 @@ MIN_WATCHDOG_MS, MAX_WATCHDOG_MS = 50, 10_000
 _TOKEN = re.compile(rb"[A-Za-z0-9.+\-]+")
 _COMMAND = re.compile(rb"[A-Z]+")
 _SEQ = re.compile(rb"0|[1-9][0-9]{0,2}")
+_HEX2 = re.compile(rb"[0-9A-F]{2}")
 
 
 # --------------------------------------------------------------------------- CRC
@@ -111,10 +112,11 @@ def encode_frame(seq: int, command: str, *args: object) -> bytes:
     """
     if not 0 <= seq < SEQ_MODULO:
         raise ValueError(f"seq {seq} out of range 0..{SEQ_MODULO - 1}")
-    body = ",".join([str(seq), command, *(str(a) for a in args)]).encode("ascii")
-    fields = body.split(b",")
-    if not _COMMAND.fullmatch(fields[1]) or not all(_TOKEN.fullmatch(f) for f in fields[2:]):
-        raise ValueError(f"bad command or argument in {body!r} (allowed: A-Z a-z 0-9 . + -)")
+    fields = [command.encode("ascii"), *(str(a).encode("ascii") for a in args)]
+    if not _COMMAND.fullmatch(fields[0]) or not all(_TOKEN.fullmatch(f) for f in fields[1:]):
+        raise ValueError(f"bad command or argument in {command} {args} "
+                         "(allowed: A-Z a-z 0-9 . + -)")
+    body = b",".join([str(seq).encode("ascii"), *fields])
     line = b"$" + body + b"*%02X\n" % crc8(body)
     if len(line) > MAX_LINE:
         raise ValueError(f"frame of {len(line)} bytes exceeds MAX_LINE={MAX_LINE}")
@@ -135,10 +137,12 @@ def parse_frame(line: bytes) -> Frame:
     body, check = text[1:-3], text[-2:]
     fields = body.split(b",")
     seq = int(fields[0]) if _SEQ.fullmatch(fields[0]) and int(fields[0]) < SEQ_MODULO else None
-    try:
-        expected = int(check, 16)
-    except ValueError:
-        raise FrameError(NAK_SYNTAX, f"checksum {check!r} is not hex", seq) from None
+    if not _HEX2.fullmatch(check):
+        # Upper case only: accepting 'a'-'f' too would let a flip of bit 5 in the
+        # checksum ('A' -> 'a') pass unnoticed.
+        raise FrameError(NAK_SYNTAX, f"checksum {check!r} is not two upper-case hex digits",
+                         seq)
+    expected = int(check, 16)
     if crc8(body) != expected:
         raise FrameError(NAK_CRC, f"CRC {crc8(body):02X} != {check.decode('ascii', 'replace')} "
                          f"in {line!r}", seq)

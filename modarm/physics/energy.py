@@ -54,6 +54,43 @@ def _thread_orbit_representatives() -> list[tuple[int, int]]:
 THREAD_ORBITS = _thread_orbit_representatives()
 
 
+def _strut_pair_orbits() -> list[tuple[int, int]]:
+    """One strut pair per C3 orbit: 15 pairs fall into 5 orbits of 3."""
+    from .geometry import STRUTS, shift
+    seen, reps = set(), []
+    for i in range(6):
+        for j in range(i + 1, 6):
+            key = frozenset((STRUTS[i], STRUTS[j]))
+            if key in seen:
+                continue
+            for k in range(3):
+                seen.add(frozenset(tuple(shift(v[0], k) + v[1:] for v in s) for s in (STRUTS[i], STRUTS[j])))
+            reps.append((i, j))
+    return reps
+
+
+STRUT_PAIR_ORBITS = _strut_pair_orbits()
+
+
+def segment_distance_sx(p1, q1, p2, q2):
+    """Segment-segment distance as a CasADi expression (same algorithm as
+    :func:`modarm.physics.geometry.segment_distance`; the struts have length L > 0)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e = ca.dot(d1, d1), ca.dot(d2, d2)
+    b, c, f = ca.dot(d1, d2), ca.dot(d1, r), ca.dot(d2, r)
+    denom = a * e - b * b
+
+    def clamp(x):
+        return ca.fmin(ca.fmax(x, 0), 1)
+
+    s = ca.if_else(denom > 1e-9 * a * e, clamp((b * f - c * e) / denom), 0)
+    t = (b * s + f) / e
+    s = ca.if_else(t < 0, clamp(-c / a), ca.if_else(t > 1, clamp((b - c) / a), s))
+    t = clamp(t)
+    diff = p1 + d1 * s - (p2 + d2 * t)
+    return ca.sqrt(ca.dot(diff, diff) + 1e-12)
+
+
 class ModuleEnergy:
     """Energy of one six-bar module whose muscles are C3 orbits (three muscles each).
 
@@ -97,12 +134,13 @@ class ModuleEnergy:
             for o in self.orbits])
         self.layout = ParamLayout([
             ("pressure", self.n_groups), ("installed", len(self.orbits)),
-            ("torque", 1), ("axial", 1), ("weight", 1)])
+            ("torque", 1), ("axial", 1), ("weight", 1), ("contact_mm", 1), ("contact_stiffness", 1)])
         q = ca.SX.sym("q", 8)
         p = ca.SX.sym("p", self.layout.size)
         U = self.expression(q, p)
-        g = ca.gradient(U, q)
-        H = ca.hessian(U, q)[0]
+        # dense outputs: the solver reads them through raw buffers
+        g = ca.densify(ca.gradient(U, q))
+        H = ca.densify(ca.hessian(U, q)[0])
         #: one compiled call per Newton iteration: energy, gradient and Hessian together
         self.fgh = ca.Function("module_fgh", [q, p], [U, g, H], ["q", "p"], ["U", "grad", "hess"])
         self.f = ca.Function("module_U", [q, p], [U], ["q", "p"], ["U"])
@@ -141,16 +179,27 @@ class ModuleEnergy:
         U += -p[lay.slices["torque"]][0] * psi + p[lay.slices["axial"]][0] * h
         z_mid = [0.5 * (V[i, 2] + V[j, 2]) for i, j in STRUT_INDEX]
         U += -p[lay.slices["weight"]][0] * sum(z_mid)
+        # strut-strut contact: a stiff penalty once two strut axes come closer than
+        # contact_mm (strut Ø + muscle Ø).  Off (stiffness 0) in the paper's study, which
+        # stops at first contact instead.
+        d_c, k_c = p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0]
+        for i, j in STRUT_PAIR_ORBITS:
+            d = segment_distance_sx(V[STRUT_INDEX[i][0], :], V[STRUT_INDEX[i][1], :],
+                                    V[STRUT_INDEX[j][0], :], V[STRUT_INDEX[j][1], :])
+            U += 3 * 0.5 * k_c * ca.fmax(d_c - d, 0) ** 2
         return U
 
     # ------------------------------------------------------------------ parameters
     def params(self, pressure: Sequence[float] | float = 0.0, *, installed=None, torque: float = 0.0,
-               axial: float = 0.0, weight: float = 0.0) -> np.ndarray:
-        """Parameter vector (pressure MPa per group, τ N·mm, W N, w N per strut)."""
+               axial: float = 0.0, weight: float = 0.0, contact_mm: float = 9.0,
+               contact_stiffness: float = 0.0) -> np.ndarray:
+        """Parameter vector (pressure MPa per group, τ N·mm, W N, w N per strut,
+        contact distance mm and penalty stiffness N/mm; 0 = no contact model)."""
         pr = np.broadcast_to(np.asarray(pressure, float), (self.n_groups,))
         inst = np.ones(len(self.orbits)) if installed is None else installed
         return self.layout.pack(pressure=pr, installed=inst, torque=torque, axial=axial,
-                                weight=weight)
+                                weight=weight, contact_mm=contact_mm,
+                                contact_stiffness=contact_stiffness)
 
 
 def coords_dict(q: np.ndarray) -> dict[str, float]:

@@ -1,0 +1,24 @@
+# The paper's tensegrity arm (§III): two torsion modules (Module I), a contraction
+# module (Module II) and a gripper (Module III), hanging from a fixed base.
+name: cap_opener
+description: Kobayashi et al. bottle-cap opener, 4 modules, 339 g
+mounting: hanging            # hanging | standing
+supply_mpa: 0.4              # regulated supply, MPa
+payload_g: 0                 # mass hanging from the tip besides the modules, g
+modules:                     # base to tip
+  - {name: torsion_1, type: torsion}
+  - {name: torsion_2, type: torsion}
+  - {name: lift, type: contraction}
+  - name: hand
+    type: gripper
+    params: {finger_length_mm: 40, finger_stiffness_n_per_mm: 0.5}
+interfaces: [vertex, vertex, vertex]   # between consecutive modules: vertex | plate
+valves:                      # valve id -> the groups it feeds; hardware channel; limit
+  V1: {groups: [torsion_1.twist+, torsion_2.twist+], channel: 2, limit_mpa: 0.4}
+  V2: {groups: [torsion_1.twist-, torsion_2.twist-], channel: 3, limit_mpa: 0.4}
+  V3: {groups: [lift.contract], channel: 4, limit_mpa: 0.4}
+  V4: {groups: [hand.grip], channel: 5, limit_mpa: 0.4}
+hardware:                    # used only with --backend serial
+  protocol: firmata          # firmata | modarm
+  port: /dev/ttyACM0         # any pyserial URL; --port overrides
+  baud: 57600

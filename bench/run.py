@@ -1,0 +1,35 @@
+"""Run every benchmark in order, each in a fresh process with this interpreter.
+
+    .venv/bin/python bench/run.py
+
+study_bench.py first, then rerun_sink_bench.py and serial_latency.py when present.
+Benchmarks report; they never fail the run (exit status 0 unless a bench crashes).
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+BENCHES = ("study_bench.py", "rerun_sink_bench.py", "serial_latency.py")
+
+
+def main() -> int:
+    status = 0
+    for name in BENCHES:
+        path = HERE / name
+        if not path.exists():
+            print(f"\n===== {name}: not present, skipped", flush=True)
+            continue
+        print(f"\n===== {name} ({sys.executable})", flush=True)
+        t0 = time.perf_counter()
+        rc = subprocess.call([sys.executable, str(path)], cwd=HERE.parent)
+        print(f"===== {name}: exit {rc}, {time.perf_counter() - t0:.1f} s", flush=True)
+        status = status or (rc != 0)
+    return int(status)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

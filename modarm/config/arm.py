@@ -1,0 +1,180 @@
+"""The arm YAML file: modules from base to tip, interfaces, mounting, valve map.
+
+Loaded by the one strict loader (file:line errors), then checked against the module
+types (plugins), their ``params`` schemas and their valve groups.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from ..errors import ConfigError
+from ..module import ModuleContext, ModuleType, load_type
+from ..physics.materials import Materials
+from .loader import (Deferred, error_at, in_range, load_deferred, load_file, non_negative,
+                     positive, where)
+from .materials import load_materials
+
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*$")
+
+
+@dataclass(frozen=True)
+class ModuleSpec:
+    name: str
+    type: str
+    #: type-specific parameters, validated by the type's own schema
+    params: Deferred | None = None
+    #: materials YAML for this module (relative to the arm file); default: the arm's
+    materials: str | None = None
+
+
+@dataclass(frozen=True)
+class ValveEntry:
+    #: ``module_name.group`` names this valve feeds
+    groups: list[str]
+    #: hardware channel (Firmata pin, controller channel)
+    channel: int | None = None
+    #: highest pressure this valve may be driven to, MPa
+    limit_mpa: float = field(default=0.4, metadata={"check": positive()})
+    #: the controller can set pressures on this valve (not just on/off)
+    proportional: bool = False
+
+
+@dataclass(frozen=True)
+class HardwareSpec:
+    protocol: Literal["firmata", "modarm"] = "firmata"
+    port: str | None = None
+    baud: int = field(default=57600, metadata={"check": positive()})
+
+
+@dataclass(frozen=True)
+class ArmFile:
+    name: str
+    mounting: Literal["hanging", "standing"]
+    modules: list[ModuleSpec]
+    supply_mpa: float = field(metadata={"check": in_range(0.0, 1.0)})
+    valves: dict[str, ValveEntry]
+    #: between consecutive modules, base to tip: ``vertex`` (top triangle of one on the
+    #: bottom triangle of the next, vertex to vertex) or ``plate`` (both on a rigid plate)
+    interfaces: list[Literal["vertex", "plate"]] = field(default_factory=list)
+    description: str = ""
+    payload_g: float = field(default=0.0, metadata={"check": non_negative()})
+    materials: str | None = None
+    contact_mm: float = field(default=9.0, metadata={"check": positive()})
+    #: strut-strut contact penalty, N/mm (an assumption: struts bearing through a muscle)
+    contact_stiffness_n_per_mm: float = field(default=20.0, metadata={"check": non_negative()})
+    hardware: HardwareSpec | None = None
+
+    def __validate__(self, ctx):
+        if not self.modules:
+            ctx.error("modules", "an arm needs at least one module")
+        seen = {}
+        for i, m in enumerate(self.modules):
+            if not _NAME.match(m.name):
+                ctx.error(f"modules[{i}].name", f"'{m.name}' is not a valid module name "
+                          f"(letters, digits, _ and -; no dots)")
+            if m.name in seen:
+                ctx.error(f"modules[{i}].name", f"duplicate module name '{m.name}' "
+                          f"(also modules[{seen[m.name]}])")
+            seen[m.name] = i
+        if self.interfaces and len(self.interfaces) != len(self.modules) - 1:
+            ctx.error("interfaces", f"expected {len(self.modules) - 1} interfaces (one between "
+                      f"each pair of modules), got {len(self.interfaces)}")
+        channels = {}
+        for vid, v in self.valves.items():
+            if v.limit_mpa > self.supply_mpa:
+                ctx.error(f"valves.{vid}.limit_mpa", f"limit {v.limit_mpa} MPa is above the supply "
+                          f"({self.supply_mpa} MPa)")
+            if v.channel is not None:
+                if v.channel < 0:
+                    ctx.error(f"valves.{vid}.channel", f"must be >= 0, got {v.channel}")
+                if v.channel in channels:
+                    ctx.error(f"valves.{vid}.channel", f"channel {v.channel} is also used by "
+                              f"valve {channels[v.channel]}")
+                channels[v.channel] = vid
+            if not v.groups:
+                ctx.error(f"valves.{vid}.groups", "a valve must feed at least one group")
+
+
+@dataclass
+class LoadedArm:
+    """An arm file with its module types instantiated and the valve map checked."""
+
+    spec: ArmFile
+    path: str
+    modules: list[ModuleType]
+    #: ``module.group`` -> valve id
+    group_valve: dict[str, str]
+
+    @property
+    def interfaces(self) -> list[str]:
+        return list(self.spec.interfaces) or ["vertex"] * (len(self.modules) - 1)
+
+
+def _resolve(base: Path, rel: str | None) -> str | None:
+    if rel is None:
+        return None
+    p = Path(rel)
+    return str(p if p.is_absolute() else base / p)
+
+
+def load_arm(path: str) -> LoadedArm:
+    """Read and check an arm YAML file.
+
+    Raises
+    ------
+    ConfigError
+        ``file:line: field.path: message`` for anything wrong, including unknown module
+        types (listing the available ones), bad type params and unknown valve groups.
+    """
+    spec = load_file(path, ArmFile)
+    base = Path(path).parent
+    arm_materials = _load_materials_at(spec, "materials", _resolve(base, spec.materials))
+    modules: list[ModuleType] = []
+    for i, m in enumerate(spec.modules):
+        try:
+            cls = load_type(m.type)
+        except ConfigError as exc:
+            raise error_at(spec, f"modules[{i}].type", exc.detail) from None
+        params = load_deferred(m.params, cls.Params) if m.params is not None else _defaults(spec, i, cls)
+        mats = (_load_materials_at(spec, f"modules[{i}].materials", _resolve(base, m.materials))
+                if m.materials else arm_materials)
+        modules.append(cls(ModuleContext(m.name, mats), params))
+    by_name = {m.name: m for m in modules}
+    group_valve: dict[str, str] = {}
+    for vid, v in spec.valves.items():
+        for k, g in enumerate(v.groups):
+            mod, _, grp = g.partition(".")
+            if mod not in by_name:
+                raise error_at(spec, f"valves.{vid}.groups[{k}]", f"unknown module '{mod}' in '{g}' "
+                               f"(modules: {', '.join(by_name)})")
+            if grp not in by_name[mod].groups:
+                raise error_at(spec, f"valves.{vid}.groups[{k}]", f"module '{mod}' "
+                               f"({by_name[mod].type_name}) has no group '{grp}' (groups: "
+                               f"{', '.join(by_name[mod].groups)})")
+            if g in group_valve:
+                raise error_at(spec, f"valves.{vid}.groups[{k}]", f"group '{g}' is already fed by "
+                               f"valve {group_valve[g]}")
+            group_valve[g] = vid
+    return LoadedArm(spec, path, modules, group_valve)
+
+
+def _defaults(spec: ArmFile, i: int, cls: type[ModuleType]):
+    try:
+        return cls.Params()
+    except TypeError as exc:
+        raise error_at(spec, f"modules[{i}]", f"missing params for type '{cls.type_name}': {exc}") from None
+
+
+def _load_materials_at(spec, field_path: str, path: str | None) -> Materials:
+    from .materials import default_materials
+    if path is None:
+        return default_materials()
+    try:
+        return load_materials(path)
+    except ConfigError as exc:
+        if exc.file == path:
+            raise
+        raise error_at(spec, field_path, exc.detail) from None

@@ -1,0 +1,83 @@
+"""Module III, gripper: the torsion module's 12 muscles driven together by one group.
+
+Both arrangements at equal pressure cancel their twists and draw the top triangle in;
+rubber fingers hang from the top-layer vertices (A22, B22, C22), continuing their struts
+by ``finger_length_mm``.  The aperture is the diameter of the circle through the three
+fingertips.  Holding a cylinder of diameter D, each finger bends by δ = D/2 − ρ (ρ the
+fingertip's distance from the axis as if the finger were rigid) and pushes on it with
+k_f δ: that bending energy ½ k_f δ² is part of the module's energy, so gripping an
+object also resists the closing.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from modarm.config.loader import non_negative, positive
+from modarm.errors import ConfigError
+from modarm.module import ModuleType
+from modarm.physics.arrangements import parse
+from modarm.physics.geometry import VERTEX_INDEX
+
+_TIPS = [(VERTEX_INDEX[f"{x}21"], VERTEX_INDEX[f"{x}22"]) for x in "ABC"]
+
+
+@dataclass(frozen=True)
+class GripperParams:
+    strut_length_mm: float = field(default=130.0, metadata={"check": positive()})
+    #: module mass including fingers, g (an assumption: the rest of the paper's 339 g)
+    mass_g: float = field(default=93.0, metadata={"check": positive()})
+    arrangement: str = "(A11 A21, A12 C22)"
+    #: rubber finger beyond the strut tip, mm (an assumption)
+    finger_length_mm: float = field(default=40.0, metadata={"check": non_negative()})
+    #: finger tip stiffness against an object, N/mm (an assumption: a soft rubber finger)
+    finger_stiffness_n_per_mm: float = field(default=0.5, metadata={"check": positive()})
+    #: friction coefficient finger/object (an assumption: rubber on plastic)
+    friction: float = field(default=0.8, metadata={"check": positive()})
+
+    def __validate__(self, ctx):
+        try:
+            parse(self.arrangement)
+        except ConfigError as exc:
+            ctx.error("arrangement", exc.detail)
+
+
+class GripperModule(ModuleType):
+    type_name = "gripper"
+    Params = GripperParams
+    groups = ("grip",)
+    #: diameter of the object between the fingers, mm (0: nothing in the hand)
+    extra_parameters = {"object_diameter_mm": 0.0}
+
+    def orbits(self):
+        plus = parse(self.params.arrangement)
+        return list(plus.orbits) + list(plus.mirror().orbits), [0, 0, 0, 0]
+
+    def _tip_radius(self, V, m):
+        """Distance (mm) of the A-fingertip from the module axis, rigid finger."""
+        i, j = _TIPS[0]
+        u = (V[j, :] - V[i, :]) / self.strut_length
+        tip = V[j, :] + self.params.finger_length_mm * u
+        c = (V[VERTEX_INDEX["A11"], :] + V[VERTEX_INDEX["B11"], :] + V[VERTEX_INDEX["C11"], :]) / 3
+        d = tip[0, :2] - c[0, :2] if m is ca else tip[:2] - c[:2]
+        return m.sqrt(m.dot(d, d)) if m is ca else float(np.linalg.norm(d))
+
+    def extra_energy(self, q, V, extra):
+        D = extra["object_diameter_mm"]
+        rho = self._tip_radius(V, ca)
+        delta = ca.if_else(D > 0, ca.fmax(D / 2 - rho, 0), 0)
+        return 3 * 0.5 * self.params.finger_stiffness_n_per_mm * delta ** 2
+
+    def outputs(self, q, extra):
+        V = self.vertices(q)
+        rho = self._tip_radius(V, np)
+        D = float(extra.get("object_diameter_mm", 0.0))
+        delta = max(D / 2 - rho, 0.0) if D > 0 else 0.0
+        grip = 3 * self.params.finger_stiffness_n_per_mm * delta
+        return {"aperture_mm": 2 * rho if delta == 0 else D, "free_aperture_mm": 2 * rho,
+                "grip_force_n": grip,
+                # Coulomb friction of three fingers on a cylinder of radius D/2
+                "max_torque_nmm": self.params.friction * grip * D / 2}

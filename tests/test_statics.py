@@ -1,0 +1,119 @@
+"""Statics: the rest shape, mirror antisymmetry, verified equilibria, saddles, contact."""
+import math
+
+import numpy as np
+import pytest
+
+from modarm.physics.arrangements import all_arrangements, parse
+from modarm.physics.energy import ModuleEnergy
+from modarm.physics.geometry import RestShape, min_strut_distance, vertices
+from modarm.physics.solver import Problem, solve
+from modarm.study import study_energy, StudyConfig
+
+
+def module(materials, names, groups=None):
+    orbits = [o for n in names for o in parse(n).orbits]
+    E = ModuleEnergy(130.0, materials, orbits, groups)
+    return E, Problem(E.fgh, E.scale, E.L, E.f)
+
+
+def test_rest_shape_is_the_solved_equilibrium(materials):
+    E, prob = module(materials, ["(A11 A21, A12 C22)"])
+    start = E.rest.q * (1 + np.array([0.05, -0.04, 0, 0.03, 0.02, 0, -0.05, 0])) + [0, 0, 0.1, 0, 0, -0.1, 0, 0.2]
+    eq = solve(prob, start, E.params(0.0))
+    assert eq.ok and eq.grad_norm < 1e-8 and eq.min_eig > 0
+    np.testing.assert_allclose(eq.x[[0, 1, 3, 4, 6]], RestShape(130.0).q[[0, 1, 3, 4, 6]], rtol=1e-6)
+    assert abs(eq.x[2]) < 1e-6 and abs(eq.x[5]) < 1e-6 and abs(eq.x[7]) < 1e-6
+
+
+def test_study_rest_matches_analytic(study_result):
+    q, rest = study_result.rest_q, RestShape(130.0)
+    np.testing.assert_allclose(q[[0, 1, 3, 4, 6]], rest.q[[0, 1, 3, 4, 6]], rtol=1e-6)
+    assert abs(study_result.rest_min_distance - 32.5) / 32.5 < 1e-6
+
+
+def test_mirror_antisymmetry_at_every_point(study_result):
+    pairs = [(p, n) for p, n in study_result.classes if not p.arrangement.self_mirror]
+    assert len(pairs) == 10
+    for pos, neg in pairs:
+        if pos.branch is None:
+            continue
+        assert pos.end_reason == neg.end_reason
+        assert len(pos.branch.points) == len(neg.branch.points)
+        for a, b in zip(pos.branch.points, neg.branch.points):
+            assert a.pressure_mpa == b.pressure_mpa
+            assert abs(math.degrees(a.eq.x[7] + b.eq.x[7])) < 1e-6, pos.arrangement.name
+            assert abs(a.eq.x[6] - b.eq.x[6]) < 1e-6
+        assert abs(pos.end_psi_deg + neg.end_psi_deg) < 1e-6
+        assert abs(pos.end_pressure - neg.end_pressure) < 1e-9
+
+
+def test_mirror_antisymmetry_under_a_torque(materials):
+    E, prob = module(materials, ["(A11 A21, A12 C22)", "(A11 B21, A12 A22)"], [0, 0, 1, 1])
+    a = solve(prob, E.rest.q, E.params([0.3, 0.0], torque=-150.0))
+    b = solve(prob, E.rest.q, E.params([0.0, 0.3], torque=+150.0))
+    assert a.ok and b.ok
+    assert abs(math.degrees(a.x[7] + b.x[7])) < 1e-6
+    assert math.degrees(a.x[7]) > 10
+
+
+def test_every_reported_point_is_a_verified_minimum(study_result):
+    for r in study_result.results:
+        if r.branch is None:
+            continue
+        for p in list(r.branch.points) + [r.branch.end]:
+            assert p.eq.ok and p.eq.grad_norm < 1e-8 and p.eq.min_eig > 0
+
+
+def test_selection_rule_picks_the_papers_optimum(study_result):
+    assert study_result.optimum == ("(A11 A21, A12 C22)", "(A11 B21, A12 A22)")
+    best = study_result.by_name("(A11 A21, A12 C22)")
+    assert best.end_reason == "full" and 50 < best.end_psi_deg < 65
+    assert 0.9 < best.end_height_ratio < 1.0
+
+
+def test_saddle_is_never_an_equilibrium(materials, study_result):
+    """A self-mirror branch past its pitchfork: the symmetric state is a saddle."""
+    name = "(A11 A22, A21 A12)"
+    res = study_result.by_name(name)
+    assert res.end_reason == "snap"
+    p_snap = res.end_pressure
+    E, prob = module(materials, [name])
+    # follow the symmetric branch to just below the pitchfork, then step past it
+    x = res.branch.end.eq.x
+    assert abs(x[7]) < 1e-9
+    past = solve(prob, x, E.params(p_snap + 0.02), fallback=False)
+    assert past.status == "saddle" and not past.ok and past.min_eig < 0
+    assert abs(past.x[7]) < 1e-9                     # still on the symmetric branch
+    safe = solve(prob, x, E.params(p_snap + 0.02))   # default: still reported, not hidden
+    assert not safe.ok
+    stable = solve(prob, x, E.params(p_snap + 0.02), escape_saddle=True)
+    assert stable.ok and abs(math.degrees(stable.x[7])) > 1.0
+
+
+
+
+def test_contact_pressure_resolution(materials, study_result):
+    r = study_result.by_name("(A11 C21, A12 C22)")
+    assert r.end_reason == "contact"
+    E, orbits = study_energy(StudyConfig(materials))
+    prob = Problem(E.fgh, E.scale, E.L, E.f)
+    inst = np.array([1.0 if o in r.arrangement.orbits else 0.0 for o in orbits])
+    before = solve(prob, r.branch.end.eq.x, E.params((r.end_pressure - 1e-4) * inst, installed=inst))
+    assert before.ok
+    assert min_strut_distance(vertices(before.x, 130.0)) > 9.0
+    assert r.branch.end.min_strut_distance_mm <= 9.0
+
+
+def test_degenerate_arrangement_says_so(study_result):
+    r = study_result.by_name("(A11 A12, A21 A22)")
+    assert r.end_reason == "degenerate" and r.branch is None
+
+
+def test_strut_length_scales_the_rest_shape(materials):
+    E = ModuleEnergy(100.0, materials, list(parse("(A11 A21, A12 C22)").orbits))
+    with pytest.raises(ValueError, match="strut length must be > 0 mm"):
+        ModuleEnergy(-1.0, materials, [])
+    eq = solve(Problem(E.fgh, E.scale, E.L, E.f), E.rest.q, E.params(0.0))
+    # threads are 60 mm: with L = 100 the rest threads (61.2 mm) are barely stretched
+    assert eq.ok
