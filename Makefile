@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(VENV)/bin/modarm demo --out out
 
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(PY) bench/run.py

@@ -89,7 +89,8 @@ class Arm:
         self.group_names = [f"{m.name}.{g}" for m in modules for g in m.groups]
         self.extra_names = [f"{m.name}.{k}" for m in modules for k in m.extra_parameters]
         self.layout = ParamLayout([("pressure", len(self.group_names)), ("torque", 1), ("force", 1),
-                                   ("gravity", 1), ("extra", len(self.extra_names))])
+                                   ("gravity", 1), ("extra", len(self.extra_names)),
+                                   ("hold_stiffness", 1), ("hold_angle", 1)])
         self._build()
         self._x = self.x_rest.copy()
 
@@ -122,13 +123,11 @@ class Arm:
         self.scale = np.array(scale)
         x = ca.SX.sym("x", self.n)
         p = ca.SX.sym("p", self.layout.size)
-        U = self._energy(x, p)
-        # dense outputs: the solver reads them through raw buffers
-        g = ca.densify(ca.gradient(U, x))
-        H = ca.densify(ca.hessian(U, x)[0])
-        fgh = ca.Function("arm_fgh", [x, p], [U, g, H], ["x", "p"], ["U", "grad", "hess"])
-        f = ca.Function("arm_U", [x, p], [U], ["x", "p"], ["U"])
-        self.problem = Problem(fgh, self.scale, float(np.mean([m.strut_length for m in self.modules])), f)
+        # the symbolic energy serves the IPOPT fallback and the tests; Newton uses the
+        # assembled evaluator (compiled module pieces + the arm's linear terms)
+        f = ca.Function("arm_U", [x, p], [self._energy(x, p)], ["x", "p"], ["U"])
+        self.problem = Problem(None, self.scale, float(np.mean([m.strut_length for m in self.modules])),
+                               f, evaluator=_ArmEvaluator(self))
 
     def module_q(self, x, i: int):
         """Module i's 8 coordinates from the arm vector (symbolic or numeric)."""
@@ -144,19 +143,12 @@ class Arm:
         U, z_base, rot = 0, 0, 0
         gi = ei = 0
         for i, m in enumerate(self.modules):
-            E = m.energy
             q = self.module_q(x, i)
             w = m.mass_kg * gz / 6                       # N per strut along +z
-            mp = E.layout.pack(pressure=np.zeros(E.n_groups), installed=np.ones(len(E.orbits)))
-            pm = ca.SX(mp)
-            pm[E.layout.slices["pressure"]] = pres[gi:gi + len(m.groups)]
-            pm[E.layout.slices["weight"]] = w
-            pm[E.layout.slices["contact_mm"]] = self.contact_mm
-            pm[E.layout.slices["contact_stiffness"]] = self.contact_stiffness
-            V = vertices(q, m.strut_length)
-            U += E.expression(q, pm, V)
-            ex = {k: extra[ei + j] for j, k in enumerate(m.extra_parameters)}
-            U += m.extra_energy(q, V, ex)
+            # (element-wise: casadi's vertcat of an empty 1x0 slice adds a row)
+            pm = ca.vertcat(self.module_params(i, pres[gi:gi + len(m.groups)], w),
+                            *[extra[ei + j] for j in range(len(m.extra_parameters))])
+            U += m.model.f(q, pm)
             # the module's struts sit z_base higher in the world than in its own frame
             U += -6 * w * z_base
             z_base = z_base + q[6]
@@ -165,16 +157,42 @@ class Arm:
             ei += len(m.extra_parameters)
         U += -self.payload_kg * gz * z_base
         U += -p[lay.slices["torque"]][0] * rot - p[lay.slices["force"]][0] * z_base
+        # an object held at the tip (a cap that sticks): a torsional spring to its angle
+        U += 0.5 * p[lay.slices["hold_stiffness"]][0] * (rot - p[lay.slices["hold_angle"]][0]) ** 2
         return U
 
+    def module_params(self, i: int, pressures, weight):
+        """Module i's core parameter vector (symbolic or numeric pressures/weight)."""
+        E = self.modules[i].energy
+        base = E.params(0.0, contact_mm=self.contact_mm, contact_stiffness=self.contact_stiffness)
+        sl_p, sl_w = E.layout.slices["pressure"], E.layout.slices["weight"]
+        if isinstance(pressures, ca.SX) or isinstance(weight, ca.SX):
+            v = ca.SX(base)
+            v[sl_p] = pressures
+            v[sl_w] = weight
+            return v
+        base[sl_p] = pressures
+        base[sl_w] = weight
+        return base
+
     # ------------------------------------------------------------------ solving
+    @classmethod
+    def from_loaded(cls, loaded) -> "Arm":
+        """The arm of a :class:`~modarm.config.arm.LoadedArm` (an arm YAML file)."""
+        s = loaded.spec
+        return cls(loaded.modules, loaded.interfaces, s.mounting, s.payload_g / 1000.0,
+                   s.contact_mm, s.contact_stiffness_n_per_mm)
+
     def params(self, pressures: Mapping[str, float] | None = None, torque_nmm: float = 0.0,
                force_n: float = 0.0, gravity: bool = True,
-               extra: Mapping[str, float] | None = None) -> np.ndarray:
+               extra: Mapping[str, float] | None = None, hold_stiffness: float = 0.0,
+               hold_angle_deg: float = 0.0) -> np.ndarray:
         """Parameter vector: ``pressures`` by ``module.group`` (MPa), tip torque about
         the axis (N·mm, positive in the sense of positive twist), axial tip force (N,
         positive pulling the tip away from the base), gravity on/off, extra module
-        parameters by ``module.name`` (e.g. ``hand.object_diameter_mm``)."""
+        parameters by ``module.name`` (e.g. ``hand.object_diameter_mm``), and an object
+        held at the tip: a torsional spring (N·mm/rad) pulling the tip rotation to
+        ``hold_angle_deg`` (its reaction is the torque the object feels)."""
         pr = np.zeros(len(self.group_names))
         for name, value in (pressures or {}).items():
             pr[self.group_names.index(name)] = value
@@ -182,7 +200,8 @@ class Arm:
         for name, value in (extra or {}).items():
             ex[self.extra_names.index(name)] = value
         return self.layout.pack(pressure=pr, torque=torque_nmm, force=force_n,
-                                gravity=GRAVITY if gravity else 0.0, extra=ex)
+                                gravity=GRAVITY if gravity else 0.0, extra=ex,
+                                hold_stiffness=hold_stiffness, hold_angle=math.radians(hold_angle_deg))
 
     def solve(self, params: np.ndarray, x0: np.ndarray | None = None) -> ArmState:
         """Equilibrium, warm-started from the last answer (or ``x0``).
@@ -230,3 +249,69 @@ class Arm:
             theta += math.pi + q[7]
             z += q[6]
         return out
+
+
+class _ArmEvaluator:
+    """(x, p) -> (U, ∇U, ∇²U) of the arm, assembled from each module's compiled
+    function.  The arm-level terms (gravity offsets, payload, tip wrench, hold spring)
+    are linear or quadratic in the h's and ψ's and are added here exactly."""
+
+    def __init__(self, arm: Arm):
+        from .physics.solver import _Evaluator
+        self.arm = arm
+        self.parts = []
+        for i, m in enumerate(arm.modules):
+            idx = np.array([ref if kind == "x" else -1 for kind, ref in arm._slots[i]])
+            const = np.array([0.0 if kind == "x" else ref for kind, ref in arm._slots[i]])
+            mask = idx >= 0
+            free = idx[mask]
+            self.parts.append((_Evaluator(m.model.fgh), free, mask, const,
+                               np.ix_(free, free), np.ix_(mask, mask)))
+        self.h_idx = np.array([arm._slots[i][6][1] for i in range(len(arm.modules))])
+        self.psi_idx = np.array([arm._slots[i][7][1] for i in range(len(arm.modules))])
+        self.ix_psi = np.ix_(self.psi_idx, self.psi_idx)
+        self._p_key = None
+
+    def _module_params(self, p):
+        arm, lay = self.arm, self.arm.layout
+        pres, extra = p[lay.slices["pressure"]], p[lay.slices["extra"]]
+        gz = p[lay.slices["gravity"]][0] * (1.0 if arm.mounting == "hanging" else -1.0)
+        out, weights, gi, ei = [], [], 0, 0
+        for i, m in enumerate(arm.modules):
+            w = m.mass_kg * gz / 6
+            pm = np.concatenate([arm.module_params(i, pres[gi:gi + len(m.groups)], w),
+                                 extra[ei:ei + len(m.extra_parameters)]])
+            out.append(pm)
+            weights.append(6 * w)
+            gi += len(m.groups)
+            ei += len(m.extra_parameters)
+        # ∂U/∂h_j of the linear terms: every weight further out, the payload, the force
+        n = len(arm.modules)
+        beyond = np.array([sum(weights[j + 1:]) for j in range(n)])
+        dh = -(beyond + arm.payload_kg * gz + p[lay.slices["force"]][0])
+        return out, dh
+
+    def __call__(self, x, p):
+        key = p.tobytes()
+        if key != self._p_key:  # the module parameters only change with p
+            self._p_key, (self._pm, self._dh) = key, self._module_params(p)
+        n = len(x)
+        U, G, H = 0.0, np.zeros(n), np.zeros((n, n))
+        for (ev, free, mask, const, ix_arm, ix_mod), pm in zip(self.parts, self._pm):
+            q = const.copy()
+            q[mask] = x[free]
+            u, g, h = ev(q, pm)
+            U += u
+            G[free] += g[mask]
+            H[ix_arm] += h[ix_mod]
+        lay = self.arm.layout
+        hs, psis = x[self.h_idx], x[self.psi_idx]
+        # Σ_j dh_j h_j reproduces Σ_i −W_i z_base_i − (payload g + F) z_tip
+        U += float(self._dh @ hs)
+        G[self.h_idx] += self._dh
+        rot = float(psis.sum())
+        tau, k, th = (p[lay.slices[s]][0] for s in ("torque", "hold_stiffness", "hold_angle"))
+        U += -tau * rot + 0.5 * k * (rot - th) ** 2
+        G[self.psi_idx] += -tau + k * (rot - th)
+        H[self.ix_psi] += k
+        return U, G, H

@@ -22,12 +22,14 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, ClassVar, Sequence
 
+import casadi as ca
 import numpy as np
 
 from .errors import ConfigError
 from .physics.arrangements import Orbit
 from .physics.energy import ModuleEnergy
 from .physics.geometry import vertices
+from .physics.jit import compile_function
 from .physics.materials import Materials
 
 ENTRY_POINT_GROUP = "modarm.modules"
@@ -88,6 +90,15 @@ class ModuleType:
         orbits, groups = self.orbits()
         return _cached_energy(self.strut_length, self.materials, tuple(orbits), tuple(groups))
 
+    @functools.cached_property
+    def model(self) -> "ModuleModel":
+        """The module's equilibrium model: core energy + its extra terms, compiled once
+        per (type, params, materials) and shared by identical modules."""
+        key = (type(self), self.params, self.materials)
+        if key not in _MODELS:
+            _MODELS[key] = ModuleModel(self)
+        return _MODELS[key]
+
     def group_index(self, group: str) -> int:
         try:
             return self.groups.index(group)
@@ -96,6 +107,34 @@ class ModuleType:
 
     def vertices(self, q: np.ndarray) -> np.ndarray:
         return vertices(q, self.strut_length)
+
+
+class ModuleModel:
+    """A module's energy with its extra parameters appended: one CasADi graph.
+
+    Parameter vector: the core :class:`ModuleEnergy` layout followed by the type's
+    ``extra_parameters`` in declaration order.
+    """
+
+    def __init__(self, module: ModuleType):
+        E = module.energy
+        self.energy = E
+        self.extra_names = tuple(module.extra_parameters)
+        n_core = E.layout.size
+        q = ca.SX.sym("q", 8)
+        p = ca.SX.sym("p", n_core + len(self.extra_names))
+        V = vertices(q, E.L)
+        extra = {k: p[n_core + j] for j, k in enumerate(self.extra_names)}
+        U = E.expression(q, p[:n_core], V) + module.extra_energy(q, V, extra)
+        self.f = ca.Function(f"{module.type_name}_U", [q, p], [U])
+        g = ca.densify(ca.gradient(U, q))
+        H = ca.densify(ca.hessian(U, q)[0])
+        name = "".join(c if c.isalnum() else "_" for c in module.type_name)
+        self.fgh = compile_function(ca.Function(f"{name}_fgh", [q, p], [U, g, H]))
+        self.n_params = n_core + len(self.extra_names)
+
+
+_MODELS: dict = {}
 
 
 @functools.lru_cache(maxsize=None)

@@ -7,7 +7,7 @@ graph over the 18 possible orbits serves all 27 arrangements of the study.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
 from typing import Sequence
 
 import casadi as ca
@@ -15,6 +15,7 @@ import numpy as np
 
 from .geometry import COORD_NAMES, LENGTH_COORDS, STRUT_INDEX, VERTEX_INDEX, RestShape, vertices
 from .arrangements import Orbit
+from .jit import compile_function
 from .materials import Materials
 
 
@@ -137,15 +138,20 @@ class ModuleEnergy:
             ("torque", 1), ("axial", 1), ("weight", 1), ("contact_mm", 1), ("contact_stiffness", 1)])
         q = ca.SX.sym("q", 8)
         p = ca.SX.sym("p", self.layout.size)
-        U = self.expression(q, p)
+        self._sym = (q, p, self.expression(q, p))
+        self.f = ca.Function("module_U", [q, p], [self._sym[2]], ["q", "p"], ["U"])
+        self.scale = np.where(LENGTH_COORDS, self.L, 1.0)
+        self.default_params = self.layout.pack(installed=np.ones(len(self.orbits)))
+
+    @functools.cached_property
+    def fgh(self) -> ca.Function:
+        """(q, p) -> (U, ∇U, ∇²U) in one compiled call (C when a compiler is there)."""
+        q, p, U = self._sym
         # dense outputs: the solver reads them through raw buffers
         g = ca.densify(ca.gradient(U, q))
         H = ca.densify(ca.hessian(U, q)[0])
-        #: one compiled call per Newton iteration: energy, gradient and Hessian together
-        self.fgh = ca.Function("module_fgh", [q, p], [U, g, H], ["q", "p"], ["U", "grad", "hess"])
-        self.f = ca.Function("module_U", [q, p], [U], ["q", "p"], ["U"])
-        self.scale = np.where(LENGTH_COORDS, self.L, 1.0)
-        self.default_params = self.layout.pack(installed=np.ones(len(self.orbits)))
+        fn = ca.Function("module_fgh", [q, p], [U, g, H], ["q", "p"], ["U", "grad", "hess"])
+        return compile_function(fn)
 
     # ------------------------------------------------------------------ graph
     def muscle_lengths(self, V):

@@ -21,8 +21,8 @@ class Problem:
 
     Attributes
     ----------
-    fgh : casadi.Function
-        (x, p) -> (U, ∇U, ∇²U), one compiled call.
+    fgh : casadi.Function or None
+        (x, p) -> (U, ∇U, ∇²U), one compiled call.  None when ``evaluator`` is given.
     scale : ndarray (n,)
         Characteristic size of each coordinate (mm for lengths, 1 for radians); the
         scaled gradient ``scale * ∇U / L_ref`` is in N for every component.
@@ -30,12 +30,16 @@ class Problem:
         Reference length (mm), e.g. the strut length.
     f : casadi.Function or None
         (x, p) -> U, used by the IPOPT fallback.
+    evaluator : callable or None
+        (x, p) -> (U, ∇U, ∇²U) as numpy, for energies assembled from several compiled
+        pieces (the arm); replaces ``fgh``.
     """
 
-    fgh: ca.Function
+    fgh: ca.Function | None
     scale: np.ndarray
     length_ref: float
     f: ca.Function | None = None
+    evaluator: object = None
     _ipopt: dict = field(default_factory=dict, compare=False, repr=False)  # caches
 
 
@@ -99,6 +103,8 @@ class _Evaluator:
 
 
 def _eval(problem: Problem, x, p):
+    if problem.evaluator is not None:
+        return problem.evaluator(x, p)
     ev = problem._ipopt.get("evaluator")
     if ev is None:
         ev = problem._ipopt["evaluator"] = _Evaluator(problem.fgh)
@@ -173,8 +179,8 @@ def ipopt(problem: Problem, x0, p) -> Equilibrium:
         raise ValueError("this problem has no energy Function for the IPOPT fallback")
     solver = problem._ipopt.get("solver")
     if solver is None:
-        n = problem.fgh.size1_in(0)
-        np_ = problem.fgh.size1_in(1)
+        n = problem.f.size1_in(0)
+        np_ = problem.f.size1_in(1)
         x = ca.MX.sym("x", n)
         pp = ca.MX.sym("p", np_)
         nlp = {"x": x, "p": pp, "f": problem.f(x, pp)}

@@ -1,0 +1,262 @@
+"""The sequence YAML file: timed valve steps, repeats, an optional task, flattened to a plan.
+
+Loaded by the one strict loader (file:line errors naming the field path), then
+checked against the arm's valve map: valve ids or ``module.group`` names, ``on`` /
+``off`` or a pressure in MPa (proportional valves only, never above ``limit_mpa``).
+See ``docs/sequences.md`` for the format.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConfigError
+from ..run.backend import ValveCommand, ValveSpec
+from .arm import LoadedArm, load_arm
+from .loader import error_at, load_file, non_negative, positive
+
+_EPS_MPA = 1e-9
+
+
+@dataclass(frozen=True)
+class BottleCapSpec:
+    """The simulated bottle cap (sim backend only); see :mod:`modarm.run.sim`."""
+
+    #: diameter the gripper closes on, mm
+    diameter_mm: float = field(metadata={"check": positive()})
+    #: Coulomb torque the thread resists the turn with, N·mm
+    torque_nmm: float = field(metadata={"check": non_negative()})
+    #: total rotation after which the thread lets the cap go, deg
+    release_deg: float = field(metadata={"check": positive()})
+    #: the hand is at the cap while the lift module is at least this fraction of its
+    #: rest height (arm down)
+    reach_ratio: float = field(default=0.8, metadata={"check": positive()})
+    #: module whose height decides whether the hand is down at the cap
+    lift_module: str | None = None
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    bottle_cap: BottleCapSpec | None = None
+
+
+@dataclass(frozen=True)
+class StepSpec:
+    """One timed step (``duration_s`` + ``valves``) or a block (``steps`` + ``repeat``)."""
+
+    name: str = ""
+    duration_s: float | None = field(default=None, metadata={"check": positive()})
+    #: valve id or ``module.group`` -> on/off/true/false or a pressure, MPa
+    valves: dict[str, Any] = field(default_factory=dict)
+    repeat: int | None = field(default=None, metadata={"check": positive()})
+    steps: list[StepSpec] | None = None
+
+    def __validate__(self, ctx):
+        if self.steps is None:
+            if self.duration_s is None:
+                ctx.error("duration_s", "a step needs duration_s (s), or steps: [...] for a block")
+            if self.repeat is not None:
+                ctx.error("repeat", "repeat needs steps: [...] (the steps to repeat)")
+        else:
+            if self.duration_s is not None or self.valves:
+                ctx.error("steps", "a block has steps (and repeat), not duration_s or valves")
+            if not self.steps:
+                ctx.error("steps", "a block needs at least one step")
+
+
+@dataclass(frozen=True)
+class SequenceFile:
+    steps: list[StepSpec]
+    #: arm YAML, relative to this file; `modarm run ARM SEQ` overrides it
+    arm: str | None = None
+    description: str = ""
+    #: valve states at t = 0 (all others vented)
+    initial: dict[str, Any] = field(default_factory=dict)
+    #: time the initial state is held before the first step, s
+    settle_s: float = field(default=1.0, metadata={"check": non_negative()})
+    task: TaskSpec | None = None
+
+    def __validate__(self, ctx):
+        if not self.steps:
+            ctx.error("steps", "a sequence needs at least one step")
+
+
+@dataclass(frozen=True)
+class PlanStep:
+    """One flattened step: commands issued at ``planned_start_s`` (s from the run start)."""
+
+    name: str
+    cycle: int
+    planned_start_s: float
+    duration_s: float
+    commands: dict[str, ValveCommand]
+
+    def __iter__(self):  # (name, cycle, planned_start_s, duration_s, commands)
+        return iter((self.name, self.cycle, self.planned_start_s, self.duration_s, self.commands))
+
+
+@dataclass
+class LoadedSequence:
+    spec: SequenceFile
+    path: str
+    arm: LoadedArm
+    plan: list[PlanStep]
+
+    @property
+    def duration_s(self) -> float:
+        last = self.plan[-1]
+        return last.planned_start_s + last.duration_s
+
+    @property
+    def task(self) -> TaskSpec | None:
+        return self.spec.task
+
+
+def valve_specs(arm: LoadedArm) -> tuple[ValveSpec, ...]:
+    """The arm's valve map as the backends see it."""
+    return tuple(ValveSpec(vid, tuple(v.groups), v.channel, v.limit_mpa, v.proportional)
+                 for vid, v in arm.spec.valves.items())
+
+
+def load_sequence(path: str, arm_path_override: str | None = None) -> LoadedSequence:
+    """Read a sequence file, load its arm and flatten the steps to a checked plan.
+
+    Parameters
+    ----------
+    path : str
+        Sequence YAML.
+    arm_path_override : str, optional
+        Arm YAML to use instead of the file's ``arm:`` (as given on the command line).
+
+    Raises
+    ------
+    ConfigError
+        ``file:line: field.path: message`` for anything wrong.
+    """
+    spec = load_file(path, SequenceFile)
+    if arm_path_override is not None:
+        arm_path = arm_path_override
+    elif spec.arm is not None:
+        p = Path(spec.arm)
+        arm_path = str(p if p.is_absolute() else Path(path).parent / p)
+        if not Path(arm_path).is_file():
+            raise error_at(spec, "arm", f"arm file '{arm_path}' not found")
+    else:
+        raise error_at(spec, "arm", "no arm given: put `arm: path/to/arm.yaml` in the sequence "
+                       "or run `modarm run ARM.yaml SEQ.yaml`")
+    arm = load_arm(arm_path)
+    if spec.task is not None and spec.task.bottle_cap is not None:
+        cap = spec.task.bottle_cap
+        names = [m.name for m in arm.modules]
+        if cap.lift_module is not None and cap.lift_module not in names:
+            raise error_at(spec, "task.bottle_cap.lift_module",
+                           f"unknown module '{cap.lift_module}' (modules: {', '.join(names)})")
+    plan: list[PlanStep] = []
+    initial = _commands(spec, "initial", spec.initial, arm)
+    t = 0.0
+    if initial or spec.settle_s > 0:
+        plan.append(PlanStep("initial", 0, 0.0, spec.settle_s, initial))
+        t = spec.settle_s
+    _flatten(spec, spec.steps, "steps", 0, arm, plan, [t])
+    # Zero-length "initial" (settle_s: 0) has its commands issued with the first step.
+    if plan[0].name == "initial" and plan[0].duration_s == 0:
+        first = plan.pop(0)
+        if plan:
+            plan[0] = PlanStep(plan[0].name, plan[0].cycle, 0.0, plan[0].duration_s,
+                               {**first.commands, **plan[0].commands})
+    return LoadedSequence(spec, path, arm, plan)
+
+
+def _flatten(spec: SequenceFile, steps: list[StepSpec], path: str, cycle: int,
+             arm: LoadedArm, plan: list[PlanStep], clock: list[float]) -> None:
+    for i, step in enumerate(steps):
+        here = f"{path}[{i}]"
+        if step.steps is None:
+            commands = _commands(spec, f"{here}.valves", step.valves, arm)
+            name = step.name or f"step {len(plan) + 1}"
+            # Times as i·duration sums accumulate float error; round to the ns.
+            plan.append(PlanStep(name, cycle, round(clock[0], 9), float(step.duration_s), commands))
+            clock[0] += float(step.duration_s)
+        else:
+            for k in range(step.repeat or 1):
+                inner = k + 1 if step.repeat is not None else cycle
+                _flatten(spec, step.steps, f"{here}.steps", inner, arm, plan, clock)
+
+
+def _commands(spec: SequenceFile, path: str, valves: dict[str, Any],
+              arm: LoadedArm) -> dict[str, ValveCommand]:
+    out: dict[str, ValveCommand] = {}
+    known = list(arm.spec.valves)
+    for key, value in valves.items():
+        here = f"{path}.{key}"
+        vid = key if key in arm.spec.valves else arm.group_valve.get(key)
+        if vid is None:
+            groups = ", ".join(arm.group_valve)
+            hint = f" or a group ({groups})" if "." in key else ""
+            raise error_at(spec, here, f"unknown valve '{key}' (known: {', '.join(known)}){hint}")
+        if vid in out:
+            raise error_at(spec, here, f"valve {vid} is set twice in one step ('{key}' "
+                           f"feeds {vid})")
+        out[vid] = _command(spec, here, vid, value, arm)
+    return out
+
+
+def _command(spec: SequenceFile, here: str, vid: str, value: Any, arm: LoadedArm) -> ValveCommand:
+    valve = arm.spec.valves[vid]
+    supply = arm.spec.supply_mpa
+    if isinstance(value, str) and value.lower() in ("on", "off"):
+        value = value.lower() == "on"
+    if isinstance(value, bool):
+        if not value:
+            return ValveCommand(False, 0.0)
+        if valve.proportional:
+            return ValveCommand(True, min(supply, valve.limit_mpa))
+        if supply > valve.limit_mpa + _EPS_MPA:
+            raise error_at(spec, here, f"on/off valve {vid} would reach the supply {supply} MPa, "
+                           f"above its limit {valve.limit_mpa} MPa")
+        return ValveCommand(True, supply)
+    if isinstance(value, (int, float)):
+        p = float(value)
+        if not math.isfinite(p) or p < 0:
+            raise error_at(spec, here, f"pressure must be a finite number >= 0 MPa, got {value}")
+        if p > valve.limit_mpa + _EPS_MPA:
+            raise error_at(spec, here, f"{p} MPa is above the limit of valve {vid} "
+                           f"({valve.limit_mpa} MPa)")
+        if p == 0:
+            return ValveCommand(False, 0.0)
+        if not valve.proportional:
+            raise error_at(spec, here, f"valve {vid} is on/off: use on or off, not a pressure "
+                           f"(set `proportional: true` in the arm file for a proportional valve)")
+        return ValveCommand(True, p)
+    shown = "a mapping" if isinstance(value, dict) else "a list" if isinstance(value, list) \
+        else "null" if value is None else repr(value)
+    raise error_at(spec, here, f"expected on, off or a pressure in MPa, got {shown}")
+
+
+def check_plan(plan: list[PlanStep], valves: tuple[ValveSpec, ...]) -> None:
+    """Refuse a plan that names unknown valves or exceeds a valve limit (no I/O).
+
+    Raises
+    ------
+    ConfigError
+        Naming the step, the valve and the limit.
+    """
+    by_id = {v.valve: v for v in valves}
+    for step in plan:
+        for vid, cmd in step.commands.items():
+            where = f"step '{step.name}' at {step.planned_start_s:.3f} s"
+            if vid not in by_id:
+                raise ConfigError(f"{where}: unknown valve '{vid}' (known: {', '.join(by_id)})")
+            v = by_id[vid]
+            p = float(cmd.pressure_mpa)
+            if not math.isfinite(p) or p < 0:
+                raise ConfigError(f"{where}: valve {vid}: pressure {p} MPa must be finite, >= 0")
+            if p > v.limit_mpa + _EPS_MPA:
+                raise ConfigError(f"{where}: valve {vid}: {p} MPa is above its limit "
+                                  f"{v.limit_mpa} MPa")
+            if not cmd.energised and p > 0:
+                raise ConfigError(f"{where}: valve {vid}: vented with a pressure of {p} MPa")
+        if not step.duration_s > 0:
+            raise ConfigError(f"step '{step.name}': duration {step.duration_s} s must be > 0")
