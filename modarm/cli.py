@@ -98,6 +98,89 @@ def _add_study(sub):
     p.set_defaults(func=cmd_study)
 
 
+# ----------------------------------------------------------------------------- arm
+def _pressure_arg(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise ConfigError(f"expected module_name.group=MPA, got {text!r}", field="--pressure")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise ConfigError(f"expected a pressure in MPa after '=', got {value!r}", field="--pressure") from None
+
+
+def _float_arg(option: str):
+    def parse(text: str) -> float:
+        try:
+            return float(text)
+        except ValueError:
+            raise ConfigError(f"expected a number, got {text!r}", field=option) from None
+    return parse
+
+
+def cmd_arm(args) -> int:
+    from .composer import Arm, arm_geometry, predict
+    from .config.arm import load_arm
+    loaded = load_arm(args.arm)
+    pressures = {}
+    for text in args.pressure or []:
+        name, value = _pressure_arg(text)
+        if name not in loaded.group_valve and name not in [f"{m.name}.{g}" for m in loaded.modules for g in m.groups]:
+            known = ", ".join(f"{m.name}.{g}" for m in loaded.modules for g in m.groups)
+            raise ConfigError(f"unknown group '{name}' (groups: {known})", field="--pressure")
+        vid = loaded.group_valve.get(name)
+        limit = loaded.spec.valves[vid].limit_mpa if vid else loaded.spec.supply_mpa
+        if not 0 <= value <= limit:
+            raise ConfigError(f"{name}={value} MPa is outside 0 .. {limit} MPa (the limit of "
+                              f"{'valve ' + vid if vid else 'the supply'})", field="--pressure")
+        pressures[name] = value
+    torque = _float_arg("--torque")(args.torque)
+    force = _float_arg("--force")(args.force)
+    arm = Arm.from_loaded(loaded)
+    rest, state, report = predict(arm, pressures, torque, force, not args.no_gravity)
+    report["arm"] = loaded.spec.name
+    print(f"{loaded.spec.name}: {len(arm.modules)} modules, {loaded.spec.mounting}"
+          f"{'' if not args.no_gravity else ' (gravity off)'}, "
+          f"{sum(m.mass_kg for m in arm.modules) * 1000 + loaded.spec.payload_g:.0f} g")
+    print(f"  loads: {', '.join(f'{k}={v:g} MPa' for k, v in pressures.items()) or 'no pressure'}; "
+          f"tip torque {torque:g} N·mm, tip force {force:g} N")
+    for m in report["modules"]:
+        extra = f"  aperture {m['aperture_mm']:.1f} mm" if "aperture_mm" in m else ""
+        print(f"  {m['name']:<12} {m['type']:<12} psi {m['psi_deg']:+8.2f} deg "
+              f"(from rest {m['psi_from_rest_deg']:+8.2f})  height {m['height_mm']:7.2f} mm{extra}")
+    tip = report["tip"]
+    print(f"  tip rotation {tip['rotation_deg']:+.2f} deg from the resting pose "
+          f"({tip['rotation_abs_deg']:+.2f} deg absolute), tip at z = {tip['position_mm'][2]:.1f} mm")
+    if args.json:
+        _write_json(args.json, report)
+        print(f"wrote {args.json}")
+    if args.rrd:
+        from .run.rerun_sink import RerunSink
+        sink = RerunSink(args.rrd, recording_name=f"modarm arm {loaded.spec.name}")
+        for t, st in ((0.0, rest), (1.0, state)):
+            sink.state(t, {"pressures_mpa": {}, "modules": [{"name": m.name, "psi_deg": p, "height_mm": h}
+                           for m, p, h in zip(arm.modules, st.psi_deg, st.height_mm)],
+                           "tip_rotation_deg": st.tip_rotation_deg - rest.tip_rotation_deg,
+                           "tip_position_mm": list(st.tip_position_mm),
+                           "geometry": arm_geometry(arm, st, pressures if st is state else {})})
+        sink.close()
+        print(f"wrote {args.rrd} (t = 0 s: resting pose, t = 1 s: loaded)")
+    return 0
+
+
+def _add_arm(sub):
+    p = sub.add_parser("arm", help="predict what an arm (YAML) does under pressures and a tip load")
+    p.add_argument("arm", metavar="ARM.yaml")
+    p.add_argument("--pressure", metavar="MODULE.GROUP=MPA", action="append")
+    p.add_argument("--torque", metavar="NMM", default="0",
+                   help="tip torque about the arm axis, N·mm, positive in the sense of positive twist")
+    p.add_argument("--force", metavar="N", default="0", help="axial tip force, N, positive pulling away from the base")
+    p.add_argument("--no-gravity", action="store_true")
+    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--rrd", metavar="PATH")
+    p.set_defaults(func=cmd_arm)
+
+
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
     out = Path(args.out)
@@ -112,6 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="modarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_study(sub)
+    _add_arm(sub)
     p = sub.add_parser("demo", help="the main job on the embedded default (no hardware)")
     p.add_argument("--out", default="out", metavar="DIR")
     p.set_defaults(func=cmd_demo)

@@ -92,7 +92,8 @@ class Arm:
                                    ("gravity", 1), ("extra", len(self.extra_names)),
                                    ("hold_stiffness", 1), ("hold_angle", 1)])
         self._build()
-        self._x = self.x_rest.copy()
+        self.snaps = 0
+        self.reset()
 
     # ------------------------------------------------------------------ graph
     def _build(self) -> None:
@@ -203,8 +204,18 @@ class Arm:
                                 gravity=GRAVITY if gravity else 0.0, extra=ex,
                                 hold_stiffness=hold_stiffness, hold_angle=math.radians(hold_angle_deg))
 
+    #: largest parameter change per quasi-static step: MPa, N·mm, N, m/s², mm, N·mm/rad
+    _STEP = {"pressure": 0.02, "torque": 20.0, "force": 0.5, "gravity": 2.5, "extra": 5.0,
+             "hold_stiffness": 1e4, "hold_angle": 0.05}
+
     def solve(self, params: np.ndarray, x0: np.ndarray | None = None) -> ArmState:
-        """Equilibrium, warm-started from the last answer (or ``x0``).
+        """Equilibrium reached quasi-statically from the last solved state.
+
+        The parameters move from the last solved ones to ``params`` in steps small
+        enough for the arm to follow its branch, as the real arm does while its valves
+        fill; a branch that ends on the way (a snap-through) is left for the nearest
+        stable state, and counted in :attr:`snaps`.  With ``x0`` the solve starts there
+        directly.
 
         Raises
         ------
@@ -212,15 +223,43 @@ class Arm:
             When no stable equilibrium is verified.
         """
         from .errors import SolverError
-        start = self._x if x0 is None else x0
-        eq = solve(self.problem, start, params, escape_saddle=True)
-        if not eq.ok:
-            eq2 = solve(self.problem, self.x_rest, params, escape_saddle=True)
-            if not eq2.ok:
-                raise SolverError(f"no stable arm equilibrium: {eq.message}")
-            eq = eq2
-        self._x = eq.x
+        params = np.asarray(params, float)
+        if x0 is not None:
+            eq = solve(self.problem, x0, params, escape_saddle=True)
+            if not eq.ok:
+                raise SolverError(f"no stable arm equilibrium from the given start: {eq.message}")
+        else:
+            eq = self._follow(params)
+        self._x, self._p = eq.x, params
         return self.state(eq, params)
+
+    def _follow(self, target: np.ndarray) -> Equilibrium:
+        from .errors import SolverError
+        start = self._p
+        delta = target - start
+        n = 1
+        for name, step in self._STEP.items():
+            d = np.abs(delta[self.layout.slices[name]])
+            if d.size:
+                n = max(n, int(np.ceil(d.max() / step)))
+        x, s, ds, smallest = self._x, 0.0, 1.0 / n, 1.0 / (256 * n)
+        eq = None
+        while s < 1.0:
+            s_try = min(1.0, s + ds)
+            p_try = start + s_try * delta
+            eq = solve(self.problem, x, p_try, fallback=False)
+            if not eq.ok and ds > smallest:
+                ds /= 2
+                continue
+            if not eq.ok:
+                eq = solve(self.problem, x, p_try, escape_saddle=True)
+                if not eq.ok:
+                    raise SolverError(f"no stable arm equilibrium at step {s_try:.4f} of the way "
+                                      f"to the requested loads: {eq.message}")
+                self.snaps += 1
+            x, s = eq.x, s_try
+            ds = min(2 * ds, 1.0 / n)
+        return eq
 
     def state(self, eq: Equilibrium, params: np.ndarray) -> ArmState:
         qs = [self.module_q(eq.x, i) for i in range(len(self.modules))]
@@ -234,7 +273,8 @@ class Arm:
                         math.degrees(rot), np.array([0.0, 0.0, sum(q[6] for q in qs)]), outs, eq)
 
     def reset(self) -> None:
-        self._x = self.x_rest.copy()
+        """Back to the unloaded rest shape (no pressure, no gravity, no load)."""
+        self._x, self._p = self.x_rest.copy(), self.params(gravity=False)
 
     # ------------------------------------------------------------------ geometry
     def world_vertices(self, state: ArmState) -> list[np.ndarray]:
@@ -315,3 +355,70 @@ class _ArmEvaluator:
         G[self.psi_idx] += -tau + k * (rot - th)
         H[self.ix_psi] += k
         return U, G, H
+
+
+def arm_geometry(arm: Arm, state: ArmState, pressures: Mapping[str, float] | None = None) -> dict:
+    """The arm's drawing in the world frame, as the rerun sink's ``geometry`` mapping.
+
+    Vertices of every module stacked (12 per module); struts and threads as vertex-index
+    pairs; each muscle as the 4-vertex polyline it is routed along (far end of strut a,
+    a, b, far end of strut b); each muscle's pressure (MPa) from ``pressures`` by
+    ``module.group``.
+    """
+    from .physics.geometry import STRUT_INDEX, THREAD_INDEX, VERTEX_INDEX, strut_partner
+    verts = np.vstack(arm.world_vertices(state))
+    struts, threads, muscles, mp, owner = [], [], [], [], []
+    for i, m in enumerate(arm.modules):
+        off = 12 * i
+        struts.append(STRUT_INDEX + off)
+        threads.append(THREAD_INDEX + off)
+        E = m.energy
+        for k, orbit in enumerate(E.orbits):
+            if orbit.degenerate:
+                continue
+            group = f"{m.name}.{m.groups[E.groups[k]]}"
+            for a, b in orbit.muscles:
+                muscles.append([off + VERTEX_INDEX[v] for v in (strut_partner(a), a, b, strut_partner(b))])
+                mp.append(float((pressures or {}).get(group, 0.0)))
+        owner += [i] * 12
+    return {"vertices": verts, "struts": np.vstack(struts), "threads": np.vstack(threads),
+            "muscles": np.array(muscles, dtype=int).reshape(-1, 4),
+            "muscle_pressure_mpa": np.array(mp), "module_of_vertex": np.array(owner)}
+
+
+def predict(arm: Arm, pressures: Mapping[str, float] | None = None, torque_nmm: float = 0.0,
+            force_n: float = 0.0, gravity: bool = True,
+            extra: Mapping[str, float] | None = None) -> tuple[ArmState, ArmState, dict]:
+    """What the arm does under the given pressures and tip load.
+
+    The arm is first solved at zero pressure with the same gravity and no tip load (its
+    resting pose, where a motion-capture session is zeroed), then the pressures and
+    loads are applied quasi-statically from there.  Returns (rest, loaded, report),
+    ``report`` being the documented JSON of ``modarm arm``.
+    """
+    arm.reset()
+    rest = arm.solve(arm.params(gravity=gravity, extra=extra))
+    state = arm.solve(arm.params(pressures, torque_nmm, force_n, gravity, extra))
+    modules = []
+    for m, q, psi, h, out, q0 in zip(arm.modules, state.q, state.psi_deg, state.height_mm,
+                                      state.outputs, rest.q):
+        modules.append({"name": m.name, "type": m.type_name, "psi_deg": psi, "height_mm": h,
+                        "psi_from_rest_deg": psi - math.degrees(q0[7]),
+                        "height_ratio": h / m.energy.rest.height,
+                        "r1_mm": float(q[0]), "r2_mm": float(q[3]),
+                        **{k: float(v) for k, v in out.items()}})
+    aperture = next((o["aperture_mm"] for o in state.outputs if "aperture_mm" in o), None)
+    report = {
+        "modules": modules,
+        "tip": {"rotation_deg": state.tip_rotation_deg - rest.tip_rotation_deg,
+                "rotation_abs_deg": state.tip_rotation_deg,
+                "rest_rotation_deg": rest.tip_rotation_deg,
+                "position_mm": [float(v) for v in state.tip_position_mm],
+                "rest_position_mm": [float(v) for v in rest.tip_position_mm]},
+        "gripper_aperture_mm": aperture,
+        "loads": {"pressures_mpa": dict(pressures or {}), "torque_nmm": torque_nmm,
+                  "force_n": force_n, "gravity": gravity, "mounting": arm.mounting},
+        "solver": {"grad_norm_n": state.eq.grad_norm, "min_eig": state.eq.min_eig,
+                   "status": state.eq.status, "snaps": arm.snaps},
+    }
+    return rest, state, report

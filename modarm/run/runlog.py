@@ -1,0 +1,151 @@
+"""The JSON run log: a :class:`~modarm.run.backend.RunSink` that keeps everything.
+
+Keys of the written document (see ``docs/sequences.md``)::
+
+    steps       [{name, cycle, planned_s, start_s, end_s}]       s from the run start
+    valves      [{t_s, valve, state (true = energised), pressure_mpa}]
+    io          [{t_s, dir ("tx"/"rx"), hex, note}]
+    messages    [{t_s, text}]
+    cap         {removed, removed_at_s, rotation_deg} or null (no task)
+    cycles      [{cycle, tip_rotation_deg, cap_rotation_deg}]   per repeat cycle
+    tip_rotation_deg_per_cycle  [deg]: range of the tip rotation within each cycle
+    mode, wall_s, run_s, aborted (null or the reason)
+    jitter      {n, mean_ms, max_abs_ms, p95_abs_ms, std_ms}: start_s - planned_s
+
+The file is written by :meth:`RunLog.close`, which the sequencer calls in a
+``finally``: an aborted run leaves a complete log up to the abort.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Mapping
+
+from modarm.run.backend import ValveCommand
+
+
+class RunLog:
+    """Collects a run for ``--json`` (and for the demo summary and tests).
+
+    Parameters
+    ----------
+    json_path : str or None
+        Where :meth:`close` writes the document; None keeps it in memory only.
+    mode : str
+        ``fast`` or ``realtime`` (recorded).
+    """
+
+    def __init__(self, json_path: str | Path | None = None, mode: str = "fast") -> None:
+        self.json_path = None if json_path is None else Path(json_path)
+        self.mode = mode
+        self.steps: list[dict] = []
+        self.valve_events: list[dict] = []
+        self.io_events: list[dict] = []
+        self.messages: list[dict] = []
+        self.cap: dict | None = None
+        self.aborted: str | None = None
+        self._cycle_tip: dict[int, list[float]] = {}
+        self._cycle_cap: dict[int, list[float]] = {}
+        self._cycle = 0
+        self._last_t = 0.0
+        self._wall0 = time.perf_counter()
+        self.wall_s: float | None = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ RunSink
+    def step(self, t_s: float, name: str, cycle: int, planned_s: float) -> None:
+        if self.steps:
+            self.steps[-1]["end_s"] = t_s
+        self.steps.append({"name": name, "cycle": int(cycle), "planned_s": planned_s,
+                           "start_s": t_s, "end_s": None})
+        self._cycle = int(cycle)
+        self._seen(t_s)
+
+    def valves(self, t_s: float, commands: Mapping[str, ValveCommand]) -> None:
+        for valve, command in commands.items():
+            self.valve_events.append({"t_s": t_s, "valve": valve, "state": bool(command.energised),
+                                      "pressure_mpa": float(command.pressure_mpa)})
+        self._seen(t_s)
+
+    def io(self, t_s: float, direction: str, data: bytes, note: str = "") -> None:
+        self.io_events.append({"t_s": t_s, "dir": direction, "hex": bytes(data).hex(),
+                               "note": note})
+        self._seen(t_s)
+
+    def state(self, t_s: float, state: Mapping[str, object]) -> None:
+        tip = state.get("tip_rotation_deg")
+        if tip is not None and self._cycle > 0:
+            self._cycle_tip.setdefault(self._cycle, []).append(float(tip))  # type: ignore[arg-type]
+        cap = state.get("cap")
+        if cap is not None:
+            self.cap = dict(cap)  # type: ignore[call-overload]
+            if self._cycle > 0:
+                self._cycle_cap.setdefault(self._cycle, []).append(float(cap["rotation_deg"]))
+        self._seen(t_s)
+
+    def message(self, t_s: float, text: str) -> None:
+        self.messages.append({"t_s": t_s, "text": text})
+        self._seen(t_s)
+
+    def abort(self, t_s: float, reason: str) -> None:
+        """Mark the run aborted (an optional sink method the sequencer calls)."""
+        self.aborted = reason
+        self._seen(t_s)
+
+    def close(self) -> None:
+        """End the last step, and write the JSON file (if any).  Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.steps and self.steps[-1]["end_s"] is None:
+            self.steps[-1]["end_s"] = self._last_t
+        self.wall_s = time.perf_counter() - self._wall0
+        if self.json_path is not None:
+            self.json_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.json_path.with_suffix(self.json_path.suffix + ".tmp")
+            tmp.write_text(json.dumps(self.as_dict(), indent=1))
+            tmp.replace(self.json_path)
+
+    # --------------------------------------------------------------- summaries
+    def _seen(self, t_s: float) -> None:
+        self._last_t = max(self._last_t, t_s)
+
+    def cycles(self) -> list[dict]:
+        """Per repeat cycle: tip rotation range and cap rotation gained (deg)."""
+        out = []
+        last_cap = 0.0
+        for c in sorted(self._cycle_tip):
+            tips = self._cycle_tip[c]
+            caps = self._cycle_cap.get(c)
+            gained = None
+            if caps:
+                gained = caps[-1] - last_cap
+                last_cap = caps[-1]
+            out.append({"cycle": c, "tip_rotation_deg": max(tips) - min(tips),
+                        "cap_rotation_deg": gained,
+                        "cap_angle_deg": caps[-1] if caps else None})
+        return out
+
+    def jitter(self) -> dict:
+        """Start-time error of the steps, ms (zero in fast mode by construction)."""
+        errors = [1e3 * (s["start_s"] - s["planned_s"]) for s in self.steps]
+        if not errors:
+            return {"n": 0, "mean_ms": None, "max_abs_ms": None, "p95_abs_ms": None,
+                    "std_ms": None}
+        mean = sum(errors) / len(errors)
+        absolute = sorted(abs(e) for e in errors)
+        p95 = absolute[min(len(absolute) - 1, math.ceil(0.95 * len(absolute)) - 1)]
+        std = math.sqrt(sum((e - mean) ** 2 for e in errors) / len(errors))
+        return {"n": len(errors), "mean_ms": mean, "max_abs_ms": absolute[-1],
+                "p95_abs_ms": p95, "std_ms": std}
+
+    def as_dict(self) -> dict:
+        cycles = self.cycles()
+        wall = self.wall_s if self.wall_s is not None else time.perf_counter() - self._wall0
+        return {"steps": self.steps, "valves": self.valve_events, "io": self.io_events,
+                "messages": self.messages, "cap": self.cap, "cycles": cycles,
+                "tip_rotation_deg_per_cycle": [c["tip_rotation_deg"] for c in cycles],
+                "mode": self.mode, "wall_s": wall, "run_s": self._last_t,
+                "aborted": self.aborted, "jitter": self.jitter()}

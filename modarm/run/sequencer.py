@@ -1,0 +1,273 @@
+"""Drive any :class:`~modarm.run.backend.Backend` through a flattened plan.
+
+Timing without drift: step n is issued at ``t0 + planned_n`` on a monotonic clock
+(never at the sum of the previous steps' actual durations), and between steps
+``backend.advance`` is called on the fixed tick grid ``k / tick_hz``.  In real time
+the sequencer sleeps until ~2 ms before a deadline and busy-waits the rest; in fast
+mode run time is simulated and the ticks run as fast as the backend allows.
+
+Safety: the plan is checked against the valve map and limits before the backend is
+opened (no byte sent for a bad plan).  On Ctrl-C, SIGTERM, any exception or a
+backend fault every valve is vented, the backend closed, the sinks told and closed
+(files complete up to the abort), then :class:`~modarm.errors.AbortedRun` is raised.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterable, Sequence
+
+from modarm.config.sequence import PlanStep, check_plan
+from modarm.errors import AbortedRun, ConfigError
+from modarm.run.backend import Backend, RunSink, ValveCommand, ValveSpec
+
+_SPIN_S = 0.002   # busy-wait the last ~2 ms before a deadline (sleep overshoots ~0.1-1 ms)
+_EPS_S = 1e-9
+
+
+@dataclass
+class StepRecord:
+    name: str
+    cycle: int
+    planned_s: float
+    start_s: float
+    end_s: float | None = None
+
+
+@dataclass
+class RunResult:
+    steps: list[StepRecord]
+    wall_s: float
+    run_s: float
+
+
+class _Terminated(Exception):
+    """Raised by the SIGTERM handler inside the run."""
+
+
+class Sequencer:
+    """Run a plan on a backend, feeding sinks.
+
+    Parameters
+    ----------
+    plan : list of PlanStep
+        From :func:`modarm.config.sequence.load_sequence` (``.plan``).
+    backend : Backend
+    sinks : sequence of RunSink
+        Observers (RunLog, RerunSink, ...); they are closed at the end of the run.
+    valves : tuple of ValveSpec
+        The arm's valve map (checked against the plan before anything is opened).
+    supply_mpa : float, MPa
+    mode : {"fast", "realtime"}
+    tick_hz : float, Hz
+        Rate of ``backend.advance`` calls between step boundaries.
+    clock : callable, optional
+        Monotonic clock in s (tests).
+    """
+
+    def __init__(self, plan: Sequence[PlanStep], backend: Backend, sinks: Iterable[RunSink],
+                 mode: str = "fast", *, valves: tuple[ValveSpec, ...], supply_mpa: float,
+                 tick_hz: float = 100.0, clock: Callable[[], float] = time.perf_counter) -> None:
+        if mode not in ("fast", "realtime"):
+            raise ConfigError(f"mode must be 'fast' or 'realtime', got {mode!r}")
+        if not tick_hz > 0:
+            raise ConfigError(f"tick_hz must be > 0, got {tick_hz!r}")
+        if not plan:
+            raise ConfigError("empty plan: a sequence needs at least one step")
+        self.plan, self.backend, self.sinks = list(plan), backend, list(sinks)
+        self.valves, self.supply_mpa = tuple(valves), float(supply_mpa)
+        self.mode, self.tick_hz, self.clock = mode, float(tick_hz), clock
+        self.records: list[StepRecord] = []
+        self._energised: dict[str, bool] = {}
+        self._t = 0.0
+        self._t0 = 0.0
+
+    # ------------------------------------------------------------------ public
+    def run(self) -> RunResult:
+        """Run the whole plan; vent and close at the end whatever happens."""
+        check_plan(self.plan, self.valves)       # before the first byte
+        wall0 = time.perf_counter()
+        previous = self._install_sigterm()
+        failure: BaseException | None = None
+        opened = False
+        try:
+            self.backend.open(self.valves, self.supply_mpa, _Fanout(self.sinks, self))
+            opened = True
+            self._run_plan()
+        except BaseException as exc:  # noqa: BLE001 - every way out vents the valves
+            failure = exc
+        finally:
+            self._restore_sigterm(previous)
+            self._shut_down(failure, opened)
+        if failure is not None:
+            reason = _reason(failure)
+            raise AbortedRun(f"run aborted at t = {self._t:.3f} s{self._where()}: {reason}; "
+                             f"all valves vented") from failure
+        return RunResult(self.records, time.perf_counter() - wall0, self._t)
+
+    # ---------------------------------------------------------------- the loop
+    def _run_plan(self) -> None:
+        end_s = self.plan[-1].planned_start_s + self.plan[-1].duration_s
+        n_ticks = int(math.floor(end_s * self.tick_hz + 1e-6))
+        self._t0 = self.clock()
+        i = 0
+        for k in range(n_ticks + 1):
+            tick = k / self.tick_hz
+            while i < len(self.plan) and self.plan[i].planned_start_s <= tick + _EPS_S:
+                self._issue(self.plan[i])
+                i += 1
+            self._advance(tick)
+        while i < len(self.plan):  # steps shorter than one tick at the very end
+            self._issue(self.plan[i])
+            i += 1
+        if end_s > n_ticks / self.tick_hz + _EPS_S:
+            self._advance(end_s)
+        if self.records:
+            self.records[-1].end_s = self._t
+
+    def _issue(self, step: PlanStep) -> None:
+        planned = step.planned_start_s
+        start = self._wait_until(planned)
+        if self.records:
+            self.records[-1].end_s = start
+        self.records.append(StepRecord(step.name, step.cycle, planned, start))
+        self._t = start
+        for sink in self.sinks:
+            sink.step(start, step.name, step.cycle, planned)
+        if step.commands:
+            self.backend.apply(start, step.commands)
+            for vid, cmd in step.commands.items():
+                self._energised[vid] = cmd.energised
+            for sink in self.sinks:
+                sink.valves(start, step.commands)
+
+    def _advance(self, tick: float) -> None:
+        self._wait_until(tick)
+        self._t = tick
+        state = self.backend.advance(tick)
+        if state:
+            for sink in self.sinks:
+                sink.state(tick, state)
+
+    def _wait_until(self, t_s: float) -> float:
+        """Return the run time at which the caller goes ahead (measured in real time)."""
+        if self.mode == "fast":
+            return t_s
+        deadline = self._t0 + t_s
+        while True:
+            remaining = deadline - self.clock()
+            if remaining <= 0:
+                break
+            if remaining > _SPIN_S:
+                time.sleep(remaining - _SPIN_S)
+        return self.clock() - self._t0
+
+    # ----------------------------------------------------------------- shutdown
+    def _shut_down(self, failure: BaseException | None, opened: bool) -> None:
+        t = self._now()
+        try:
+            self.backend.vent_all()
+        except Exception:  # noqa: BLE001 - keep going: close vents too
+            pass
+        try:
+            self.backend.close()
+        except Exception:  # noqa: BLE001
+            pass
+        vented = {vid: ValveCommand(False, 0.0) for vid, on in self._energised.items() if on}
+        self._energised = {vid: False for vid in self._energised}
+        for sink in self.sinks:
+            try:
+                if vented:
+                    sink.valves(t, vented)
+                if failure is not None:
+                    reason = _reason(failure)
+                    sink.message(t, f"ABORTED{self._where()}: {reason}; all valves vented")
+                    abort = getattr(sink, "abort", None)
+                    if callable(abort):
+                        abort(t, reason)
+                else:
+                    sink.message(t, "run complete; all valves vented")
+            except Exception:  # noqa: BLE001 - one broken sink must not stop the others
+                pass
+        for sink in self.sinks:
+            try:
+                sink.close()
+            except Exception:  # noqa: BLE001
+                pass
+        self._t = t
+
+    def _now(self) -> float:
+        if self.mode == "realtime" and self._t0:
+            return max(self._t, self.clock() - self._t0)
+        return self._t
+
+    def _where(self) -> str:
+        if not self.records:
+            return ""
+        r = self.records[-1]
+        return f" in step '{r.name}'" + (f" (cycle {r.cycle})" if r.cycle else "")
+
+    # ------------------------------------------------------------------ signals
+    def _install_sigterm(self):
+        if threading.current_thread() is not threading.main_thread():
+            return None
+
+        def handler(signum, frame):
+            raise _Terminated("SIGTERM")
+        try:
+            return signal.signal(signal.SIGTERM, handler)
+        except ValueError:
+            return None
+
+    @staticmethod
+    def _restore_sigterm(previous) -> None:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class _Fanout:
+    """What the backend logs to: every sink's io/message (and the rest, unused)."""
+
+    def __init__(self, sinks: list[RunSink], seq: Sequencer):
+        self._sinks, self._seq = sinks, seq
+
+    def io(self, t_s: float, direction: str, data: bytes, note: str = "") -> None:
+        for s in self._sinks:
+            s.io(t_s, direction, data, note)
+
+    def message(self, t_s: float, text: str) -> None:
+        for s in self._sinks:
+            s.message(t_s, text)
+
+    def step(self, *a) -> None:
+        pass
+
+    def valves(self, *a) -> None:
+        pass
+
+    def state(self, *a) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (Ctrl-C)"
+    if isinstance(exc, _Terminated):
+        return "terminated (SIGTERM)"
+    text = str(exc) or type(exc).__name__
+    return f"{type(exc).__name__}: {text}"
+
+
+def run_plan(plan: Sequence[PlanStep], backend: Backend, sinks: Iterable[RunSink],
+             valves: tuple[ValveSpec, ...], supply_mpa: float, **kw) -> RunResult:
+    """Shorthand for ``Sequencer(...).run()``."""
+    return Sequencer(plan, backend, sinks, valves=valves, supply_mpa=supply_mpa, **kw).run()
+
+
+__all__ = ["Sequencer", "StepRecord", "RunResult", "run_plan"]
