@@ -3,6 +3,7 @@
 name: cap_opener
 description: Kobayashi et al. bottle-cap opener, 4 modules, 339 g
 mounting: hanging            # hanging | standing
+base: free                   # free (holds the bottom triangle in place, not its size) | plate
 supply_mpa: 0.4              # regulated supply, MPa
 payload_g: 0                 # mass hanging from the tip besides the modules, g
 modules:                     # base to tip

@@ -16,7 +16,8 @@ terms such as gripper fingers) + gravity of every strut at its height in the wor
 * ``plate``: both triangles are bolted to a rigid plate: r2_i and r1_(i+1) stay at
   their rest value.
 
-The base is a rigid plate (r1 of the first module fixed).  Gravity points from base to
+The base fixes the first module's bottom triangle in position and orientation; with
+``base: plate`` its size too.  Gravity points from base to
 tip when ``hanging``, from tip to base when ``standing``.
 """
 from __future__ import annotations
@@ -74,6 +75,11 @@ class Arm:
         ``vertex`` or ``plate`` between consecutive modules.
     mounting : str
         ``hanging`` or ``standing``.
+    base : str
+        ``free``: the base holds the first module's bottom triangle in place and
+        orientation but not its size (as in the single-module statics of the study,
+        which keeps a lone module mirror-symmetric); ``plate``: the triangle is clamped
+        to a rigid base plate (r1 fixed at rest).
     payload_kg : float
         Mass hanging from the tip, kg.
     contact_mm, contact_stiffness : float
@@ -81,10 +87,11 @@ class Arm:
     """
 
     def __init__(self, modules: list[ModuleType], interfaces: list[str], mounting: str = "hanging",
-                 payload_kg: float = 0.0, contact_mm: float = 9.0, contact_stiffness: float = 20.0):
+                 payload_kg: float = 0.0, contact_mm: float = 9.0, contact_stiffness: float = 20.0,
+                 base: str = "free"):
         if len(interfaces) != len(modules) - 1:
             raise ValueError("one interface between each pair of modules")
-        self.modules, self.interfaces, self.mounting = modules, list(interfaces), mounting
+        self.modules, self.interfaces, self.mounting, self.base = modules, list(interfaces), mounting, base
         self.payload_kg, self.contact_mm, self.contact_stiffness = payload_kg, contact_mm, contact_stiffness
         self.group_names = [f"{m.name}.{g}" for m in modules for g in m.groups]
         self.extra_names = [f"{m.name}.{k}" for m in modules for k in m.extra_parameters]
@@ -104,11 +111,11 @@ class Arm:
             rest_q = m.energy.rest.q
             slots = []
             for k in range(8):
-                if k == 0 and i == 0:
-                    slots.append(("const", rest_q[0]))             # base plate
-                elif k == 0 and self.interfaces[i - 1] == "plate":
+                if k == 0 and i == 0 and self.base == "plate":
+                    slots.append(("const", rest_q[0]))             # clamped to a base plate
+                elif k == 0 and i > 0 and self.interfaces[i - 1] == "plate":
                     slots.append(("const", rest_q[0]))
-                elif k == 0:
+                elif k == 0 and i > 0:
                     slots.append(prev_r2)                           # vertex: shared triangle
                 elif k == 3 and i < len(self.modules) - 1 and self.interfaces[i] == "plate":
                     slots.append(("const", rest_q[3]))
@@ -182,7 +189,7 @@ class Arm:
         """The arm of a :class:`~modarm.config.arm.LoadedArm` (an arm YAML file)."""
         s = loaded.spec
         return cls(loaded.modules, loaded.interfaces, s.mounting, s.payload_g / 1000.0,
-                   s.contact_mm, s.contact_stiffness_n_per_mm)
+                   s.contact_mm, s.contact_stiffness_n_per_mm, s.base)
 
     def params(self, pressures: Mapping[str, float] | None = None, torque_nmm: float = 0.0,
                force_n: float = 0.0, gravity: bool = True,

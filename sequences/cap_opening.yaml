@@ -11,11 +11,12 @@ task:                            # simulated environment (sim backend only)
   bottle_cap:
     # The gripper model closes to a 118 mm fingertip circle at 0.4 MPa and holds only
     # objects wider than that: the "cap" is the fingers' equivalent diameter.
-    diameter_mm: 130
-    # calibrate_cap_torque(arm, loss_deg=20): each torsion module loses 20 deg under it.
-    torque_nmm: 200
-    # 3.5 cycles' worth of cap rotation with these defaults (modarm.run.sim.calibrate_release_deg).
-    release_deg: 500
+    diameter_mm: 140
+    # calibrate_cap_torque(arm, loss_deg=20) = 464.06 N·mm: each torsion module twists
+    # 20 deg less under it (20.1, 19.8 deg) at 0.4 MPa.
+    torque_nmm: 464
+    # 3.5 cycles of cap rotation (98.35 deg each with the defaults): calibrate_release_deg.
+    release_deg: 344
 steps:
   - name: cycle
     repeat: 4

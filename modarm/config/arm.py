@@ -60,6 +60,9 @@ class ArmFile:
     #: bottom triangle of the next, vertex to vertex) or ``plate`` (both on a rigid plate)
     interfaces: list[Literal["vertex", "plate"]] = field(default_factory=list)
     description: str = ""
+    #: ``free``: the base holds the first bottom triangle in place but not its size;
+    #: ``plate``: clamped to a rigid base plate
+    base: Literal["free", "plate"] = "free"
     payload_g: float = field(default=0.0, metadata={"check": non_negative()})
     materials: str | None = None
     contact_mm: float = field(default=9.0, metadata={"check": positive()})

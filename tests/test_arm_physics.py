@@ -1,0 +1,148 @@
+"""The composed arm: twist, its loss under load, gravity and coupling, from the energy."""
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from modarm.composer import Arm, predict
+from modarm.config.arm import load_arm
+
+PAPER_ARM = "arms/cap_opener.yaml"
+
+
+def arm_from(tmp_path, modules: list[tuple[str, str]], valves: dict[str, list[str]] | None = None,
+             mounting: str = "hanging", interface: str = "vertex") -> Arm:
+    """An arm file with the given (name, type) modules, loaded and composed."""
+    lines = ["name: test", f"mounting: {mounting}", "supply_mpa: 0.4", "modules:"]
+    lines += [f"  - {{name: {n}, type: {t}}}" for n, t in modules]
+    if len(modules) > 1:
+        lines.append(f"interfaces: [{', '.join([interface] * (len(modules) - 1))}]")
+    lines.append("valves:")
+    valves = valves or {f"V{i}": [f"{n}.{g}"] for i, (n, g) in enumerate(
+        (n, g) for n, t in modules for g in {"torsion": ["twist+", "twist-"], "contraction": ["contract"],
+                                              "gripper": ["grip"]}[t])}
+    for vid, groups in valves.items():
+        lines.append(f"  {vid}: {{groups: [{', '.join(groups)}]}}")
+    path = tmp_path / f"arm_{len(list(tmp_path.iterdir()))}.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    return Arm.from_loaded(load_arm(str(path)))
+
+
+@pytest.fixture(scope="module")
+def paper_arm():
+    return Arm.from_loaded(load_arm(PAPER_ARM))
+
+
+def tip(arm, pressures=None, torque=0.0, gravity=True, force=0.0):
+    rest, state, report = predict(arm, pressures or {}, torque, force, gravity)
+    assert state.eq.ok and state.eq.grad_norm < 1e-8 and state.eq.min_eig > 0
+    return rest, state, report
+
+
+def test_zero_pressure_gives_zero_tip_rotation(paper_arm):
+    rest, state, report = tip(paper_arm, gravity=False)
+    assert abs(state.tip_rotation_deg) < 1e-9
+    assert all(abs(p) < 1e-9 for p in state.psi_deg)
+    np.testing.assert_allclose(state.height_mm, paper_arm.modules[0].energy.rest.height, rtol=1e-9)
+    # hanging, the chiral thread pattern twists under self-weight: reported, and zero
+    # relative to the resting pose by construction
+    rest, state, report = tip(paper_arm, gravity=True)
+    assert report["tip"]["rotation_deg"] == 0.0
+    assert 0.5 < abs(report["tip"]["rest_rotation_deg"]) < 10
+
+
+def test_one_module_mirror_symmetry_without_gravity(tmp_path):
+    arm = arm_from(tmp_path, [("t", "torsion")])
+    _, plus, _ = tip(arm, {"t.twist+": 0.4}, gravity=False)
+    _, minus, _ = tip(arm, {"t.twist-": 0.4}, gravity=False)
+    _, both, _ = tip(arm, {"t.twist+": 0.3, "t.twist-": 0.3}, gravity=False)
+    assert plus.tip_rotation_deg > 40
+    assert abs(plus.tip_rotation_deg + minus.tip_rotation_deg) < 1e-6
+    assert abs(plus.height_mm[0] - minus.height_mm[0]) < 1e-6
+    assert abs(both.tip_rotation_deg) < 1e-6
+
+
+def test_arm_twist_plus_and_minus_are_opposite_but_not_equal(paper_arm):
+    both = ["torsion_1", "torsion_2"]
+    _, _, plus = tip(paper_arm, {f"{m}.twist+": 0.4 for m in both})
+    _, _, minus = tip(paper_arm, {f"{m}.twist-": 0.4 for m in both})
+    p, m = plus["tip"]["rotation_deg"], minus["tip"]["rotation_deg"]
+    assert p > 90 and m < -90
+    asym = p + m
+    # gravity and the shared triangles break the mirror symmetry a little (README)
+    assert 1e-3 < abs(asym) < 0.05 * p, asym
+
+
+def test_two_torsion_modules_twist_about_twice_one(tmp_path):
+    one = arm_from(tmp_path, [("a", "torsion")])
+    two = arm_from(tmp_path, [("a", "torsion"), ("b", "torsion")])
+    _, s1, r1 = tip(one, {"a.twist+": 0.4})
+    _, s2, r2 = tip(two, {"a.twist+": 0.4, "b.twist+": 0.4})
+    ratio = r2["tip"]["rotation_deg"] / r1["tip"]["rotation_deg"]
+    assert 1.8 < ratio < 2.2, ratio
+
+
+def test_lost_twist_grows_monotonically_with_resisting_torque(paper_arm):
+    both = {"torsion_1.twist+": 0.4, "torsion_2.twist+": 0.4}
+    rotations = [tip(paper_arm, both, torque=-t)[2]["tip"]["rotation_deg"] for t in (0, 50, 100, 200, 300, 400)]
+    assert all(b < a for a, b in zip(rotations, rotations[1:])), rotations
+    assert rotations[0] - rotations[-1] > 20
+
+
+def test_hanging_arm_is_longer_than_without_gravity(paper_arm):
+    _, hanging, _ = tip(paper_arm, gravity=True)
+    _, weightless, _ = tip(paper_arm, gravity=False)
+    assert hanging.tip_position_mm[2] > weightless.tip_position_mm[2] + 5
+
+
+def test_standing_arm_is_shorter(tmp_path):
+    arm = arm_from(tmp_path, [("a", "torsion"), ("b", "torsion")], mounting="standing")
+    _, standing, _ = tip(arm, gravity=True)
+    _, weightless, _ = tip(arm, gravity=False)
+    assert standing.tip_position_mm[2] < weightless.tip_position_mm[2]
+
+
+def test_contraction_module_shortens_without_twist(tmp_path):
+    arm = arm_from(tmp_path, [("c", "contraction")])
+    _, state, _ = tip(arm, {"c.contract": 0.4}, gravity=False)
+    ratio = state.height_mm[0] / arm.modules[0].energy.rest.height
+    assert ratio < 0.7, ratio               # tens of percent
+    assert abs(state.psi_deg[0]) < 1e-6
+
+
+def test_self_mirror_module_twists_a_little_under_gravity(tmp_path):
+    arm = arm_from(tmp_path, [("c", "contraction")])
+    _, state, _ = tip(arm, {"c.contract": 0.1}, gravity=True)
+    assert 1e-4 < abs(state.psi_deg[0]) < 5
+
+
+def test_gripper_aperture_falls_as_pressure_rises(tmp_path):
+    arm = arm_from(tmp_path, [("g", "gripper")])
+    apertures = [tip(arm, {"g.grip": p})[1].outputs[0]["aperture_mm"] for p in np.arange(0, 0.41, 0.1)]
+    assert all(b < a for a, b in zip(apertures, apertures[1:])), apertures
+    assert apertures[0] - apertures[-1] > 10
+
+
+def test_grip_force_on_a_cylinder(tmp_path):
+    arm = arm_from(tmp_path, [("g", "gripper")])
+    free = tip(arm, {"g.grip": 0.4})[1].outputs[0]["free_aperture_mm"]
+    arm.reset()
+    state = arm.solve(arm.params({"g.grip": 0.4}, extra={"g.object_diameter_mm": free + 20}))
+    out = state.outputs[0]
+    assert out["grip_force_n"] > 0 and out["aperture_mm"] == free + 20
+    assert out["free_aperture_mm"] > free      # the object holds the fingers open a little
+
+
+def test_assembled_derivatives_equal_casadi(paper_arm):
+    p = paper_arm.params({"torsion_1.twist+": 0.3, "hand.grip": 0.2}, torque_nmm=-50, force_n=1,
+                         extra={"hand.object_diameter_mm": 100}, hold_stiffness=100, hold_angle_deg=10)
+    x = paper_arm.x_rest + np.random.default_rng(0).normal(size=paper_arm.n) * 0.01
+    U, G, H = paper_arm.problem.evaluator(x, p)
+    xs, ps = ca.SX.sym("x", paper_arm.n), ca.SX.sym("p", paper_arm.layout.size)
+    Us = paper_arm._energy(xs, ps)
+    F = ca.Function("F", [xs, ps], [Us, ca.gradient(Us, xs), ca.hessian(Us, xs)[0]])
+    U2, G2, H2 = F(x, p)
+    assert abs(U - float(U2)) < 1e-9 * abs(U)
+    np.testing.assert_allclose(G, np.asarray(G2).ravel(), atol=1e-9)
+    np.testing.assert_allclose(H, np.asarray(H2), atol=1e-8)
