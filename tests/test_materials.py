@@ -380,12 +380,20 @@ def muscle_error(tmp_path, csv):
     return str(info.value).removeprefix(f"{path}:")
 
 
+def test_two_level_muscle_table_builds(tmp_path):
+    """Two measured levels (three with 0 MPa) are enough: linear in pressure."""
+    path = tmp_path / "muscle.csv"
+    path.write_text(MUSCLE_HEADER + level(0.2) + level(0.4))
+    muscle = read_muscle_table(path)
+    import casadi as ca
+    e = ca.SX.sym("e")
+    dens = ca.Function("d", [e], [muscle.energy_density(e, 0.3)])
+    assert float(dens(0.05)) < 0     # pressurised and contracting: energy falls
+
+
 def test_muscle_table_errors(tmp_path):
     assert muscle_error(tmp_path, level(0.4)) == (
         "4: pressure_mpa: too few pressure levels (1; need at least 2 with at least 3 points each)")
-    assert muscle_error(tmp_path, level(0.2) + level(0.4)) == (
-        "7: pressure_mpa: too few pressure levels for the energy spline (3 counting 0 MPa; need "
-        "at least 4 counting 0 MPa, e.g. 0.1, 0.2, 0.3 MPa)")
     assert muscle_error(tmp_path, level(0.1) + level(0.2, (0.0, 0.1), (3.0, 1.0)) + level(0.4)) == (
         "6: contraction: too few points at pressure 0.2 MPa (2; need at least 3)")
     assert muscle_error(tmp_path, level(0.1) + level(0.2, (0.0, 0.15, 0.1))) == (

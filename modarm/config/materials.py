@@ -42,7 +42,6 @@ MIN_PRESSURE_LEVELS = 2
 SLACK_NOISE = 0.01
 """Normalised lengths down to 1 − SLACK_NOISE are accepted as measurement noise of a
 slack thread (they are left out of the fit); anything shorter is an error."""
-_SPLINE_LEVELS = 4  # TableMuscle's cubic spline over pressure needs 4 levels (with 0 MPa)
 _TABLE_EPS_RANGE = (-0.3, 0.45)  # contraction range TableMuscle builds its energy on
 
 _THREAD_COLUMNS = {"normalised_length": float, "load_n": float, "branch": str}
@@ -311,14 +310,6 @@ def read_muscle_table(path: str | os.PathLike, passive: PassiveTube | None = Non
         raise ConfigError(
             f"too few pressure levels ({len(levels)}; need at least {MIN_PRESSURE_LEVELS} "
             f"with at least {MIN_LEVEL_POINTS} points each)",
-            file=fname, line=last_line, field="pressure_mpa")
-    # TableMuscle fits a cubic B-spline over pressure, which CasADi only builds from 4
-    # levels or more (0 MPa is added when absent).
-    with_zero = len(levels) + (0 if any(lv[0] == 0 for lv in levels) else 1)
-    if with_zero < _SPLINE_LEVELS:
-        raise ConfigError(
-            f"too few pressure levels for the energy spline ({with_zero} counting 0 MPa; "
-            f"need at least {_SPLINE_LEVELS} counting 0 MPa, e.g. 0.1, 0.2, 0.3 MPa)",
             file=fname, line=last_line, field="pressure_mpa")
     levels.sort(key=lambda lv: lv[0])
     return TableMuscle(tuple(lv[0] for lv in levels), tuple(tuple(lv[1]) for lv in levels),

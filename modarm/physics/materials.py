@@ -73,7 +73,7 @@ class ThreadFit:
                            float(np.abs(load).max()))
         raise ValueError(
             f"no polynomial of order <= {max_order} fits the table within "
-            f"{tolerance:.0%} of the largest load (best: order {best[0]}, "
+            f"{tolerance * 100:g}% of the largest load (best: order {best[0]}, "
             f"error norm {best[2]:.3g} N > {target:.3g} N)")
 
     # Polynomial in x = (λ-1)/s and its integral, Horner form; works on SX and floats.
@@ -268,8 +268,9 @@ class TableMuscle:
             dens.append(-(cum - i0))
         grid = np.array(dens)  # (levels, eps)
         self_levels = np.array(levels)
+        # cubic needs 4 levels; with fewer, linear in pressure (still cubic in ε)
         return ca.interpolant("muscle_table", "bspline", [self_levels, eps_grid],
-                              grid.ravel(order="F"))
+                              grid.ravel(order="F"), {"degree": [3 if len(levels) >= 4 else 1, 3]})
 
     @property
     def max_pressure(self) -> float:

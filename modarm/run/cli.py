@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 from modarm.errors import ConfigError, ModarmError
@@ -178,4 +177,3 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-_ = time  # (time is used by callers timing demos)
