@@ -12,7 +12,7 @@ modules:                     # base to tip
   - {name: lift, type: contraction}
   - name: hand
     type: gripper
-    params: {finger_length_mm: 40, finger_stiffness_n_per_mm: 0.5}
+    params: {finger_length_mm: 40, finger_bend_deg: 90, finger_stiffness_n_per_mm: 8.0, friction: 1.5}
 interfaces: [vertex, vertex, vertex]   # between consecutive modules: vertex | plate
 valves:                      # valve id -> the groups it feeds; hardware channel; limit
   V1: {groups: [torsion_1.twist+, torsion_2.twist+], channel: 2, limit_mpa: 0.4}

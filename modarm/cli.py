@@ -183,20 +183,22 @@ def _add_arm(sub):
 
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    ns = argparse.Namespace(json=str(out / "study.json"), csv=str(out / "study.csv"),
-                            plots=str(out / "figures"), materials=None, strut_length="130",
-                            contact_mm="9", pmax="0.4", dp="0.05", arrangement=None)
-    return cmd_study(ns)
+    """The main job on the embedded default: the paper's cap opening on the simulated
+    arm (no hardware), with a rerun recording and the run log written to ``--out``."""
+    from .run.cli import run_demo
+    return run_demo(args.out)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="modarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    from .hw.cli import add_subcommands as add_hardware
+    from .run.cli import add_subcommands as add_run
     _add_study(sub)
     _add_arm(sub)
-    p = sub.add_parser("demo", help="the main job on the embedded default (no hardware)")
+    add_run(sub)
+    add_hardware(sub)
+    p = sub.add_parser("demo", help="the main job on the embedded default: the simulated cap opening")
     p.add_argument("--out", default="out", metavar="DIR")
     p.set_defaults(func=cmd_demo)
     return parser

@@ -1,9 +1,10 @@
 """Module III, gripper: the torsion module's 12 muscles driven together by one group.
 
 Both arrangements at equal pressure cancel their twists and draw the top triangle in;
-rubber fingers hang from the top-layer vertices (A22, B22, C22), continuing their struts
-by ``finger_length_mm``.  The aperture is the diameter of the circle through the three
-fingertips.  Holding a cylinder of diameter D, each finger bends by δ = D/2 − ρ (ρ the
+rubber fingers are fixed to the top-layer strut ends (A22, B22, C22): each leaves its
+strut bent towards the axis by ``finger_bend_deg`` (90°: square to the strut), with
+length ``finger_length_mm``, so the fingertips follow the struts as they tilt.  The
+aperture is the diameter of the circle through the three fingertips.  Holding a cylinder of diameter D, each finger bends by δ = D/2 − ρ (ρ the
 fingertip's distance from the axis as if the finger were rigid) and pushes on it with
 k_f δ: that bending energy ½ k_f δ² is part of the module's energy, so gripping an
 object also resists the closing.
@@ -16,7 +17,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from modarm.config.loader import non_negative, positive
+from modarm.config.loader import in_range, non_negative, positive
 from modarm.errors import ConfigError
 from modarm.module import ModuleType
 from modarm.physics.arrangements import parse
@@ -31,12 +32,15 @@ class GripperParams:
     #: module mass including fingers, g (an assumption: the rest of the paper's 339 g)
     mass_g: float = field(default=93.0, metadata={"check": positive()})
     arrangement: str = "(A11 A21, A12 C22)"
-    #: rubber finger beyond the strut tip, mm (an assumption)
+    #: rubber finger from the strut end to its tip, mm (an assumption)
     finger_length_mm: float = field(default=40.0, metadata={"check": non_negative()})
-    #: finger tip stiffness against an object, N/mm (an assumption: a soft rubber finger)
-    finger_stiffness_n_per_mm: float = field(default=0.5, metadata={"check": positive()})
-    #: friction coefficient finger/object (an assumption: rubber on plastic)
-    friction: float = field(default=0.8, metadata={"check": positive()})
+    #: angle between strut and finger, towards the axis, degrees (an assumption)
+    finger_bend_deg: float = field(default=90.0, metadata={"check": in_range(0.0, 150.0)})
+    #: fingertip stiffness against an object, N/mm (an assumption: a stiff rubber pad)
+    finger_stiffness_n_per_mm: float = field(default=8.0, metadata={"check": positive()})
+    #: friction coefficient finger/object (an assumption: rubber pads on a knurled cap;
+    #: with 1.0 the modelled grip slips below the paper's cap torque)
+    friction: float = field(default=1.5, metadata={"check": positive()})
 
     def __validate__(self, ctx):
         try:
@@ -57,13 +61,22 @@ class GripperModule(ModuleType):
         return list(plus.orbits) + list(plus.mirror().orbits), [0, 0, 0, 0]
 
     def _tip_radius(self, V, m):
-        """Distance (mm) of the A-fingertip from the module axis, rigid finger."""
+        """Distance (mm) of the A-fingertip from the module axis, rigid finger.
+
+        ``m`` is ``ca`` for symbolic vertices (rows 1×3) or ``np`` for numeric ones."""
         i, j = _TIPS[0]
-        u = (V[j, :] - V[i, :]) / self.strut_length
-        tip = V[j, :] + self.params.finger_length_mm * u
-        c = (V[VERTEX_INDEX["A11"], :] + V[VERTEX_INDEX["B11"], :] + V[VERTEX_INDEX["C11"], :]) / 3
-        d = tip[0, :2] - c[0, :2] if m is ca else tip[:2] - c[:2]
-        return m.sqrt(m.dot(d, d)) if m is ca else float(np.linalg.norm(d))
+        row = (lambda k: V[k, :]) if m is ca else (lambda k: V[k])
+        top = row(j)
+        u = (top - row(i)) / self.strut_length                       # strut direction
+        c = (row(VERTEX_INDEX["A11"]) + row(VERTEX_INDEX["B11"]) + row(VERTEX_INDEX["C11"])) / 3
+        inward = c - top
+        inward = (m.horzcat(inward[0], inward[1], 0) if m is ca else np.array([inward[0], inward[1], 0.0]))
+        w = inward - m.dot(inward, u) * u                            # ⟂ strut, towards the axis
+        w = w / m.sqrt(m.dot(w, w))
+        beta = math.radians(self.params.finger_bend_deg)
+        tip = top + self.params.finger_length_mm * (math.cos(beta) * u + math.sin(beta) * w)
+        d = tip - c
+        return m.sqrt(d[0] ** 2 + d[1] ** 2)
 
     def extra_energy(self, q, V, extra):
         D = extra["object_diameter_mm"]
