@@ -9,14 +9,12 @@ initial: {V2: on, V3: on}        # at t = 0; every other valve vented
 settle_s: 1.0                    # the initial state is held this long before the first step
 task:                            # simulated environment (sim backend only)
   bottle_cap:
-    # The gripper model closes to a 118 mm fingertip circle at 0.4 MPa and holds only
-    # objects wider than that: the "cap" is the fingers' equivalent diameter.
-    diameter_mm: 140
-    # calibrate_cap_torque(arm, loss_deg=20) = 464.06 N·mm: each torsion module twists
-    # 20 deg less under it (20.1, 19.8 deg) at 0.4 MPa.
-    torque_nmm: 464
-    # 3.5 cycles of cap rotation (98.35 deg each with the defaults): calibrate_release_deg.
-    release_deg: 344
+    diameter_mm: 40              # a wide-neck cap: the hand (48 mm open) holds 461 N·mm on it
+    # calibrate_cap_torque(arm, loss_deg=20) = 460.9 N·mm: each torsion module twists
+    # 20 deg less under it (20.3, 19.7 deg) at 0.4 MPa.
+    torque_nmm: 461
+    # 3.5 cycles of cap rotation (105.17 deg each with the defaults): calibrate_release_deg.
+    release_deg: 368
 steps:
   - name: cycle
     repeat: 4

@@ -16,6 +16,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
+import yaml
 from hypothesis import given, settings
 
 from modarm.cli import main
@@ -40,10 +41,12 @@ def line_of(text: str, fragment: str) -> int:
     return text[:text.index(fragment)].count("\n") + 1
 
 
-def edited(tmp_path: Path, old: str, new: str, name: str = "arm.yaml") -> tuple[Path, str]:
-    """The paper's file with `old` (which must occur once) replaced by `new`, written out."""
-    assert ARM_TEXT.count(old) == 1, f"{old!r} must occur exactly once in the paper's file"
-    text = ARM_TEXT.replace(old, new)
+def edited(tmp_path: Path, old: str | re.Pattern, new: str,
+           name: str = "arm.yaml") -> tuple[Path, str]:
+    """The paper's file with `old` (text or a pattern, matching once) replaced by `new`."""
+    pattern = old if isinstance(old, re.Pattern) else re.compile(re.escape(old))
+    assert len(pattern.findall(ARM_TEXT)) == 1, f"{old!r} must occur exactly once in the paper's file"
+    text = pattern.sub(lambda _: new, ARM_TEXT)
     path = tmp_path / name
     path.write_text(text, encoding="utf-8")
     return path, text
@@ -70,9 +73,11 @@ def test_paper_arm_weighs_339_g():
 
 
 def test_paper_arm_gripper_params_from_the_file():
+    written = yaml.safe_load(ARM_TEXT)["modules"][3]["params"]
     hand = load_arm(str(ARM_PATH)).modules[3]
-    assert hand.params.finger_length_mm == 40
-    assert hand.params.finger_stiffness_n_per_mm == 0.5
+    assert written and {k: getattr(hand.params, k) for k in written} == written
+    untouched = {f.name for f in dataclasses.fields(GripperParams)} - set(written)
+    assert all(getattr(hand.params, k) == getattr(GripperParams(), k) for k in untouched)
 
 
 def test_paper_arm_valve_map():
@@ -122,10 +127,11 @@ ERRORS = [
     ("negative_strut_length", "{name: torsion_1, type: torsion}",
      "{name: torsion_1, type: torsion, params: {strut_length_mm: -130}}", "name: torsion_1",
      "modules[0].params.strut_length_mm: must be > 0, got -130"),
-    ("unknown_params_key", "{finger_length_mm: 40,", "{finger_lenght_mm: 40,", "finger_lenght_mm",
+    ("unknown_params_key", "{finger_length_mm:", "{finger_lenght_mm:", "finger_lenght_mm",
      f"modules[3].params: unknown key 'finger_lenght_mm' (known: {GRIPPER_KEYS}); "
      "did you mean 'finger_length_mm'?"),
-    ("params_wrong_type", "finger_stiffness_n_per_mm: 0.5", "finger_stiffness_n_per_mm: soft",
+    ("params_wrong_type", re.compile(r"finger_stiffness_n_per_mm: [0-9.]+"),
+     "finger_stiffness_n_per_mm: soft",
      "finger_stiffness_n_per_mm: soft",
      "modules[3].params.finger_stiffness_n_per_mm: expected a number, got 'soft'"),
     ("bad_arrangement_name", "{name: torsion_2, type: torsion}",

@@ -57,7 +57,7 @@ def test_demo_removes_the_cap_in_four_cycles(demo: Path) -> None:
     cap, cycles = doc["cap"], doc["cycles"]
     assert cap["removed"] and doc["aborted"] is None
     assert [c["cycle"] for c in cycles] == [1, 2, 3, 4]
-    release = 344
+    release = 368
     assert cycles[2]["cap_angle_deg"] < release < cycles[3]["cap_angle_deg"]
     lift = [s for s in doc["steps"] if s["name"] == "lift with cap"][0]
     assert lift["start_s"] <= cap["removed_at_s"] <= lift["end_s"]
