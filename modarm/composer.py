@@ -212,8 +212,10 @@ class Arm:
                                 hold_stiffness=hold_stiffness, hold_angle=math.radians(hold_angle_deg))
 
     #: largest parameter change per quasi-static step: MPa, N·mm, N, m/s², mm, N·mm/rad
-    _STEP = {"pressure": 0.02, "torque": 20.0, "force": 0.5, "gravity": 2.5, "extra": 5.0,
+    _STEP = {"pressure": 0.05, "torque": 20.0, "force": 0.5, "gravity": 2.5, "extra": 5.0,
              "hold_stiffness": 1e4, "hold_angle": 0.05}
+    #: a direct answer this close to the last state (strut lengths, rad) needs no path
+    _NEAR = 0.1
 
     def solve(self, params: np.ndarray, x0: np.ndarray | None = None) -> ArmState:
         """Equilibrium reached quasi-statically from the last solved state.
@@ -249,6 +251,11 @@ class Arm:
             d = np.abs(delta[self.layout.slices[name]])
             if d.size:
                 n = max(n, int(np.ceil(d.max() / step)))
+        if n > 1:
+            # a state close to the last one needs no path (e.g. a held cap that slips)
+            eq = solve(self.problem, self._x, target, fallback=False)
+            if eq.ok and float(np.max(np.abs(eq.x - self._x) / self.scale)) < self._NEAR:
+                return eq
         x, s, ds, smallest = self._x, 0.0, 1.0 / n, 1.0 / (256 * n)
         eq = None
         while s < 1.0:
@@ -301,56 +308,88 @@ class Arm:
 class _ArmEvaluator:
     """(x, p) -> (U, ∇U, ∇²U) of the arm, assembled from each module's compiled
     function.  The arm-level terms (gravity offsets, payload, tip wrench, hold spring)
-    are linear or quadratic in the h's and ψ's and are added here exactly."""
+    are linear or quadratic in the h's and ψ's and are added here exactly.
+
+    Every module's inputs and outputs live in rows of shared arrays, so gathering the
+    modules' coordinates is one indexed copy and scattering their gradients and
+    Hessians into the arm's is one ``bincount`` each (the arm is called ~10⁴ times per
+    simulated run: Python overhead matters as much as the compiled calls)."""
 
     def __init__(self, arm: Arm):
-        from .physics.solver import _Evaluator
         self.arm = arm
-        self.parts = []
+        k, n = len(arm.modules), arm.n
+        self.X, self.P = np.zeros((k, 8)), [None] * k
+        self.U, self.G, self.H = np.zeros((k, 1)), np.zeros((k, 8)), np.zeros((k, 8, 8))
+        self.calls = []
+        src, dst, g_sel, g_to, h_sel, h_to = [], [], [], [], [], []
         for i, m in enumerate(arm.modules):
-            idx = np.array([ref if kind == "x" else -1 for kind, ref in arm._slots[i]])
-            const = np.array([0.0 if kind == "x" else ref for kind, ref in arm._slots[i]])
-            mask = idx >= 0
-            free = idx[mask]
-            self.parts.append((_Evaluator(m.model.fgh), free, mask, const,
-                               np.ix_(free, free), np.ix_(mask, mask)))
-        self.h_idx = np.array([arm._slots[i][6][1] for i in range(len(arm.modules))])
-        self.psi_idx = np.array([arm._slots[i][7][1] for i in range(len(arm.modules))])
+            fn = m.model.fgh
+            self.P[i] = np.zeros(fn.size1_in(1))
+            buf, call = fn.buffer()
+            buf.set_arg(0, memoryview(self.X[i]))
+            buf.set_arg(1, memoryview(self.P[i]))
+            buf.set_res(0, memoryview(self.U[i]))
+            buf.set_res(1, memoryview(self.G[i]))
+            buf.set_res(2, memoryview(self.H[i]))
+            self.calls.append((buf, call))
+            for c, (kind, ref) in enumerate(arm._slots[i]):
+                if kind == "x":
+                    src.append(ref)
+                    dst.append(8 * i + c)
+                else:
+                    self.X[i, c] = ref          # fixed coordinates stay in the buffer
+            free = [(c, ref) for c, (kind, ref) in enumerate(arm._slots[i]) if kind == "x"]
+            for c, ref in free:
+                g_sel.append(8 * i + c)
+                g_to.append(ref)
+                for c2, ref2 in free:
+                    h_sel.append(64 * i + 8 * c + c2)
+                    h_to.append(n * ref + ref2)
+        self.src, self.dst = np.array(src), np.array(dst)
+        self.g_sel, self.g_to = np.array(g_sel), np.array(g_to)
+        self.h_sel, self.h_to = np.array(h_sel), np.array(h_to)
+        self.h_idx = np.array([arm._slots[i][6][1] for i in range(k)])
+        self.psi_idx = np.array([arm._slots[i][7][1] for i in range(k)])
         self.ix_psi = np.ix_(self.psi_idx, self.psi_idx)
         self._p_key = None
+        # where each module's pressures, weight and extras sit in its parameter buffer
+        self._param_maps, gi, ei = [], 0, 0
+        for i, m in enumerate(arm.modules):
+            E = m.energy
+            self.P[i][:E.layout.size] = arm.module_params(i, np.zeros(len(m.groups)), 0.0)
+            n_e = len(m.extra_parameters)
+            self._param_maps.append((self.P[i], E.layout.slices["pressure"], E.layout.slices["weight"],
+                                     slice(E.layout.size, E.layout.size + n_e),
+                                     slice(gi, gi + len(m.groups)), slice(ei, ei + n_e), m.mass_kg))
+            gi += len(m.groups)
+            ei += n_e
 
-    def _module_params(self, p):
+    def _set_params(self, p) -> np.ndarray:
+        """Write each module's parameters into its buffer; return ∂U/∂h_j of the
+        arm's linear terms (every weight further out, the payload, the tip force)."""
         arm, lay = self.arm, self.arm.layout
         pres, extra = p[lay.slices["pressure"]], p[lay.slices["extra"]]
         gz = p[lay.slices["gravity"]][0] * (1.0 if arm.mounting == "hanging" else -1.0)
-        out, weights, gi, ei = [], [], 0, 0
-        for i, m in enumerate(arm.modules):
-            w = m.mass_kg * gz / 6
-            pm = np.concatenate([arm.module_params(i, pres[gi:gi + len(m.groups)], w),
-                                 extra[ei:ei + len(m.extra_parameters)]])
-            out.append(pm)
-            weights.append(6 * w)
-            gi += len(m.groups)
-            ei += len(m.extra_parameters)
-        # ∂U/∂h_j of the linear terms: every weight further out, the payload, the force
-        n = len(arm.modules)
-        beyond = np.array([sum(weights[j + 1:]) for j in range(n)])
-        dh = -(beyond + arm.payload_kg * gz + p[lay.slices["force"]][0])
-        return out, dh
+        weights = np.empty(len(arm.modules))
+        for i, (buf, sl_p, sl_w, sl_e, src_p, src_e, mass) in enumerate(self._param_maps):
+            buf[sl_p] = pres[src_p]
+            buf[sl_w] = mass * gz / 6
+            buf[sl_e] = extra[src_e]
+            weights[i] = mass * gz
+        beyond = np.concatenate([np.cumsum(weights[::-1])[::-1][1:], [0.0]])
+        return -(beyond + arm.payload_kg * gz + p[lay.slices["force"]][0])
 
     def __call__(self, x, p):
         key = p.tobytes()
         if key != self._p_key:  # the module parameters only change with p
-            self._p_key, (self._pm, self._dh) = key, self._module_params(p)
+            self._p_key, self._dh = key, self._set_params(p)
         n = len(x)
-        U, G, H = 0.0, np.zeros(n), np.zeros((n, n))
-        for (ev, free, mask, const, ix_arm, ix_mod), pm in zip(self.parts, self._pm):
-            q = const.copy()
-            q[mask] = x[free]
-            u, g, h = ev(q, pm)
-            U += u
-            G[free] += g[mask]
-            H[ix_arm] += h[ix_mod]
+        self.X.ravel()[self.dst] = x[self.src]
+        for _, call in self.calls:
+            call()
+        U = float(self.U.sum())
+        G = np.bincount(self.g_to, weights=self.G.ravel()[self.g_sel], minlength=n)
+        H = np.bincount(self.h_to, weights=self.H.ravel()[self.h_sel], minlength=n * n).reshape(n, n)
         lay = self.arm.layout
         hs, psis = x[self.h_idx], x[self.psi_idx]
         # Σ_j dh_j h_j reproduces Σ_i −W_i z_base_i − (payload g + F) z_tip
@@ -364,17 +403,16 @@ class _ArmEvaluator:
         return U, G, H
 
 
-def arm_geometry(arm: Arm, state: ArmState, pressures: Mapping[str, float] | None = None) -> dict:
-    """The arm's drawing in the world frame, as the rerun sink's ``geometry`` mapping.
-
-    Vertices of every module stacked (12 per module); struts and threads as vertex-index
-    pairs; each muscle as the 4-vertex polyline it is routed along (far end of strut a,
-    a, b, far end of strut b); each muscle's pressure (MPa) from ``pressures`` by
-    ``module.group``.
-    """
+def arm_topology(arm: Arm) -> dict:
+    """What never changes in the arm's drawing (cached on the arm): struts and threads
+    as vertex-index pairs into the stacked vertices (12 per module), each muscle as the
+    4-vertex polyline it is routed along (far end of strut a, a, b, far end of strut
+    b) with its ``module.group``, and the module of each vertex."""
+    cached = getattr(arm, "_topology", None)
+    if cached is not None:
+        return cached
     from .physics.geometry import STRUT_INDEX, THREAD_INDEX, VERTEX_INDEX, strut_partner
-    verts = np.vstack(arm.world_vertices(state))
-    struts, threads, muscles, mp, owner = [], [], [], [], []
+    struts, threads, muscles, groups, owner = [], [], [], [], []
     for i, m in enumerate(arm.modules):
         off = 12 * i
         struts.append(STRUT_INDEX + off)
@@ -383,14 +421,26 @@ def arm_geometry(arm: Arm, state: ArmState, pressures: Mapping[str, float] | Non
         for k, orbit in enumerate(E.orbits):
             if orbit.degenerate:
                 continue
-            group = f"{m.name}.{m.groups[E.groups[k]]}"
             for a, b in orbit.muscles:
                 muscles.append([off + VERTEX_INDEX[v] for v in (strut_partner(a), a, b, strut_partner(b))])
-                mp.append(float((pressures or {}).get(group, 0.0)))
+                groups.append(f"{m.name}.{m.groups[E.groups[k]]}")
         owner += [i] * 12
-    return {"vertices": verts, "struts": np.vstack(struts), "threads": np.vstack(threads),
-            "muscles": np.array(muscles, dtype=int).reshape(-1, 4),
-            "muscle_pressure_mpa": np.array(mp), "module_of_vertex": np.array(owner)}
+    arm._topology = {"struts": np.vstack(struts), "threads": np.vstack(threads),
+                     "muscles": np.array(muscles, dtype=int).reshape(-1, 4),
+                     "muscle_groups": groups, "module_of_vertex": np.array(owner)}
+    return arm._topology
+
+
+def arm_geometry(arm: Arm, state: ArmState, pressures: Mapping[str, float] | None = None) -> dict:
+    """The arm's drawing in the world frame, as the rerun sink's ``geometry`` mapping:
+    :func:`arm_topology` plus the stacked vertices (mm) and each muscle's pressure (MPa,
+    from ``pressures`` by ``module.group``)."""
+    topo = arm_topology(arm)
+    pressures = pressures or {}
+    return {"vertices": np.vstack(arm.world_vertices(state)),
+            "struts": topo["struts"], "threads": topo["threads"], "muscles": topo["muscles"],
+            "muscle_pressure_mpa": np.array([float(pressures.get(g, 0.0)) for g in topo["muscle_groups"]]),
+            "module_of_vertex": topo["module_of_vertex"]}
 
 
 def predict(arm: Arm, pressures: Mapping[str, float] | None = None, torque_nmm: float = 0.0,

@@ -17,6 +17,7 @@ registered exactly the same way from the package ``modarm_modules`` (folder
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -165,7 +166,19 @@ def load_type(name: str) -> type[ModuleType]:
         cls = eps[name].load()
     except Exception as exc:  # a broken third-party plugin must not crash the CLI
         raise ConfigError(f"module type '{name}' failed to load from {eps[name].value}: {exc}") from None
+    where = f"module type '{name}' ({eps[name].value})"
     if not (isinstance(cls, type) and issubclass(cls, ModuleType)):
-        raise ConfigError(f"module type '{name}' ({eps[name].value}) does not derive from "
+        raise ConfigError(f"{where} does not derive from "
                           f"modarm.module.ModuleType: did you forget to subclass it?")
+    params = getattr(cls, "Params", None)
+    if not dataclasses.is_dataclass(params):
+        raise ConfigError(f"{where} has no Params dataclass (the schema of its YAML params)")
+    fields = {f.name for f in dataclasses.fields(params)}
+    missing = [f for f in ("strut_length_mm", "mass_g") if f not in fields]
+    if missing:
+        raise ConfigError(f"{where}: Params lacks {', '.join(missing)}")
+    if not (isinstance(cls.groups, tuple) and cls.groups and all(isinstance(g, str) for g in cls.groups)):
+        raise ConfigError(f"{where}: groups must be a non-empty tuple of valve-group names")
+    if cls.orbits is ModuleType.orbits:
+        raise ConfigError(f"{where} does not implement orbits() (its muscle orbits and groups)")
     return cls

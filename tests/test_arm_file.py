@@ -179,6 +179,21 @@ def test_missing_file_names_it(tmp_path):
         load_arm(str(path))
 
 
+@pytest.mark.parametrize("old, new, field", [
+    ("payload_g: 0 ", "materials: nope.yaml\npayload_g: 0 ", "materials"),
+    ("{name: lift, type: contraction}", "{name: lift, type: contraction, materials: nope.yaml}",
+     "modules[2].materials"),
+], ids=["arm_materials", "module_materials"])
+def test_missing_materials_file_points_at_the_arm_field(tmp_path, old, new, field):
+    # the arm file is what the user edits: name it and the line that asks for the file
+    path, text = edited(tmp_path, old, new)
+    with pytest.raises(ConfigError) as info:
+        load_arm(str(path))
+    message = str(info.value)
+    assert message.startswith(f"{path}:{line_of(text, 'nope.yaml')}: {field}: "), message
+    assert "nope.yaml" in message and "No such file or directory" in message
+
+
 # ------------------------------------------------------------------ the CLI
 def run_cli(capsys, argv: list[str]) -> tuple[int, str, str]:
     status = main(argv)

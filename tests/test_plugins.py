@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from modarm.cli import main
 from modarm.composer import Arm
 from modarm.config.arm import load_arm
 from modarm.errors import ConfigError
@@ -216,6 +217,53 @@ def test_plugin_that_fails_to_import(install, tmp_path):
             "module type 'broken' failed to load from brokenmods:Broken: "
             "No module named 'no_such_module_anywhere'")):
         load_type("broken")
+
+
+BROKEN = """
+from modarm.module import ModuleType
+from modarm_modules.torsion import TorsionParams
+
+
+class NoParams(ModuleType):
+    type_name = "no_params"
+    groups = ("twist",)
+
+
+class PlainParams(ModuleType):
+    type_name = "plain_params"
+    groups = ("twist",)
+
+    class Params:
+        strut_length_mm = 130.0
+        mass_g = 80.0
+
+
+class NoOrbits(ModuleType):
+    type_name = "no_orbits"
+    Params = TorsionParams
+    groups = ("twist+", "twist-")
+"""
+
+
+@pytest.mark.parametrize("name, value, what", [
+    ("no_params", "brokenmods:NoParams", "Params"),
+    ("plain_params", "brokenmods:PlainParams", "Params"),
+    ("no_orbits", "brokenmods:NoOrbits", "orbits"),
+])
+def test_plugin_missing_parts_is_a_config_error(install, capsys, name, value, what):
+    # a broken third-party type must not crash the CLI: load_type checks what the
+    # arm needs and names the plugin, the entry point and the missing part
+    folder = install("brokenmods", BROKEN, {name: value}, dist="brokenmods")
+    with pytest.raises(ConfigError, match=rf"module type '{name}' \({re.escape(value)}\).*{re.escape(what)}"):
+        load_type(name)
+    text = f"name: x\nmounting: hanging\nsupply_mpa: 0.4\nvalves: {{}}\nmodules:\n  - {{name: m, type: {name}}}\n"
+    path = write_arm(folder, text)
+    status = main(["arm", str(path)])
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert "Traceback" not in err
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith(f"modarm: {path}:{line_of(text, 'type:')}: modules[0].type: module type '{name}'"), err
 
 
 # ------------------------------------------------------------------ the documented example

@@ -36,8 +36,8 @@ class ValveEntry:
     groups: list[str]
     #: hardware channel (Firmata pin, controller channel)
     channel: int | None = None
-    #: highest pressure this valve may be driven to, MPa
-    limit_mpa: float = field(default=0.4, metadata={"check": positive()})
+    #: highest pressure this valve may be driven to, MPa (default: the supply)
+    limit_mpa: float | None = field(default=None, metadata={"check": positive()})
     #: the controller can set pressures on this valve (not just on/off)
     proportional: bool = False
 
@@ -58,7 +58,7 @@ class ArmFile:
     valves: dict[str, ValveEntry]
     #: between consecutive modules, base to tip: ``vertex`` (top triangle of one on the
     #: bottom triangle of the next, vertex to vertex) or ``plate`` (both on a rigid plate)
-    interfaces: list[Literal["vertex", "plate"]] = field(default_factory=list)
+    interfaces: list[Literal["vertex", "plate"]] | None = None
     description: str = ""
     #: ``free``: the base holds the first bottom triangle in place but not its size;
     #: ``plate``: clamped to a rigid base plate
@@ -82,11 +82,14 @@ class ArmFile:
                 ctx.error(f"modules[{i}].name", f"duplicate module name '{m.name}' "
                           f"(also modules[{seen[m.name]}])")
             seen[m.name] = i
-        if self.interfaces and len(self.interfaces) != len(self.modules) - 1:
+        if self.interfaces is not None and len(self.interfaces) != len(self.modules) - 1:
             ctx.error("interfaces", f"expected {len(self.modules) - 1} interfaces (one between "
                       f"each pair of modules), got {len(self.interfaces)}")
         channels = {}
         for vid, v in self.valves.items():
+            if v.limit_mpa is None:
+                # default: the supply (filled in here so every reader sees a number)
+                object.__setattr__(v, "limit_mpa", self.supply_mpa)
             if v.limit_mpa > self.supply_mpa:
                 ctx.error(f"valves.{vid}.limit_mpa", f"limit {v.limit_mpa} MPa is above the supply "
                           f"({self.supply_mpa} MPa)")
@@ -113,7 +116,9 @@ class LoadedArm:
 
     @property
     def interfaces(self) -> list[str]:
-        return list(self.spec.interfaces) or ["vertex"] * (len(self.modules) - 1)
+        if self.spec.interfaces is None:
+            return ["vertex"] * (len(self.modules) - 1)
+        return list(self.spec.interfaces)
 
 
 def _resolve(base: Path, rel: str | None) -> str | None:
@@ -149,7 +154,10 @@ def load_arm(path: str) -> LoadedArm:
     group_valve: dict[str, str] = {}
     for vid, v in spec.valves.items():
         for k, g in enumerate(v.groups):
-            mod, _, grp = g.partition(".")
+            mod, dot, grp = g.partition(".")
+            if not dot:
+                raise error_at(spec, f"valves.{vid}.groups[{k}]", f"expected module_name.group, "
+                               f"got '{g}' (e.g. '{modules[0].name}.{modules[0].groups[0]}')")
             if mod not in by_name:
                 raise error_at(spec, f"valves.{vid}.groups[{k}]", f"unknown module '{mod}' in '{g}' "
                                f"(modules: {', '.join(by_name)})")
@@ -178,6 +186,6 @@ def _load_materials_at(spec, field_path: str, path: str | None) -> Materials:
     try:
         return load_materials(path)
     except ConfigError as exc:
-        if exc.file == path:
-            raise
-        raise error_at(spec, field_path, exc.detail) from None
+        if exc.file == path and exc.line is not None:
+            raise  # an error inside the materials file names its own file and line
+        raise error_at(spec, field_path, str(exc)) from None

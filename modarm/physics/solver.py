@@ -133,38 +133,42 @@ def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
     """Damped Newton with Hessian modification and Armijo backtracking on U.
 
     One compiled call per iteration: the trial point's (U, ∇U, ∇²U) is reused as the
-    next iterate's when accepted.
+    next iterate's when accepted.  Steps are taken in scaled coordinates (lengths in
+    units of L, angles in radians) so that one step limit fits all of them.
     """
+    s = problem.scale
+    ss = problem._ipopt.get("ss")
+    if ss is None:
+        ss = problem._ipopt["ss"] = np.outer(s, s)
+    stop = GRAD_TOL * 0.01 * problem.length_ref
     x = np.array(x0, float)
     U, g, H = _eval(problem, x, p)
-    s = problem.scale
-    n = len(x)
     for it in range(1, max_iter + 1):
-        if float(np.max(np.abs(s * g))) / problem.length_ref < GRAD_TOL * 0.01:
-            return _verify(problem, x, U, g, H, it - 1, "newton", "")
-        # Newton step in scaled coordinates; near a minimum H is positive definite and a
-        # plain solve is the cheapest; otherwise shift the spectrum (a descent direction).
-        Hs = H * s[:, None] * s[None, :]
         gs = g * s
+        if np.abs(gs).max() < stop:
+            return _verify(problem, x, U, g, H, it - 1, "newton", "")
+        # near a minimum H is positive definite and a plain solve is the cheapest;
+        # otherwise shift the spectrum so that the step still goes downhill
+        Hs = H * ss
         try:
             dz = -np.linalg.solve(Hs, gs)
         except np.linalg.LinAlgError:
             dz = gs * 0.0
-        if not float(gs @ dz) < 0:
+        if not gs @ dz < 0:
             w, v = np.linalg.eigh(Hs)
             shift = max(0.0, -w[0]) + 1e-6 * max(1.0, abs(w).max())
             dz = -(v @ ((v.T @ gs) / (w + shift)))
-        # limit the step to 0.3 rad / 0.3 L so a poor start cannot fly off
-        big = float(np.max(np.abs(dz)))  # scaled units: L for lengths, rad for angles
+        big = np.abs(dz).max()   # limit the step to 0.3 L / 0.3 rad: a poor start cannot fly off
         if big > 0.3:
             dz *= 0.3 / big
         dx = dz * s
-        slope = float(g @ dx)
+        slope = g @ dx
+        slack = 1e-12 * max(1.0, abs(U))
         t = 1.0
         for _ in range(30):
             xt = x + t * dx
             Ut, gt, Ht = _eval(problem, xt, p)
-            if np.isfinite(Ut) and Ut <= U + 1e-4 * t * slope + 1e-12 * max(1.0, abs(U)):
+            if Ut <= U + 1e-4 * t * slope + slack:   # False for NaN too
                 break
             t *= 0.5
         else:

@@ -46,7 +46,7 @@ from typing import Mapping
 import numpy as np
 
 from modarm.errors import ConfigError, HardwareError
-from modarm.physics.geometry import STRUT_INDEX, THREAD_INDEX, VERTEX_INDEX, strut_partner
+from modarm.composer import arm_geometry
 from modarm.run.backend import RunSink, ValveCommand, ValveSpec
 
 #: muscle filling time constant through an energised valve, s (an assumption)
@@ -132,13 +132,16 @@ class SimBackend:
     tick_hz : float, Hz
         Informational (the sequencer decides the ticks).
     geometry : bool
-        Put the stacked world geometry in every state (for the rerun sink).
+        Put the stacked world geometry in the states (for the rerun sink).
+    geometry_hz : float, Hz
+        ... at most this often (the rerun sink draws 3D at 25 Hz by default).
     """
 
     def __init__(self, arm, loaded_arm, task: BottleCap | None = None, tick_hz: float = 100.0,
-                 geometry: bool = True) -> None:
+                 geometry: bool = True, geometry_hz: float = 25.0) -> None:
         self.arm, self.loaded, self.task, self.tick_hz = arm, loaded_arm, task, tick_hz
-        self.geometry = geometry
+        self.geometry, self.geometry_hz = geometry, geometry_hz
+        self._next_geometry_s = 0.0
         self.valves: dict[str, _Valve] = {}
         self.specs: dict[str, ValveSpec] = {}
         self.supply_mpa = 0.0
@@ -156,7 +159,7 @@ class SimBackend:
         self.specs = {v.valve: v for v in valves}
         self.valves = {v.valve: _Valve() for v in valves}
         self.supply_mpa, self.log = float(supply_mpa), log
-        self._topology()
+        self._next_geometry_s = 0.0
         self.arm.reset()
         self.last = self._solve({})
         if self.task is not None:
@@ -190,7 +193,7 @@ class SimBackend:
         state = self._step_task(t_s, groups) if self.task is not None else self._solve(groups)
         self.last = state
         t1 = time.perf_counter()
-        out = self._telemetry(state, valve_p, groups)
+        out = self._telemetry(t_s, state, valve_p, groups)
         self.timings["telemetry"] += time.perf_counter() - t1
         return out
 
@@ -276,26 +279,7 @@ class SimBackend:
         return slip
 
     # ---------------------------------------------------------------- telemetry
-    def _topology(self) -> None:
-        struts, threads, muscles, owner, rows = [], [], [], [], []
-        for i, m in enumerate(self.arm.modules):
-            o = 12 * i
-            struts.append(STRUT_INDEX + o)
-            threads.append(THREAD_INDEX + o)
-            owner.append(np.full(12, i))
-            for orbit, g in zip(m.energy.orbits, m.energy.groups):
-                group = f"{m.name}.{m.groups[g]}"
-                for a, b in orbit.muscles:
-                    muscles.append([VERTEX_INDEX[strut_partner(a)] + o, VERTEX_INDEX[a] + o,
-                                    VERTEX_INDEX[b] + o, VERTEX_INDEX[strut_partner(b)] + o])
-                    rows.append(group)
-        self._struts = np.concatenate(struts)
-        self._threads = np.concatenate(threads)
-        self._muscles = np.asarray(muscles, dtype=int).reshape(-1, 4)
-        self._owner = np.concatenate(owner)
-        self._muscle_groups = rows
-
-    def _telemetry(self, state, valve_p: Mapping[str, float],
+    def _telemetry(self, t_s: float, state, valve_p: Mapping[str, float],
                    groups: Mapping[str, float]) -> dict:
         out: dict[str, object] = {
             "pressures_mpa": dict(valve_p),
@@ -308,13 +292,10 @@ class SimBackend:
             out["cap_angle_deg"] = self.task.rotation_deg
             out["grip_force_n"] = float(state.outputs[self._hand_index]["grip_force_n"])
             out["cap"] = self.task.as_dict()
-        if self.geometry:
-            out["geometry"] = {
-                "vertices": np.concatenate(self.arm.world_vertices(state)),
-                "struts": self._struts, "threads": self._threads, "muscles": self._muscles,
-                "muscle_pressure_mpa": np.array([groups.get(g, 0.0)
-                                                 for g in self._muscle_groups]),
-                "module_of_vertex": self._owner}
+        # the 3D drawing only at geometry_hz: the sink would decimate it anyway
+        if self.geometry and t_s >= self._next_geometry_s - 1e-9:
+            out["geometry"] = arm_geometry(self.arm, state, groups)
+            self._next_geometry_s = t_s + 1.0 / self.geometry_hz
         return out
 
 
