@@ -211,11 +211,9 @@ class Arm:
                                 gravity=GRAVITY if gravity else 0.0, extra=ex,
                                 hold_stiffness=hold_stiffness, hold_angle=math.radians(hold_angle_deg))
 
-    #: largest parameter change per quasi-static step: MPa, N·mm, N, m/s², mm, N·mm/rad
-    _STEP = {"pressure": 0.05, "torque": 20.0, "force": 0.5, "gravity": 2.5, "extra": 5.0,
-             "hold_stiffness": 1e4, "hold_angle": 0.05}
-    #: a direct answer this close to the last state (strut lengths, rad) needs no path
-    _NEAR = 0.1
+    #: largest state change accepted in one quasi-static step (strut lengths, rad);
+    #: a larger one may be a jump to another branch, so the step is halved
+    _NEAR = 0.3
 
     def solve(self, params: np.ndarray, x0: np.ndarray | None = None) -> ArmState:
         """Equilibrium reached quasi-statically from the last solved state.
@@ -243,52 +241,66 @@ class Arm:
         return self.state(eq, params)
 
     def _follow(self, target: np.ndarray) -> Equilibrium:
+        """Move the loads from the last solved ones to ``target`` in steps whose answers
+        stay within :attr:`_NEAR` of the state before them: the whole way at once when
+        that holds (every simulator tick), smaller steps where the arm moves a lot."""
         from .errors import SolverError
-        start = self._p
-        delta = target - start
-        n = 1
-        for name, step in self._STEP.items():
-            d = np.abs(delta[self.layout.slices[name]])
-            if d.size:
-                n = max(n, int(np.ceil(d.max() / step)))
-        if n > 1:
-            # a state close to the last one needs no path (e.g. a held cap that slips)
-            eq = solve(self.problem, self._x, target, fallback=False)
-            if eq.ok and float(np.max(np.abs(eq.x - self._x) / self.scale)) < self._NEAR:
-                return eq
-        x, s, ds, smallest = self._x, 0.0, 1.0 / n, 1.0 / (256 * n)
+        start, delta = self._p, target - self._p
+        x, s, ds, smallest = self._x, 0.0, 1.0, 1.0 / 1024
+        guess = self._predict(delta)
         eq = None
         while s < 1.0:
             s_try = min(1.0, s + ds)
-            p_try = start + s_try * delta
-            eq = solve(self.problem, x, p_try, fallback=False)
-            if not eq.ok and ds > smallest:
+            x0 = guess if (guess is not None and s == 0.0 and s_try == 1.0) else x
+            eq = solve(self.problem, x0, start + s_try * delta, fallback=False)
+            near = eq.ok and float(np.max(np.abs(eq.x - x) / self.scale)) < self._NEAR
+            if not near and ds > smallest:
                 ds /= 2
                 continue
-            if not eq.ok:
-                eq = solve(self.problem, x, p_try, escape_saddle=True)
+            if not eq.ok:  # the branch ends here: the arm snaps to the nearest stable state
+                eq = solve(self.problem, x, start + s_try * delta, escape_saddle=True)
                 if not eq.ok:
-                    raise SolverError(f"no stable arm equilibrium at step {s_try:.4f} of the way "
+                    raise SolverError(f"no stable arm equilibrium at {s_try:.4f} of the way "
                                       f"to the requested loads: {eq.message}")
                 self.snaps += 1
             x, s = eq.x, s_try
-            ds = min(2 * ds, 1.0 / n)
+            ds = min(2 * ds, 1.0)
+        self._last_move = (delta, eq.x - self._x)
         return eq
 
+    def _predict(self, delta: np.ndarray):
+        """Secant start for a load change along the previous one (simulator ticks):
+        the last state change scaled to this step; None when the loads turned."""
+        last = getattr(self, "_last_move", None)
+        if last is None:
+            return None
+        d0, dx0 = last
+        n0 = float(d0 @ d0)
+        if n0 == 0.0:
+            return None
+        ratio = float(delta @ d0) / n0
+        cos = float(delta @ d0) / (np.sqrt(n0 * float(delta @ delta)) or 1.0)
+        if cos < 0.99 or not 0.0 < ratio < 2.0:
+            return None
+        return self._x + ratio * dx0
+
     def state(self, eq: Equilibrium, params: np.ndarray) -> ArmState:
-        qs = [self.module_q(eq.x, i) for i in range(len(self.modules))]
+        ev = self.problem.evaluator
+        Q = ev.X.copy()                       # fixed coordinates are already in place
+        Q.ravel()[ev.dst] = eq.x[ev.src]
         extra = dict(zip(self.extra_names, params[self.layout.slices["extra"]]))
         outs = []
-        for m, q in zip(self.modules, qs):
+        for m, q in zip(self.modules, Q):
             mine = {k: extra[f"{m.name}.{k}"] for k in m.extra_parameters}
-            outs.append(m.outputs(q, mine))
-        rot = sum(q[7] for q in qs)
-        return ArmState(qs, [math.degrees(q[7]) for q in qs], [float(q[6]) for q in qs],
-                        math.degrees(rot), np.array([0.0, 0.0, sum(q[6] for q in qs)]), outs, eq)
+            outs.append(m.outputs(q, mine) if mine or type(m).outputs is not ModuleType.outputs else {})
+        psi, h = Q[:, 7], Q[:, 6]
+        return ArmState(list(Q), np.degrees(psi).tolist(), h.tolist(), math.degrees(psi.sum()),
+                        np.array([0.0, 0.0, h.sum()]), outs, eq)
 
     def reset(self) -> None:
         """Back to the unloaded rest shape (no pressure, no gravity, no load)."""
         self._x, self._p = self.x_rest.copy(), self.params(gravity=False)
+        self._last_move = None
 
     # ------------------------------------------------------------------ geometry
     def world_vertices(self, state: ArmState) -> list[np.ndarray]:

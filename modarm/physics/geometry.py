@@ -94,7 +94,9 @@ def vertices(q: Any, strut_length: float) -> Any:
     :data:`VERTEX_NAMES` order.
     """
     symbolic = isinstance(q, (ca.SX, ca.MX))
-    m = ca if symbolic else np
+    if not symbolic:
+        return _vertices_numeric(np.asarray(q, float), float(strut_length))
+    m = ca
     r1, t1, f1, r2, t2, f2, h, psi = (q[k] for k in range(8))
     L = strut_length
     c120, s120 = -0.5, math.sqrt(3) / 2
@@ -125,9 +127,35 @@ def vertices(q: Any, strut_length: float) -> Any:
             v = s2[(x, 3 - i)]
             dx, dy, dz = p2[0] - v[0], p2[1] - v[1], p2[2] - v[2]
             rows.append((cp * dx - sp * dy + p1[0], sp * dx + cp * dy + p1[1], dz + p1[2]))
-    if symbolic:
-        return ca.vertcat(*[ca.horzcat(*r) for r in rows])
-    return np.array([[float(c) for c in r] for r in rows])
+    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
+
+
+_C3 = np.array([[[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+                for a in (0.0, 2 * math.pi / 3, 4 * math.pi / 3)])     # A, B, C
+
+
+def _structure(r: float, t: float, f: float, h: float, L: float) -> np.ndarray:
+    """Structure-I formula (eqs. 1–5) as a (2, 3, 3) array: [end i, letter, xyz]."""
+    p = np.array([r / 2, math.sqrt(3) * r / 6])
+    ends = np.array([[0.0, 0.0, 0.0],
+                     [L * math.sin(t) * math.cos(f), L * math.sin(t) * math.sin(f), L * math.cos(t)]])
+    out = np.empty((2, 3, 3))
+    out[:, :, :2] = np.einsum("kab,ib->ika", _C3, ends[:, :2] - p) + p
+    out[:, :, 2] = ends[:, 2:3]
+    return out
+
+
+def _vertices_numeric(q: np.ndarray, L: float) -> np.ndarray:
+    """Same as the symbolic branch of :func:`vertices`, vectorised (simulator hot path).
+    Rows follow VERTEX_NAMES: X11, X12 (structure I), then X21, X22."""
+    r1, t1, f1, r2, t2, f2, h, psi = q
+    s1 = _structure(r1, t1, f1, h, L).reshape(6, 3)
+    s2 = _structure(r2, t2, f2, h, L)[::-1].reshape(6, 3)     # eq. 6 takes X1^(3−i)
+    p1 = np.array([r1 / 2, math.sqrt(3) * r1 / 6, h / 2])
+    p2 = np.array([r2 / 2, math.sqrt(3) * r2 / 6, h / 2])
+    cp, sp = math.cos(psi), math.sin(psi)
+    rot = np.array([[cp, -sp, 0.0], [sp, cp, 0.0], [0.0, 0.0, 1.0]])
+    return np.vstack([s1, (p2 - s2) @ rot.T + p1])
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ happily, see shared/notes.md) is reported as ``status='saddle'``, never as ``'ok
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -56,7 +57,8 @@ class Equilibrium:
     grad_norm : float
         ‖scale ⊙ ∇U‖∞ / L_ref, N.
     min_eig : float
-        Smallest eigenvalue of the scaled Hessian diag(s) H diag(s) / L_ref², N·mm⁻¹·mm²… (N/mm·mm).
+        Smallest eigenvalue of the scaled Hessian diag(s) H diag(s) / L_ref², N/mm
+        (computed on first use; the status was decided by a Cholesky test).
     iterations : int
         Newton iterations (plus fallback iterations).
     status : str
@@ -70,7 +72,7 @@ class Equilibrium:
     x: np.ndarray
     energy: float
     grad_norm: float
-    min_eig: float
+    hessian_scaled: np.ndarray = field(repr=False, compare=False)
     iterations: int
     status: str
     method: str
@@ -79,6 +81,10 @@ class Equilibrium:
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+    @functools.cached_property
+    def min_eig(self) -> float:
+        return float(np.linalg.eigvalsh(self.hessian_scaled)[0])
 
 
 class _Evaluator:
@@ -111,22 +117,33 @@ def _eval(problem: Problem, x, p):
     return ev(x, p)
 
 
+def _positive_definite(Hs: np.ndarray) -> bool:
+    """Cholesky of Hs − ε·I succeeds iff every eigenvalue exceeds ε (5 µs, not 30 for
+    an eigendecomposition)."""
+    eps = PD_TOL * max(1.0, float(np.abs(np.diag(Hs)).max()))
+    try:
+        np.linalg.cholesky(Hs - eps * np.eye(len(Hs)))
+        return True
+    except np.linalg.LinAlgError:
+        return False
+
+
 def _verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilibrium:
     s = problem.scale
     gn = float(np.max(np.abs(s * g))) / problem.length_ref
     Hs = (H * s[:, None] * s[None, :]) / problem.length_ref ** 2
-    min_eig = float(np.linalg.eigvalsh(Hs)[0])
-    if not np.isfinite(gn) or not np.isfinite(min_eig):
+    if not np.isfinite(gn) or not np.all(np.isfinite(Hs)) or not np.isfinite(U):
         status, message = "failed", message or "non-finite energy"
     elif gn > GRAD_TOL:
         status = "failed"
         message = message or f"gradient norm {gn:.2e} N above {GRAD_TOL:g}"
-    elif min_eig <= PD_TOL * max(1.0, float(np.abs(np.diag(Hs)).max())):
+    elif not _positive_definite(Hs):
         status = "saddle"
-        message = f"stationary but not a minimum: smallest Hessian eigenvalue {min_eig:.3e}"
+        message = (f"stationary but not a minimum: smallest Hessian eigenvalue "
+                   f"{float(np.linalg.eigvalsh(Hs)[0]):.3e}")
     else:
         status, message = "ok", ""
-    return Equilibrium(np.array(x, float), U, gn, min_eig, iterations, status, method, message)
+    return Equilibrium(np.array(x, float), U, gn, Hs, iterations, status, method, message)
 
 
 def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
@@ -195,7 +212,7 @@ def ipopt(problem: Problem, x0, p) -> Equilibrium:
     sol = solver(x0=x0, p=p)
     stats = solver.stats()
     polished = newton(problem, np.asarray(sol["x"]).ravel(), p)
-    return Equilibrium(polished.x, polished.energy, polished.grad_norm, polished.min_eig,
+    return Equilibrium(polished.x, polished.energy, polished.grad_norm, polished.hessian_scaled,
                        polished.iterations + int(stats.get("iter_count", 0)), polished.status,
                        "ipopt", polished.message or str(stats.get("return_status", "")))
 

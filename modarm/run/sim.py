@@ -89,6 +89,7 @@ class BottleCap:
     removed: bool = False
     removed_at_s: float | None = None
     slipping: str = field(default="")
+    slip_sign: float = 0.0
 
     @classmethod
     def from_spec(cls, spec) -> "BottleCap":
@@ -256,6 +257,12 @@ class SimBackend:
                 cap.held = False
             return state
         # Held on its thread: stick, or slip at the weaker of thread and fingers.
+        thread = 0.0 if cap.free else cap.torque_nmm
+        if cap.slipping:
+            # it slipped last tick: most likely it still does, which one solve confirms
+            slip = self._slip(cap, groups, extra, thread, cap.slip_sign)
+            if slip is not None:
+                return slip
         state = self._solve(groups, extra=extra, hold_stiffness=cap.hold_stiffness,
                             hold_angle_deg=cap.hold_angle_deg)
         out = state.outputs[self._hand_index]
@@ -263,16 +270,24 @@ class SimBackend:
             cap.held = False
             return self._solve(groups, extra=extra)
         reaction = cap.hold_stiffness * math.radians(cap.hold_angle_deg - state.tip_rotation_deg)
-        thread = 0.0 if cap.free else cap.torque_nmm
-        limit = min(thread, out["max_torque_nmm"])
-        if abs(reaction) <= limit:
+        if abs(reaction) <= min(thread, out["max_torque_nmm"]):
             cap.slipping = ""
             return state
-        slip = self._solve(groups, extra=extra, torque_nmm=math.copysign(limit, reaction))
+        return self._slip(cap, groups, extra, thread, math.copysign(1.0, reaction)) or state
+
+    def _slip(self, cap, groups, extra, thread: float, sign: float):
+        """Solve the held cap slipping with the resisting torque ``sign`` × limit; None
+        when the arm would not move against it (the contact sticks)."""
+        grip_limit = self.last.outputs[self._hand_index]["max_torque_nmm"]
+        limit = min(thread, grip_limit)
+        slip = self._solve(groups, extra=extra, torque_nmm=sign * limit)
+        out = slip.outputs[self._hand_index]
         moved = slip.tip_rotation_deg - cap.hold_angle_deg
-        if moved * reaction > 0:   # pushed back past the hold: it sticks after all
-            return state
+        if moved * sign >= 0 or out["grip_force_n"] <= 0:
+            cap.slipping = ""
+            return None
         cap.slipping = "cap" if thread <= out["max_torque_nmm"] else "fingers"
+        cap.slip_sign = sign
         if cap.slipping == "cap":
             cap.rotation_deg += moved
         cap.hold_angle_deg = slip.tip_rotation_deg
