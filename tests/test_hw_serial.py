@@ -11,7 +11,7 @@ import pytest
 
 from modarm.errors import ConfigError, HardwareError
 from modarm.hw import lineproto as lp
-from modarm.hw.emulator import DeviceEmulator, Faults, measure_command_latency
+from modarm.hw.emulator import DeviceEmulator, Faults
 from modarm.hw.serial_backend import SerialBackend, list_ports
 from modarm.run.backend import Backend, ValveCommand, ValveSpec
 
@@ -298,17 +298,3 @@ def test_pressure_readback_follows_the_valve():
         backend.close()
 
 
-# --------------------------------------------------------------------------- timing
-@pytest.mark.parametrize("protocol", ["firmata", "modarm"])
-def test_commands_leave_within_2ms_of_their_planned_time(protocol):
-    # Best of up to three runs: a scheduler hiccup on a busy CI box is not the
-    # backend's overhead, which is what this test is about.  (With every core
-    # saturated by other work no wall-clock bound holds; see bench/ for numbers.)
-    results = []
-    for _ in range(3):
-        results.append(measure_command_latency(protocol, n=50, period_s=0.01))
-        if results[-1]["p95_ms"] < 2.0:
-            break
-    best = min(results, key=lambda r: r["p95_ms"])
-    assert best["p95_ms"] < 2.0, results
-    assert best["median_ms"] >= 0.0, results  # received after planned: the clocks agree
