@@ -68,9 +68,8 @@ def run_sequence(seq, *, backend: str = "sim", mode: str = "fast", rrd: str | No
     from modarm.config.sequence import valve_specs
     from modarm.run.runlog import RunLog
     from modarm.run.sequencer import Sequencer
-    log = RunLog(json_path, mode)
-    sinks: list = [log]
-    # Build the backend first: a bad port or arm fails before any file is opened.
+    # Build the backend first: a bad port or arm fails before any file is opened, and
+    # compiling the arm's energies (first run on a machine) is not counted as run time.
     if backend == "sim":
         be = make_sim_backend(seq, arm=arm, tick_hz=tick_hz)
     elif backend == "serial":
@@ -84,11 +83,14 @@ def run_sequence(seq, *, backend: str = "sim", mode: str = "fast", rrd: str | No
                            protocol or (hw.protocol if hw else "firmata"))
     else:
         raise ConfigError(f"unknown backend {backend!r} (known: sim, serial)", field="--backend")
+    sinks: list = []
     if rrd or spawn or connect:
         from modarm.run.rerun_sink import RerunSink
         sinks.append(RerunSink(rrd, spawn=spawn, connect_url=connect,
                                recording_name=Path(seq.path).stem,
                                pmax_mpa=seq.arm.spec.supply_mpa or 0.4))
+    log = RunLog(json_path, mode)   # its wall clock starts here: set-up is not run time
+    sinks.insert(0, log)
     try:
         Sequencer(seq.plan, be, sinks, mode, valves=valve_specs(seq.arm),
                   supply_mpa=seq.arm.spec.supply_mpa, tick_hz=tick_hz).run()
