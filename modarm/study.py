@@ -242,7 +242,9 @@ def write_plots(res: StudyResult, directory: str) -> list[str]:
     return study_figures(res, directory)
 
 
-def terminal_progress(stream=sys.stderr) -> Callable[[int, int, str], None] | None:
+def terminal_progress(stream=None) -> Callable[[int, int, str], None] | None:
+    """A progress line on a terminal (stderr by default), or None when not a terminal."""
+    stream = stream if stream is not None else sys.stderr   # looked up now, not at import
     if not stream.isatty():
         return None
 

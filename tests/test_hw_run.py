@@ -1,0 +1,99 @@
+"""A whole `modarm run --backend serial` against the emulator: aborts end vented, logged.
+
+These go through the CLI entry points (run_sequence / a `modarm run` subprocess), the
+real sequencer, the real SerialBackend over pyserial and a pseudo-terminal.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from modarm.cli import main
+from modarm.config.sequence import load_sequence
+from modarm.errors import AbortedRun
+from modarm.hw.emulator import DeviceEmulator, Faults
+from modarm.run.cli import run_sequence
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sequence(tmp_path: Path, steps: int = 20, period: float = 0.05) -> Path:
+    lines = [f"arm: {ROOT / 'arms' / 'cap_opener.yaml'}", "steps:"]
+    for k in range(steps):
+        lines.append(f"  - {{name: s{k}, duration_s: {period}, "
+                     f"valves: {{V1: {'on' if k % 2 == 0 else 'off'}, V3: on}}}}")
+    path = tmp_path / "seq.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("protocol", ["firmata", "modarm"])
+def test_device_vanishing_mid_run_ends_vented_with_a_complete_log(tmp_path, protocol):
+    seq = load_sequence(str(sequence(tmp_path)))
+    log_path = tmp_path / "run.json"
+    with DeviceEmulator(protocol, faults=Faults(disconnect_after=12)) as emu:
+        with pytest.raises(AbortedRun, match=r"run aborted at t = .* all valves vented") as info:
+            run_sequence(seq, backend="serial", mode="realtime", port=emu.path,
+                         protocol=protocol, json_path=str(log_path))
+        assert emu.vented()
+    assert "HardwareError" in str(info.value) or "lost" in str(info.value)
+    log = json.loads(log_path.read_text())
+    assert log["aborted"]
+    # every valve energised before the abort has its vent entry at the end
+    on = {}
+    for e in log["valves"]:
+        on[e["valve"]] = e["state"]
+    assert not any(on.values()), log["valves"][-4:]
+    # the io log holds what was sent up to the fault, with times in order
+    tx = [e for e in log["io"] if e["dir"] == "tx"]
+    assert len(tx) >= 5
+    times = [e["t_s"] for e in log["io"]]
+    assert times == sorted(times) or max(b - a for a, b in zip(times[1:], times)) < 1e-3
+    assert any("ABORTED" in m["text"] for m in log["messages"])
+
+
+def test_over_limit_sequence_sends_nothing(tmp_path):
+    arm = (ROOT / "arms" / "cap_opener.yaml").read_text().replace(
+        "V3: {groups: [lift.contract], channel: 4, limit_mpa: 0.4}",
+        "V3: {groups: [lift.contract], channel: 4, limit_mpa: 0.2}")
+    (tmp_path / "arm.yaml").write_text(arm)
+    seq = tmp_path / "seq.yaml"
+    seq.write_text("arm: arm.yaml\nsteps:\n  - {name: lift, duration_s: 0.1, valves: {V3: on}}\n")
+    with DeviceEmulator("firmata") as emu:
+        status = main(["run", str(seq), "--backend", "serial", "--port", emu.path])
+        time.sleep(0.05)
+        assert emu.received == b""
+    assert status == 2
+
+
+def test_sigterm_mid_run_vents_and_writes_the_log(tmp_path):
+    """`kill` on a real `modarm run` process: vented, exit non-zero, log complete."""
+    seq = sequence(tmp_path, steps=40, period=0.05)
+    log_path = tmp_path / "run.json"
+    with DeviceEmulator("modarm") as emu:
+        env = dict(os.environ, CI="true")
+        proc = subprocess.Popen([sys.executable, "-m", "modarm.cli", "run", str(seq), "--backend",
+                                 "serial", "--protocol", "modarm", "--port", emu.path, "--json",
+                                 str(log_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, env=env)
+        # wait until the run is under way (valves switching), then terminate it
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not any(e.command == "SET" for e in emu.timeline[5:]):
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+        assert emu.wait_until(lambda: emu.vented(), 2.0)
+    assert proc.returncode not in (0, None), (out, err)
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and "all valves vented" in err, err
+    assert err.startswith("modarm: run aborted at t = "), err
+    log = json.loads(log_path.read_text())
+    assert "SIGTERM" in (log["aborted"] or ""), log["aborted"]
+    assert log["valves"] and not log["valves"][-1]["state"]
