@@ -48,7 +48,7 @@ def _sequence(folder: Path, steps: int, period_s: float) -> Path:
 
 
 def _emulator(protocol: str, record: Path) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "modarm.hw.cli", "emulate", "--protocol", protocol,
+    proc = subprocess.Popen([sys.executable, "-m", "modarm.cli", "emulate", "--protocol", protocol,
                              "--record", str(record)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             text=True)
     return proc, proc.stdout.readline().strip()

@@ -37,15 +37,8 @@ TARGET_RATIO = 30.0
 
 
 def materials():
-    try:
-        from modarm.config.materials import default_materials  # being written elsewhere
-        return default_materials()
-    except ImportError:
-        from modarm.physics.materials import (Materials, RubberThread, ThreadFit,
-                                              TonduLopezMuscle, default_thread_law)
-        lam = np.linspace(1, 3, 41)
-        return Materials(RubberThread(60.0, ThreadFit.fit(lam, default_thread_law(lam))),
-                         TonduLopezMuscle())
+    from modarm.config.materials import default_materials
+    return default_materials()
 
 
 def timed_ns(fn, repeats: int) -> np.ndarray:

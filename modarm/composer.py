@@ -23,7 +23,7 @@ tip when ``hanging``, from tip to base when ``standing``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Mapping
 
 import casadi as ca

@@ -1,6 +1,4 @@
 """The composed arm: twist, its loss under load, gravity and coupling, from the energy."""
-import math
-
 import casadi as ca
 import numpy as np
 import pytest

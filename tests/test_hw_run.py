@@ -55,7 +55,7 @@ def test_device_vanishing_mid_run_ends_vented_with_a_complete_log(tmp_path, prot
     tx = [e for e in log["io"] if e["dir"] == "tx"]
     assert len(tx) >= 5
     times = [e["t_s"] for e in log["io"]]
-    assert times == sorted(times) or max(b - a for a, b in zip(times[1:], times)) < 1e-3
+    assert times == sorted(times)
     assert any("ABORTED" in m["text"] for m in log["messages"])
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 import struct
 import sys
 
-import numpy as np
 import pytest
 
 pytest.importorskip("matplotlib")
@@ -17,15 +16,8 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _materials():
-    try:
-        from modarm.config.materials import default_materials
-        return default_materials()
-    except ImportError:
-        from modarm.physics.materials import (Materials, RubberThread, ThreadFit,
-                                              TonduLopezMuscle, default_thread_law)
-        lam = np.linspace(1, 3, 41)
-        return Materials(RubberThread(60.0, ThreadFit.fit(lam, default_thread_law(lam))),
-                         TonduLopezMuscle())
+    from modarm.config.materials import default_materials
+    return default_materials()
 
 
 @pytest.fixture(scope="module")

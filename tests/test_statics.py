@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from modarm.physics.arrangements import all_arrangements, parse
+from modarm.physics.arrangements import parse
 from modarm.physics.energy import ModuleEnergy
 from modarm.physics.geometry import RestShape, min_strut_distance, vertices
 from modarm.physics.solver import Problem, solve

@@ -14,7 +14,7 @@ from ..errors import ConfigError
 from ..module import ModuleContext, ModuleType, load_type
 from ..physics.materials import Materials
 from .loader import (Deferred, error_at, in_range, load_deferred, load_file, non_negative,
-                     positive, where)
+                     positive)
 from .materials import load_materials
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*$")

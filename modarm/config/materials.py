@@ -98,8 +98,8 @@ class MuscleSpec:
                 ctx.error("a", f"must be > b ({self.b:g}) so that a pressurised muscle pulls "
                                f"(active force needs a > b), got {self.a:g}")
             if self.table is not None:
-                ctx.error("table", f"only used with model 'table' (model is 'tondu_lopez'); "
-                                   f"remove it or set model: table")
+                ctx.error("table", "only used with model 'table' (model is 'tondu_lopez'); "
+                                   "remove it or set model: table")
         elif self.table is None:
             ctx.error("table", "required when model is 'table' (a CSV with columns "
                                "pressure_mpa, contraction, tension_n)")

@@ -1,7 +1,6 @@
 """Hardware subcommands: ``modarm ports`` and ``modarm emulate``.
 
-The main CLI calls :func:`add_subcommands`; ``python -m modarm.hw.cli`` runs the
-same subcommands on their own.
+The main CLI (``modarm``) calls :func:`add_subcommands`.
 """
 from __future__ import annotations
 
@@ -82,19 +81,3 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
 def _raise_interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m modarm.hw.cli {ports,emulate} ...``."""
-    parser = argparse.ArgumentParser(prog="python -m modarm.hw.cli")
-    add_subcommands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_status
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -108,15 +108,20 @@ class SerialBackend:
         self._last_read_s = float("-inf")
         self._link_error: str | None = None
         # Run time of I/O between the sequencer's calls: the last t_s it gave plus
-        # the monotonic time since that call.  Before the first call: 0.
-        self._t_base, self._mono_base = 0.0, time.monotonic()
+        # the monotonic time since that call, never earlier than the previous stamp
+        # (a call that comes late must not make the log run backwards).  I/O in open(),
+        # before the run's first call, is stamped 0.
+        self._t_base, self._mono_base, self._last_stamp = 0.0, None, 0.0
 
     # -- time and logging
     def _mark(self, t_s: float) -> None:
         self._t_base, self._mono_base = t_s, time.monotonic()
 
     def _now(self) -> float:
-        return self._t_base + (time.monotonic() - self._mono_base)
+        if self._mono_base is None:
+            return 0.0
+        self._last_stamp = max(self._last_stamp, self._t_base + (time.monotonic() - self._mono_base))
+        return self._last_stamp
 
     def _io(self, direction: str, data: bytes, note: str) -> None:
         self._log.io(self._now(), direction, bytes(data), note)

@@ -6,7 +6,7 @@ backend must leave every valve vented after :meth:`Backend.close` and after
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Mapping, Protocol, runtime_checkable
 
 

@@ -1,17 +1,16 @@
 """``modarm run`` and the cap-opening demo (``make demo``).
 
 The main CLI calls :func:`add_subcommands` (each subcommand sets ``func`` → exit
-code) and :func:`run_demo`; ``python -m modarm.run.cli run ...`` works standalone.
+code) and :func:`run_demo`.
 Errors are :class:`~modarm.errors.ModarmError`: ConfigError → exit 2, others 1.
 """
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 
-from modarm.errors import ConfigError, ModarmError
+from modarm.errors import ConfigError
 
 DEFAULT_SEQUENCE = Path(__file__).resolve().parents[2] / "sequences" / "cap_opening.yaml"
 
@@ -155,27 +154,3 @@ def run_demo(out_dir: str | os.PathLike = "out") -> int:
     print(f"{seq.duration_s:.1f} s of run in {wall:.2f} s wall: {seq.duration_s / wall:.1f}× real time")
     print(f"wrote {rrd} (rerun {rrd}) and {js}")
     return 0 if cap["removed"] else 1
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m modarm.run.cli")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_subcommands(sub)
-    demo = sub.add_parser("demo", help="the cap opening on the simulated arm")
-    demo.add_argument("--out", default="out")
-    demo.set_defaults(func=lambda a: run_demo(a.out))
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except ModarmError as exc:
-        print(f"modarm: error: {exc}", file=sys.stderr)
-        return exc.exit_status
-    except KeyboardInterrupt:
-        print("modarm: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
-
-
