@@ -54,6 +54,8 @@ class ArmState:
         Each module type's own outputs (aperture, grip force, ...).
     eq : Equilibrium
         The verified solver result.
+    params : ndarray
+        The parameter vector it was solved for (:meth:`Arm.params`).
     """
 
     q: list
@@ -63,6 +65,7 @@ class ArmState:
     tip_position_mm: np.ndarray
     outputs: list
     eq: Equilibrium
+    params: np.ndarray | None = None
 
 
 class Arm:
@@ -215,8 +218,9 @@ class Arm:
     #: a larger one may be a jump to another branch, so the step is halved
     _NEAR = 0.3
 
-    def solve(self, params: np.ndarray, x0: np.ndarray | None = None) -> ArmState:
-        """Equilibrium reached quasi-statically from the last solved state.
+    def solve(self, params: np.ndarray, x0: np.ndarray | None = None,
+              start: ArmState | None = None) -> ArmState:
+        """Equilibrium reached quasi-statically from the last solved state (or ``start``).
 
         The parameters move from the last solved ones to ``params`` in steps small
         enough for the arm to follow its branch, as the real arm does while its valves
@@ -231,6 +235,8 @@ class Arm:
         """
         from .errors import SolverError
         params = np.asarray(params, float)
+        if start is not None:
+            self._x, self._p, self._last_move = start.eq.x, start.params, None
         if x0 is not None:
             eq = solve(self.problem, x0, params, escape_saddle=True)
             if not eq.ok:
@@ -295,7 +301,7 @@ class Arm:
             outs.append(m.outputs(q, mine) if mine or type(m).outputs is not ModuleType.outputs else {})
         psi, h = Q[:, 7], Q[:, 6]
         return ArmState(list(Q), np.degrees(psi).tolist(), h.tolist(), math.degrees(psi.sum()),
-                        np.array([0.0, 0.0, h.sum()]), outs, eq)
+                        np.array([0.0, 0.0, h.sum()]), outs, eq, np.array(params, float))
 
     def reset(self) -> None:
         """Back to the unloaded rest shape (no pressure, no gravity, no load)."""

@@ -45,7 +45,7 @@ from typing import Mapping
 
 import numpy as np
 
-from modarm.errors import ConfigError, HardwareError
+from modarm.errors import ConfigError, HardwareError, SolverError
 from modarm.composer import arm_geometry
 from modarm.run.backend import RunSink, ValveCommand, ValveSpec
 
@@ -316,17 +316,6 @@ class SimBackend:
 
 # ------------------------------------------------------------------ calibration
 
-def _ramp(arm, start: dict, end: dict, n: int = 12):
-    """Solve along a straight pressure ramp (keeps consecutive solves on one branch)."""
-    state = None
-    names = set(start) | set(end)
-    for k in range(1, n + 1):
-        s = k / n
-        state = arm.solve(arm.params({g: (1 - s) * start.get(g, 0.0) + s * end.get(g, 0.0)
-                                      for g in names}))
-    return state
-
-
 def calibrate_cap_torque(arm, loss_deg: float = 20.0, pressure_mpa: float = 0.4,
                          tol_deg: float = 0.05) -> tuple[float, list[float]]:
     """Cap torque (N·mm) under which each torsion module twists ``loss_deg`` less.
@@ -348,15 +337,14 @@ def calibrate_cap_torque(arm, loss_deg: float = 20.0, pressure_mpa: float = 0.4,
     neg = {g: pressure_mpa for g in minus}
     pos = {g: pressure_mpa for g in plus}
     arm.reset()
-    _ramp(arm, {}, neg)
-    free = _ramp(arm, neg, pos)
-    x_free = free.eq.x.copy()
+    arm.solve(arm.params(neg))
+    free = arm.solve(arm.params(pos))   # the twist of the cap cycle, unloaded
 
     def losses(torque: float) -> list[float]:
-        st = None
-        for k in range(1, 5):  # continuation in the torque from the free twist
-            st = arm.solve(arm.params(pos, torque_nmm=-torque * k / 4),
-                           x0=x_free if k == 1 else None)
+        try:
+            st = arm.solve(arm.params(pos, torque_nmm=-torque), start=free)
+        except SolverError:  # past what the arm can hold at all: more than any loss
+            return [math.inf] * len(torsion)
         return [free.psi_deg[i] - st.psi_deg[i] for i in torsion]
 
     lo, hi = 0.0, 50.0
