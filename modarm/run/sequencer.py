@@ -264,10 +264,4 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}"
 
 
-def run_plan(plan: Sequence[PlanStep], backend: Backend, sinks: Iterable[RunSink],
-             valves: tuple[ValveSpec, ...], supply_mpa: float, **kw) -> RunResult:
-    """Shorthand for ``Sequencer(...).run()``."""
-    return Sequencer(plan, backend, sinks, valves=valves, supply_mpa=supply_mpa, **kw).run()
-
-
-__all__ = ["Sequencer", "StepRecord", "RunResult", "run_plan"]
+__all__ = ["Sequencer", "StepRecord", "RunResult"]
