@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/run.py
 
-study_bench.py first, then rerun_sink_bench.py and serial_latency.py when present.
+study_bench.py first, then sim_bench.py, rerun_sink_bench.py and serial_latency.py when present.
 Benchmarks report; they never fail the run (exit status 0 unless a bench crashes).
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ("study_bench.py", "rerun_sink_bench.py", "serial_latency.py")
+BENCHES = ("study_bench.py", "sim_bench.py", "rerun_sink_bench.py", "serial_latency.py")
 
 
 def main() -> int:
