@@ -32,7 +32,7 @@ import numpy as np
 from .module import GRAVITY, ModuleType
 from .physics.energy import ParamLayout
 from .physics.geometry import LENGTH_COORDS, vertices
-from .physics.solver import Equilibrium, Problem, solve
+from .physics.solver import GRAD_TOL, Equilibrium, Problem, solve
 
 
 @dataclass(frozen=True)
@@ -137,8 +137,11 @@ class Arm:
         # the symbolic energy serves the IPOPT fallback and the tests; Newton uses the
         # assembled evaluator (compiled module pieces + the arm's linear terms)
         f = ca.Function("arm_U", [x, p], [self._energy(x, p)], ["x", "p"], ["U"])
+        # stopping at half the verification bound leaves the arm within ~1e-9 rad and
+        # ~1e-6 mm of the exact equilibrium (stiffness ~1e3 N·mm/rad, ~1e-2 N/mm) and
+        # saves an evaluation on most simulator ticks
         self.problem = Problem(None, self.scale, float(np.mean([m.strut_length for m in self.modules])),
-                               f, evaluator=_ArmEvaluator(self))
+                               f, evaluator=_ArmEvaluator(self), stop_tol=0.5 * GRAD_TOL)
 
     def module_q(self, x, i: int):
         """Module i's 8 coordinates from the arm vector (symbolic or numeric)."""

@@ -11,6 +11,7 @@ object also resists the closing.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -21,7 +22,7 @@ from modarm.config.loader import in_range, non_negative, positive
 from modarm.errors import ConfigError
 from modarm.module import ModuleType
 from modarm.physics.arrangements import parse
-from modarm.physics.geometry import VERTEX_INDEX
+from modarm.physics.geometry import VERTEX_INDEX, vertices
 
 _TIPS = [(VERTEX_INDEX[f"{x}21"], VERTEX_INDEX[f"{x}22"]) for x in "ABC"]
 
@@ -84,9 +85,26 @@ class GripperModule(ModuleType):
         delta = ca.if_else(D > 0, ca.fmax(D / 2 - rho, 0), 0)
         return 3 * 0.5 * self.params.finger_stiffness_n_per_mm * delta ** 2
 
+    @functools.cached_property
+    def _rho(self):
+        """q -> fingertip distance from the axis (mm), the same expression as the
+        energy's, as one CasADi call (the simulator asks for it at every tick)."""
+        q = ca.SX.sym("q", 8)
+        fn = ca.Function("fingertip_radius", [q], [self._tip_radius(vertices(q, self.strut_length), ca)])
+        x, out = np.zeros(8), np.zeros(1)
+        buf, call = fn.buffer()
+        buf.set_arg(0, memoryview(x))
+        buf.set_res(0, memoryview(out))
+
+        def rho(qv):
+            x[:] = qv
+            call()
+            return float(out[0])
+        rho.keep = buf  # the buffer must live as long as the closure
+        return rho
+
     def outputs(self, q, extra):
-        V = self.vertices(q)
-        rho = self._tip_radius(V, np)
+        rho = self._rho(q)
         D = float(extra.get("object_diameter_mm", 0.0))
         delta = max(D / 2 - rho, 0.0) if D > 0 else 0.0
         grip = 3 * self.params.finger_stiffness_n_per_mm * delta

@@ -34,6 +34,10 @@ class Problem:
     evaluator : callable or None
         (x, p) -> (U, ∇U, ∇²U) as numpy, for energies assembled from several compiled
         pieces (the arm); replaces ``fgh``.
+    stop_tol : float
+        Newton stops once the scaled gradient norm (N) is below this; the answer is
+        then verified against :data:`GRAD_TOL`.  The default, 100× tighter, is for
+        symmetry checks to 1e-6°; a simulator can stop nearer the verification bound.
     """
 
     fgh: ca.Function | None
@@ -41,6 +45,7 @@ class Problem:
     length_ref: float
     f: ca.Function | None = None
     evaluator: object = None
+    stop_tol: float = GRAD_TOL * 0.01
     _ipopt: dict = field(default_factory=dict, compare=False, repr=False)  # caches
 
 
@@ -117,33 +122,43 @@ def _eval(problem: Problem, x, p):
     return ev(x, p)
 
 
-def _positive_definite(Hs: np.ndarray) -> bool:
+def _positive_definite(Hs: np.ndarray, eye: np.ndarray) -> bool:
     """Cholesky of Hs − ε·I succeeds iff every eigenvalue exceeds ε (5 µs, not 30 for
     an eigendecomposition)."""
-    eps = PD_TOL * max(1.0, float(np.abs(np.diag(Hs)).max()))
+    eps = PD_TOL * max(1.0, float(np.abs(Hs.diagonal()).max()))
     try:
-        np.linalg.cholesky(Hs - eps * np.eye(len(Hs)))
+        np.linalg.cholesky(Hs - eps * eye)
         return True
     except np.linalg.LinAlgError:
         return False
 
 
+def _scaling(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s, s sᵀ / L², I), cached on the problem."""
+    cached = problem._ipopt.get("scaling")
+    if cached is None:
+        s = problem.scale
+        cached = problem._ipopt["scaling"] = (s, np.outer(s, s) / problem.length_ref ** 2,
+                                              np.eye(len(s)))
+    return cached
+
+
 def _verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilibrium:
-    s = problem.scale
-    gn = float(np.max(np.abs(s * g))) / problem.length_ref
-    Hs = (H * s[:, None] * s[None, :]) / problem.length_ref ** 2
-    if not np.isfinite(gn) or not np.all(np.isfinite(Hs)) or not np.isfinite(U):
+    s, ss_l2, eye = _scaling(problem)
+    gn = float(np.abs(s * g).max()) / problem.length_ref
+    Hs = H * ss_l2
+    if not (np.isfinite(gn) and np.isfinite(U) and np.isfinite(Hs).all()):
         status, message = "failed", message or "non-finite energy"
     elif gn > GRAD_TOL:
         status = "failed"
         message = message or f"gradient norm {gn:.2e} N above {GRAD_TOL:g}"
-    elif not _positive_definite(Hs):
+    elif not _positive_definite(Hs, eye):
         status = "saddle"
         message = (f"stationary but not a minimum: smallest Hessian eigenvalue "
                    f"{float(np.linalg.eigvalsh(Hs)[0]):.3e}")
     else:
         status, message = "ok", ""
-    return Equilibrium(np.array(x, float), U, gn, Hs, iterations, status, method, message)
+    return Equilibrium(x, U, gn, Hs, iterations, status, method, message)
 
 
 def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
@@ -157,7 +172,7 @@ def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
     ss = problem._ipopt.get("ss")
     if ss is None:
         ss = problem._ipopt["ss"] = np.outer(s, s)
-    stop = GRAD_TOL * 0.01 * problem.length_ref
+    stop = problem.stop_tol * problem.length_ref
     x = np.array(x0, float)
     U, g, H = _eval(problem, x, p)
     for it in range(1, max_iter + 1):
