@@ -341,7 +341,7 @@ class _ArmEvaluator:
         k, n = len(arm.modules), arm.n
         self.X, self.P = np.zeros((k, 8)), [None] * k
         self.U, self.G, self.H = np.zeros((k, 1)), np.zeros((k, 8)), np.zeros((k, 8, 8))
-        self.calls = []
+        self.calls, self._buffers = [], []
         src, dst, g_sel, g_to, h_sel, h_to = [], [], [], [], [], []
         for i, m in enumerate(arm.modules):
             fn = m.model.fgh
@@ -352,7 +352,8 @@ class _ArmEvaluator:
             buf.set_res(0, memoryview(self.U[i]))
             buf.set_res(1, memoryview(self.G[i]))
             buf.set_res(2, memoryview(self.H[i]))
-            self.calls.append((buf, call))
+            self.calls.append(call)
+            self._buffers.append(buf)           # they hold the memoryviews alive
             for c, (kind, ref) in enumerate(arm._slots[i]):
                 if kind == "x":
                     src.append(ref)
@@ -373,6 +374,9 @@ class _ArmEvaluator:
         self.psi_idx = np.array([arm._slots[i][7][1] for i in range(k)])
         self.ix_psi = np.ix_(self.psi_idx, self.psi_idx)
         self._p_key = None
+        self.n = n
+        # flat views of the shared buffers (no per-call ravel)
+        self.X_flat, self.G_flat, self.H_flat = self.X.reshape(-1), self.G.reshape(-1), self.H.reshape(-1)
         # where each module's pressures, weight and extras sit in its parameter buffer
         self._param_maps, gi, ei = [], 0, 0
         for i, m in enumerate(arm.modules):
@@ -403,24 +407,24 @@ class _ArmEvaluator:
     def __call__(self, x, p):
         key = p.tobytes()
         if key != self._p_key:  # the module parameters only change with p
+            lay = self.arm.layout
             self._p_key, self._dh = key, self._set_params(p)
-        n = len(x)
-        self.X.ravel()[self.dst] = x[self.src]
-        for _, call in self.calls:
+            self._tip = tuple(float(p[lay.slices[s]][0]) for s in ("torque", "hold_stiffness", "hold_angle"))
+        n = self.n
+        self.X_flat[self.dst] = x[self.src]
+        for call in self.calls:
             call()
-        U = float(self.U.sum())
-        G = np.bincount(self.g_to, weights=self.G.ravel()[self.g_sel], minlength=n)
-        H = np.bincount(self.h_to, weights=self.H.ravel()[self.h_sel], minlength=n * n).reshape(n, n)
-        lay = self.arm.layout
-        hs, psis = x[self.h_idx], x[self.psi_idx]
         # Σ_j dh_j h_j reproduces Σ_i −W_i z_base_i − (payload g + F) z_tip
-        U += float(self._dh @ hs)
+        U = float(self.U.sum()) + float(self._dh @ x[self.h_idx])
+        G = np.bincount(self.g_to, weights=self.G_flat[self.g_sel], minlength=n)
+        H = np.bincount(self.h_to, weights=self.H_flat[self.h_sel], minlength=n * n).reshape(n, n)
         G[self.h_idx] += self._dh
-        rot = float(psis.sum())
-        tau, k, th = (p[lay.slices[s]][0] for s in ("torque", "hold_stiffness", "hold_angle"))
+        tau, k, th = self._tip
+        rot = float(x[self.psi_idx].sum())
         U += -tau * rot + 0.5 * k * (rot - th) ** 2
         G[self.psi_idx] += -tau + k * (rot - th)
-        H[self.ix_psi] += k
+        if k:
+            H[self.ix_psi] += k
         return U, G, H
 
 
