@@ -7,6 +7,7 @@ symbols alike, so the same code builds the energy graph and post-processes resul
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -95,7 +96,7 @@ def vertices(q: Any, strut_length: float) -> Any:
     """
     symbolic = isinstance(q, (ca.SX, ca.MX))
     if not symbolic:
-        return _vertices_numeric(np.asarray(q, float), float(strut_length))
+        return _numeric_vertices(float(strut_length))(q)
     m = ca
     r1, t1, f1, r2, t2, f2, h, psi = (q[k] for k in range(8))
     L = strut_length
@@ -130,32 +131,24 @@ def vertices(q: Any, strut_length: float) -> Any:
     return ca.vertcat(*[ca.horzcat(*r) for r in rows])
 
 
-_C3 = np.array([[[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
-                for a in (0.0, 2 * math.pi / 3, 4 * math.pi / 3)])     # A, B, C
+@functools.lru_cache(maxsize=16)
+def _numeric_vertices(L: float):
+    """q -> (12, 3) vertices for strut length L: the symbolic formula compiled once into
+    a CasADi Function and called through its raw buffers (~3 µs: the simulator and the
+    run's drawing ask for vertices at every tick)."""
+    q = ca.SX.sym("q", 8)
+    fn = ca.Function("vertices", [q], [vertices(q, L)])
+    x, out = np.zeros(8), np.zeros(36)
+    buf, call = fn.buffer()
+    buf.set_arg(0, memoryview(x))
+    buf.set_res(0, memoryview(out))
 
-
-def _structure(r: float, t: float, f: float, h: float, L: float) -> np.ndarray:
-    """Structure-I formula (eqs. 1–5) as a (2, 3, 3) array: [end i, letter, xyz]."""
-    p = np.array([r / 2, math.sqrt(3) * r / 6])
-    ends = np.array([[0.0, 0.0, 0.0],
-                     [L * math.sin(t) * math.cos(f), L * math.sin(t) * math.sin(f), L * math.cos(t)]])
-    out = np.empty((2, 3, 3))
-    out[:, :, :2] = np.einsum("kab,ib->ika", _C3, ends[:, :2] - p) + p
-    out[:, :, 2] = ends[:, 2:3]
-    return out
-
-
-def _vertices_numeric(q: np.ndarray, L: float) -> np.ndarray:
-    """Same as the symbolic branch of :func:`vertices`, vectorised (simulator hot path).
-    Rows follow VERTEX_NAMES: X11, X12 (structure I), then X21, X22."""
-    r1, t1, f1, r2, t2, f2, h, psi = q
-    s1 = _structure(r1, t1, f1, h, L).reshape(6, 3)
-    s2 = _structure(r2, t2, f2, h, L)[::-1].reshape(6, 3)     # eq. 6 takes X1^(3−i)
-    p1 = np.array([r1 / 2, math.sqrt(3) * r1 / 6, h / 2])
-    p2 = np.array([r2 / 2, math.sqrt(3) * r2 / 6, h / 2])
-    cp, sp = math.cos(psi), math.sin(psi)
-    rot = np.array([[cp, -sp, 0.0], [sp, cp, 0.0], [0.0, 0.0, 1.0]])
-    return np.vstack([s1, (p2 - s2) @ rot.T + p1])
+    def evaluate(qv) -> np.ndarray:
+        x[:] = qv
+        call()
+        return out.reshape(3, 12).T.copy()   # CasADi stores the 12×3 matrix by columns
+    evaluate.keep = buf                        # the buffer must outlive the closure's calls
+    return evaluate
 
 
 @dataclass(frozen=True)
