@@ -20,3 +20,20 @@ def materials():
 def study_result(materials):
     from modarm.study import StudyConfig, run_study
     return run_study(StudyConfig(materials))
+
+
+def pytest_addoption(parser):
+    parser.addoption("--hardware", action="store_true",
+                     help="also run the tests marked 'hardware' against a real valve bank "
+                          "(MODARM_PORT, MODARM_PROTOCOL)")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Hardware tests are deselected (not skipped) unless --hardware is given."""
+    if config.getoption("--hardware"):
+        return
+    keep = [i for i in items if "hardware" not in i.keywords]
+    dropped = [i for i in items if "hardware" in i.keywords]
+    if dropped:
+        config.hook.pytest_deselected(items=dropped)
+        items[:] = keep

@@ -44,3 +44,29 @@ def test_degenerate_orbits():
 def test_bad_names(text, match):
     with pytest.raises(ConfigError, match=match):
         lookup(text)
+
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+
+def _spell(vertex: str, style: str) -> str:
+    x, j, i = vertex
+    return {"modarm": vertex, "paper": f"{x}{j}^{i}", "latex": f"{x}_{j}^{i}",
+            "braced": f"{x}_{{{j}}}^{{{i}}}"}[style]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(all_arrangements()), st.integers(0, 2), st.booleans(), st.lists(st.booleans(), min_size=2, max_size=2),
+       st.sampled_from(["modarm", "paper", "latex", "braced"]), st.sampled_from([" ", "  ", "\t"]))
+def test_any_spelling_parses_back(arr, letter_shift, swap_orbits, swap_ends, style, gap):
+    """Every muscle of an orbit names it, in any order and notation."""
+    muscles = []
+    for orbit, swap in zip(arr.orbits, swap_ends):
+        a, b = orbit.muscles[letter_shift]       # any of the three C3-related muscles
+        muscles.append((b, a) if swap else (a, b))
+    if swap_orbits:
+        muscles.reverse()
+    text = "(" + ", ".join(gap.join(_spell(v, style) for v in m) for m in muscles) + ")"
+    assert parse(text) == arr
+    assert parse(arr.name).name == arr.name
