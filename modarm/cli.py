@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -21,14 +22,21 @@ def _positive(option: str, unit: str):
             value = float(text)
         except ValueError:
             raise ConfigError(f"expected a number, got {text!r}", field=option) from None
-        if not value > 0:
+        if not (math.isfinite(value) and value > 0):
             raise ConfigError(f"must be > 0 {unit}, got {text}", field=option)
         return value
     return parse
 
 
+def _writable(path: str, option: str) -> str:
+    """An output file's folder must exist (a typo must not create folders)."""
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise ConfigError(f"folder '{folder}' does not exist (for {path})", field=option)
+    return path
+
+
 def _write_json(path: str, data) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w") as fh:
         json.dump(data, fh, indent=1)
         fh.write("\n")
@@ -59,6 +67,9 @@ def cmd_study(args) -> int:
         except ConfigError as exc:
             raise ConfigError(exc.detail, field="--arrangement") from None
     cfg = _study_config(args)
+    for option, path in (("--json", args.json), ("--csv", args.csv)):
+        if path:
+            _writable(path, option)
     t0 = time.perf_counter()
     res = study.run_study(cfg, progress=study.terminal_progress())
     wall = time.perf_counter() - t0
@@ -74,7 +85,6 @@ def cmd_study(args) -> int:
         _write_json(args.json, study.to_json(res))
         print(f"wrote {args.json}")
     if args.csv:
-        Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
         study.write_csv(res, args.csv)
         print(f"wrote {args.csv}")
     if args.plots:
@@ -112,9 +122,12 @@ def _pressure_arg(text: str) -> tuple[str, float]:
 def _float_arg(option: str):
     def parse(text: str) -> float:
         try:
-            return float(text)
+            value = float(text)
         except ValueError:
             raise ConfigError(f"expected a number, got {text!r}", field=option) from None
+        if not math.isfinite(value):
+            raise ConfigError(f"expected a finite number, got {text!r}", field=option)
+        return value
     return parse
 
 
@@ -136,6 +149,9 @@ def cmd_arm(args) -> int:
         pressures[name] = value
     torque = _float_arg("--torque")(args.torque)
     force = _float_arg("--force")(args.force)
+    for option, path in (("--json", args.json), ("--rrd", args.rrd)):
+        if path:
+            _writable(path, option)
     arm = Arm.from_loaded(loaded)
     rest, state, report = predict(arm, pressures, torque, force, not args.no_gravity)
     report["arm"] = loaded.spec.name

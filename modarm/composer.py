@@ -244,6 +244,8 @@ class Arm:
             eq = solve(self.problem, x0, params, escape_saddle=True)
             if not eq.ok:
                 raise SolverError(f"no stable arm equilibrium from the given start: {eq.message}")
+            if not self._upright(eq.x):
+                raise SolverError(self._collapse_message(eq.x, 1.0))
         else:
             eq = self._follow(params)
         self._x, self._p = eq.x, params
@@ -262,7 +264,8 @@ class Arm:
             s_try = min(1.0, s + ds)
             x0 = guess if (guess is not None and s == 0.0 and s_try == 1.0) else x
             eq = solve(self.problem, x0, start + s_try * delta, fallback=False)
-            near = eq.ok and float(np.max(np.abs(eq.x - x) / self.scale)) < self._NEAR
+            near = (eq.ok and float(np.max(np.abs(eq.x - x) / self.scale)) < self._NEAR
+                    and self._upright(eq.x))
             if not near and ds > smallest:
                 ds /= 2
                 continue
@@ -272,10 +275,26 @@ class Arm:
                     raise SolverError(f"no stable arm equilibrium at {s_try:.4f} of the way "
                                       f"to the requested loads: {eq.message}")
                 self.snaps += 1
+            if not self._upright(eq.x):
+                raise SolverError(self._collapse_message(eq.x, s_try))
             x, s = eq.x, s_try
             ds = min(2 * ds, 1.0)
         self._last_move = (delta, eq.x - self._x)
         return eq
+
+    def _upright(self, x: np.ndarray) -> bool:
+        """Every module's top triangle above its bottom one.  Pushed hard enough, a
+        module's struts pass through each other and it turns inside out; the contact
+        penalty acts on the distance between strut axes, which grows again once they
+        have crossed, so such a state can look like an equilibrium: it is a collapse."""
+        return bool(np.all(x[self.problem.evaluator.h_idx] > 0.0))
+
+    def _collapse_message(self, x: np.ndarray, s: float) -> str:
+        hs = x[self.problem.evaluator.h_idx]
+        worst = int(np.argmin(hs))
+        return (f"the arm collapses at {s:.3f} of the way to the requested loads: module "
+                f"'{self.modules[worst].name}' would turn inside out (height {hs[worst]:.1f} mm); "
+                f"its strut contact cannot carry this load")
 
     def _predict(self, delta: np.ndarray):
         """Secant start for a load change along the previous one (simulator ticks):

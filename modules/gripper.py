@@ -45,9 +45,15 @@ class GripperParams:
 
     def __validate__(self, ctx):
         try:
-            parse(self.arrangement)
+            arr = parse(self.arrangement)
         except ConfigError as exc:
             ctx.error("arrangement", exc.detail)
+        if arr.self_mirror:
+            ctx.error("arrangement", f"{arr.name} is its own mirror: the gripper needs an "
+                      f"arrangement and its mirror (twelve different muscles)")
+        if any(o.degenerate for o in arr.orbits):
+            ctx.error("arrangement", f"{arr.name} has an orbit joining the two ends of one strut: "
+                      f"those muscles cannot act")
 
 
 class GripperModule(ModuleType):
@@ -61,27 +67,25 @@ class GripperModule(ModuleType):
         plus = parse(self.params.arrangement)
         return list(plus.orbits) + list(plus.mirror().orbits), [0, 0, 0, 0]
 
-    def _tip_radius(self, V, m):
-        """Distance (mm) of the A-fingertip from the module axis, rigid finger.
-
-        ``m`` is ``ca`` for symbolic vertices (rows 1×3) or ``np`` for numeric ones."""
+    def _tip_radius(self, V):
+        """Distance (mm) of the A-fingertip from the module axis, rigid finger, as a
+        CasADi expression of the symbolic vertices ``V`` (12×3)."""
         i, j = _TIPS[0]
-        row = (lambda k: V[k, :]) if m is ca else (lambda k: V[k])
-        top = row(j)
-        u = (top - row(i)) / self.strut_length                       # strut direction
-        c = (row(VERTEX_INDEX["A11"]) + row(VERTEX_INDEX["B11"]) + row(VERTEX_INDEX["C11"])) / 3
+        top = V[j, :]
+        u = (top - V[i, :]) / self.strut_length                      # strut direction
+        c = (V[VERTEX_INDEX["A11"], :] + V[VERTEX_INDEX["B11"], :] + V[VERTEX_INDEX["C11"], :]) / 3
         inward = c - top
-        inward = (m.horzcat(inward[0], inward[1], 0) if m is ca else np.array([inward[0], inward[1], 0.0]))
-        w = inward - m.dot(inward, u) * u                            # ⟂ strut, towards the axis
-        w = w / m.sqrt(m.dot(w, w))
+        inward = ca.horzcat(inward[0], inward[1], 0)
+        w = inward - ca.dot(inward, u) * u                           # ⟂ strut, towards the axis
+        w = w / ca.sqrt(ca.dot(w, w))
         beta = math.radians(self.params.finger_bend_deg)
         tip = top + self.params.finger_length_mm * (math.cos(beta) * u + math.sin(beta) * w)
         d = tip - c
-        return m.sqrt(d[0] ** 2 + d[1] ** 2)
+        return ca.sqrt(d[0] ** 2 + d[1] ** 2)
 
     def extra_energy(self, q, V, extra):
         D = extra["object_diameter_mm"]
-        rho = self._tip_radius(V, ca)
+        rho = self._tip_radius(V)
         delta = ca.if_else(D > 0, ca.fmax(D / 2 - rho, 0), 0)
         return 3 * 0.5 * self.params.finger_stiffness_n_per_mm * delta ** 2
 
@@ -90,7 +94,7 @@ class GripperModule(ModuleType):
         """q -> fingertip distance from the axis (mm), the same expression as the
         energy's, as one CasADi call (the simulator asks for it at every tick)."""
         q = ca.SX.sym("q", 8)
-        fn = ca.Function("fingertip_radius", [q], [self._tip_radius(vertices(q, self.strut_length), ca)])
+        fn = ca.Function("fingertip_radius", [q], [self._tip_radius(vertices(q, self.strut_length))])
         x, out = np.zeros(8), np.zeros(1)
         buf, call = fn.buffer()
         buf.set_arg(0, memoryview(x))

@@ -34,23 +34,29 @@ def sequence(tmp_path: Path, steps: int = 20, period: float = 0.05) -> Path:
     return path
 
 
-@pytest.mark.parametrize("protocol", ["firmata", "modarm"])
-def test_device_vanishing_mid_run_ends_vented_with_a_complete_log(tmp_path, protocol):
+@pytest.mark.parametrize("protocol,after", [("firmata", 12), ("modarm", 40)])
+def test_device_vanishing_mid_run_is_reported_honestly(tmp_path, protocol, after):
+    """The host cannot vent a board it has lost: it says so (the board's own pull-downs
+    or watchdog must vent, docs/hardware.md), and the log does not claim a vent."""
     seq = load_sequence(str(sequence(tmp_path)))
     log_path = tmp_path / "run.json"
-    with DeviceEmulator(protocol, faults=Faults(disconnect_after=12)) as emu:
-        with pytest.raises(AbortedRun, match=r"run aborted at t = .* all valves vented") as info:
+    with DeviceEmulator(protocol, faults=Faults(disconnect_after=after)) as emu:
+        with pytest.raises(AbortedRun) as info:
             run_sequence(seq, backend="serial", mode="realtime", port=emu.path,
                          protocol=protocol, json_path=str(log_path))
-        assert emu.vented()
-    assert "HardwareError" in str(info.value) or "lost" in str(info.value)
+        assert emu.vented()          # the emulated board vents on its own when cut off
+    text = str(info.value)
+    assert text.startswith("run aborted at t = ") and "lost" in text, text
+    assert text.endswith("the vent could NOT be delivered: valves may still be energised, "
+                         "shut off the air supply"), text
     log = json.loads(log_path.read_text())
     assert log["aborted"]
-    # every valve energised before the abort has its vent entry at the end
-    on = {}
+    # no vent entry is invented: the last known state of V3 (energised) stands
+    last = {}
     for e in log["valves"]:
-        on[e["valve"]] = e["state"]
-    assert not any(on.values()), log["valves"][-4:]
+        last[e["valve"]] = e["state"]
+    assert last["V3"] is True, log["valves"][-4:]
+    assert any("could NOT be delivered" in m["text"] for m in log["messages"])
     # the io log holds what was sent up to the fault, with times in order
     tx = [e for e in log["io"] if e["dir"] == "tx"]
     assert len(tx) >= 5

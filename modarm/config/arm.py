@@ -150,6 +150,15 @@ def load_arm(path: str) -> LoadedArm:
         mats = (_load_materials_at(spec, f"modules[{i}].materials", _resolve(base, m.materials))
                 if m.materials else arm_materials)
         modules.append(cls(ModuleContext(m.name, mats), params))
+    loaded_interfaces = list(spec.interfaces) if spec.interfaces is not None else ["vertex"] * (len(modules) - 1)
+    for i, kind in enumerate(loaded_interfaces):
+        a, b = modules[i], modules[i + 1]
+        if kind == "vertex" and abs(a.strut_length - b.strut_length) > 1e-9:
+            where_ = f"interfaces[{i}]" if spec.interfaces is not None else f"modules[{i + 1}]"
+            raise error_at(spec, where_, f"modules '{a.name}' (struts {a.strut_length:g} mm) and "
+                           f"'{b.name}' ({b.strut_length:g} mm) meet vertex to vertex, but their "
+                           f"triangles differ at rest; give them equal strut lengths or join them "
+                           f"through a 'plate'")
     by_name = {m.name: m for m in modules}
     group_valve: dict[str, str] = {}
     for vid, v in spec.valves.items():

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import math
 import difflib
 import functools
 import os
@@ -324,10 +325,15 @@ class _Reader:
             if any(value == a and type(value) is type(a) for a in typing.get_args(tp)):
                 return value
         elif tp is float:
+            number = None
             if isinstance(value, (int, float)) and not isinstance(value, bool):
-                return float(value)
-            if isinstance(value, str) and node.style is None and _EXPONENT_FLOAT.fullmatch(value):
-                return float(value)
+                number = float(value)
+            elif isinstance(value, str) and node.style is None and _EXPONENT_FLOAT.fullmatch(value):
+                number = float(value)
+            if number is not None:
+                if not math.isfinite(number):   # .inf / .nan: no physical quantity is
+                    self.fail(_line(node), path, f"expected a finite number, got {node.value}")
+                return number
         elif isinstance(value, tp) and not (tp is int and isinstance(value, bool)):
             return value
         self.mismatch(node, tp, path, nullable)

@@ -169,6 +169,11 @@ def load_sequence(path: str, arm_path_override: str | None = None) -> LoadedSequ
     return LoadedSequence(spec, path, arm, plan)
 
 
+#: a plan longer than this is almost surely a typo in a repeat count (one step per 0.1 s
+#: for a day is 864 000)
+MAX_PLAN_STEPS = 1_000_000
+
+
 def _flatten(spec: SequenceFile, steps: list[StepSpec], path: str, cycle: int,
              arm: LoadedArm, plan: list[PlanStep], clock: list[float]) -> None:
     for i, step in enumerate(steps):
@@ -181,6 +186,9 @@ def _flatten(spec: SequenceFile, steps: list[StepSpec], path: str, cycle: int,
             clock[0] += float(step.duration_s)
         else:
             for k in range(step.repeat or 1):
+                if len(plan) > MAX_PLAN_STEPS:
+                    raise error_at(spec, f"{here}.repeat", f"the sequence flattens to more than "
+                                   f"{MAX_PLAN_STEPS} steps; split it into several runs")
                 inner = k + 1 if step.repeat is not None else cycle
                 _flatten(spec, step.steps, f"{here}.steps", inner, arm, plan, clock)
 

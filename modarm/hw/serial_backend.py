@@ -107,6 +107,7 @@ class SerialBackend:
         self._pressures_mpa: dict[str, float] = {}
         self._last_read_s = float("-inf")
         self._link_error: str | None = None
+        self._vented = True     # nothing sent yet: nothing energised
         # Run time of I/O between the sequencer's calls: the last t_s it gave plus
         # the monotonic time since that call, never earlier than the previous stamp
         # (a call that comes late must not make the log run backwards).  I/O in open(),
@@ -166,21 +167,29 @@ class SerialBackend:
         self._guard(self._poll, "advance")
         return {"pressures_mpa": dict(self._pressures_mpa), "link": "ok"}
 
-    def vent_all(self) -> None:
-        """Every valve to vent now; best effort, never raises."""
-        if self._port is None or not self._valves:
-            return
+    def vent_all(self) -> bool:
+        """Every valve to vent now; best effort, never raises.
+
+        Returns False when the vent could not be delivered (the link is gone): the
+        valves may still be energised (Firmata has no watchdog of its own)."""
+        if self._port is None:
+            return self._vented
+        if not self._valves:
+            return True
         try:
             if self.protocol == "firmata":
                 self._write_ports(self._shadow.clear(), "vent all")
             elif self._session is not None:
                 self._session.vent_all()
+            self._vented = True
         except Exception as exc:  # noqa: BLE001 - the safe path must never raise
+            self._vented = False
             self._link_error = self._link_error or str(exc)
             try:
                 self._log.message(self._now(), f"vent_all could not reach the device: {exc}")
             except Exception:  # noqa: BLE001
                 pass
+        return self._vented
 
     def close(self) -> None:
         """Vent every valve, then release the port.  Idempotent."""

@@ -61,8 +61,12 @@ class Backend(Protocol):
     def advance(self, t_s: float) -> Mapping[str, object]:
         """Bring the backend to run time ``t_s`` (s) and return its state (telemetry)."""
 
-    def vent_all(self) -> None:
-        """Vent every valve now (safe state).  Must not raise if the link is gone."""
+    def vent_all(self) -> bool:
+        """Vent every valve now (safe state).  Must not raise if the link is gone.
+
+        Returns True when the vent reached the valves (written; acknowledged where the
+        protocol acknowledges), False when it could not be delivered: the valves may
+        then still be energised and the caller must say so."""
 
     def close(self) -> None:
         """Vent everything and release the device.  Idempotent."""

@@ -46,6 +46,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                           field="run")
     arm_path, seq_path = (args.files if len(args.files) == 2 else (None, args.files[0]))
     seq = load_sequence(seq_path, arm_path)
+    for option, path in (("--json", args.json), ("--rrd", args.rrd)):
+        if path and not Path(path).parent.is_dir():
+            raise ConfigError(f"folder '{Path(path).parent}' does not exist (for {path})", field=option)
     mode = args.mode or ("fast" if args.backend == "sim" else "realtime")
     if args.backend == "serial" and mode == "fast":
         raise ConfigError("real valves run in real time only", field="--fast")
@@ -67,6 +70,7 @@ def run_sequence(seq, *, backend: str = "sim", mode: str = "fast", rrd: str | No
     from modarm.config.sequence import valve_specs
     from modarm.run.runlog import RunLog
     from modarm.run.sequencer import Sequencer
+    _check_tick(seq, tick_hz)
     # Build the backend first: a bad port or arm fails before any file is opened, and
     # compiling the arm's energies (first run on a machine) is not counted as run time.
     if backend == "sim":
@@ -80,6 +84,10 @@ def run_sequence(seq, *, backend: str = "sim", mode: str = "fast", rrd: str | No
                               field="--port")
         be = SerialBackend(url, baud or (hw.baud if hw and not protocol else None),
                            protocol or (hw.protocol if hw else "firmata"))
+        if be.protocol == "modarm" and 1.0 / tick_hz >= be.heartbeat_s:
+            raise ConfigError(f"the modarm protocol needs a tick at least every {be.heartbeat_s:g} s "
+                              f"(its heartbeat keeps the controller's watchdog from venting), "
+                              f"got {tick_hz:g} Hz", field="--tick-hz")
     else:
         raise ConfigError(f"unknown backend {backend!r} (known: sim, serial)", field="--backend")
     sinks: list = []
@@ -96,6 +104,17 @@ def run_sequence(seq, *, backend: str = "sim", mode: str = "fast", rrd: str | No
     finally:
         log.close()  # also on abort; the sequencer has closed it already (idempotent)
     return log
+
+
+def _check_tick(seq, tick_hz: float) -> None:
+    """Ticks must be finer than the shortest step, or steps would fall between them."""
+    import math
+    if not (math.isfinite(tick_hz) and tick_hz > 0):
+        raise ConfigError(f"must be a positive number of Hz, got {tick_hz}", field="--tick-hz")
+    shortest = min(step.duration_s for step in seq.plan)
+    if 1.0 / tick_hz > shortest + 1e-12:
+        raise ConfigError(f"{tick_hz:g} Hz ticks are longer than the shortest step "
+                          f"({shortest:g} s); use at least {1.0 / shortest:g} Hz", field="--tick-hz")
 
 
 def make_sim_backend(seq, arm=None, tick_hz: float = 100.0, geometry: bool = True):

@@ -84,6 +84,7 @@ class Sequencer:
         self._energised: dict[str, bool] = {}
         self._t = 0.0
         self._t0 = 0.0
+        self._shutting_down = False
 
     # ------------------------------------------------------------------ public
     def run(self) -> RunResult:
@@ -100,12 +101,20 @@ class Sequencer:
         except BaseException as exc:  # noqa: BLE001 - every way out vents the valves
             failure = exc
         finally:
-            self._restore_sigterm(previous)
-            self._shut_down(failure, opened)
+            # no signal may cut the vent short: Ctrl-C and SIGTERM wait until it is done
+            self._shutting_down = True
+            previous_int = self._hold_sigint()
+            try:
+                vented = self._shut_down(failure, opened)
+            finally:
+                self._restore_sigterm(previous)
+                self._restore_sigint(previous_int)
         if failure is not None:
             reason = _reason(failure)
             raise AbortedRun(f"run aborted at t = {self._t:.3f} s{self._where()}: {reason}; "
-                             f"all valves vented") from failure
+                             f"{_vent_text(vented)}") from failure
+        if not vented:
+            raise AbortedRun(f"run ended at t = {self._t:.3f} s but {_vent_text(vented)}")
         return RunResult(self.records, time.perf_counter() - wall0, self._t)
 
     # ---------------------------------------------------------------- the loop
@@ -138,6 +147,10 @@ class Sequencer:
         for sink in self.sinks:
             sink.step(start, step.name, step.cycle, planned)
         if step.commands:
+            # pessimistic before the call: a command that fails halfway may still have
+            # energised some valves, and those must get their vent entry on abort
+            for vid, cmd in step.commands.items():
+                self._energised[vid] = self._energised.get(vid, False) or cmd.energised
             self.backend.apply(start, step.commands)
             for vid, cmd in step.commands.items():
                 self._energised[vid] = cmd.energised
@@ -166,38 +179,44 @@ class Sequencer:
         return self.clock() - self._t0
 
     # ----------------------------------------------------------------- shutdown
-    def _shut_down(self, failure: BaseException | None, opened: bool) -> None:
+    def _shut_down(self, failure: BaseException | None, opened: bool) -> bool:
+        """Vent, close, tell and close the sinks; True when the vent was delivered."""
         t = self._now()
+        confirmed = False
         try:
-            self.backend.vent_all()
-        except Exception:  # noqa: BLE001 - keep going: close vents too
+            confirmed = self.backend.vent_all() is not False
+        except BaseException:  # noqa: BLE001 - keep going: close vents too
             pass
         try:
             self.backend.close()
-        except Exception:  # noqa: BLE001
+        except BaseException:  # noqa: BLE001
             pass
-        vented = {vid: ValveCommand(False, 0.0) for vid, on in self._energised.items() if on}
-        self._energised = {vid: False for vid in self._energised}
+        # the log says vented only when the vent was delivered; otherwise the state of
+        # the valves is unknown and the log says that instead
+        commands = {vid: ValveCommand(False, 0.0) for vid, on in self._energised.items() if on}
+        if confirmed:
+            self._energised = {vid: False for vid in self._energised}
         for sink in self.sinks:
             try:
-                if vented:
-                    sink.valves(t, vented)
+                if commands and confirmed:
+                    sink.valves(t, commands)
                 if failure is not None:
                     reason = _reason(failure)
-                    sink.message(t, f"ABORTED{self._where()}: {reason}; all valves vented")
+                    sink.message(t, f"ABORTED{self._where()}: {reason}; {_vent_text(confirmed)}")
                     abort = getattr(sink, "abort", None)
                     if callable(abort):
                         abort(t, reason)
                 else:
-                    sink.message(t, "run complete; all valves vented")
-            except Exception:  # noqa: BLE001 - one broken sink must not stop the others
+                    sink.message(t, f"run complete; {_vent_text(confirmed)}")
+            except BaseException:  # noqa: BLE001 - one broken sink must not stop the others
                 pass
         for sink in self.sinks:
             try:
                 sink.close()
-            except Exception:  # noqa: BLE001
+            except BaseException:  # noqa: BLE001
                 pass
         self._t = t
+        return confirmed
 
     def _now(self) -> float:
         if self.mode == "realtime" and self._t0:
@@ -216,7 +235,8 @@ class Sequencer:
             return None
 
         def handler(signum, frame):
-            raise _Terminated("SIGTERM")
+            if not self._shutting_down:   # during the vent a signal only waits
+                raise _Terminated("SIGTERM")
         try:
             return signal.signal(signal.SIGTERM, handler)
         except ValueError:
@@ -226,6 +246,21 @@ class Sequencer:
     def _restore_sigterm(previous) -> None:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+    @staticmethod
+    def _hold_sigint():
+        """Ignore Ctrl-C while venting (a second Ctrl-C must not skip the vent)."""
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        try:
+            return signal.signal(signal.SIGINT, signal.SIG_IGN)
+        except ValueError:
+            return None
+
+    @staticmethod
+    def _restore_sigint(previous) -> None:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 class _Fanout:
@@ -253,6 +288,11 @@ class _Fanout:
 
     def close(self) -> None:
         pass
+
+
+def _vent_text(confirmed: bool) -> str:
+    return ("all valves vented" if confirmed else
+            "the vent could NOT be delivered: valves may still be energised, shut off the air supply")
 
 
 def _reason(exc: BaseException) -> str:

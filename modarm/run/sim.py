@@ -198,10 +198,11 @@ class SimBackend:
         self.timings["telemetry"] += time.perf_counter() - t1
         return out
 
-    def vent_all(self) -> None:
+    def vent_all(self) -> bool:
         for v in self.valves.values():
             v.at(v.t)
             v.target = 0.0
+        return True
 
     def close(self) -> None:
         self.vent_all()
