@@ -27,7 +27,8 @@ import casadi as ca
 import numpy as np
 
 from .errors import ConfigError
-from .physics.arrangements import Orbit
+from .physics.arrangements import Arrangement, Orbit
+from .physics.arrangements import parse as parse_arrangement
 from .physics.energy import ModuleEnergy
 from .physics.geometry import vertices
 from .physics.jit import compile_function
@@ -35,6 +36,15 @@ from .physics.materials import Materials
 
 ENTRY_POINT_GROUP = "modarm.modules"
 GRAVITY = 9.81  # m/s²
+
+
+def arrangement_param(ctx, text: str, field: str = "arrangement") -> Arrangement:
+    """Parse a module type's arrangement parameter inside its ``__validate__``: a bad
+    name is reported at that field's file:line."""
+    try:
+        return parse_arrangement(text)
+    except ConfigError as exc:
+        ctx.error(field, exc.detail)
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from modarm.config.loader import positive
-from modarm.errors import ConfigError
-from modarm.module import ModuleType
+from modarm.module import ModuleType, arrangement_param
 from modarm.physics.arrangements import parse
 
 
@@ -26,10 +25,7 @@ class ContractionParams:
     arrangement: str = "(A11 C12, A21 B22)"
 
     def __validate__(self, ctx):
-        try:
-            arr = parse(self.arrangement)
-        except ConfigError as exc:
-            ctx.error("arrangement", exc.detail)
+        arr = arrangement_param(ctx, self.arrangement)
         if not arr.self_mirror:
             ctx.error("arrangement", f"{arr.name} is not self-mirror: it would twist while contracting")
         if arr.degenerate:

@@ -19,8 +19,7 @@ import casadi as ca
 import numpy as np
 
 from modarm.config.loader import in_range, non_negative, positive
-from modarm.errors import ConfigError
-from modarm.module import ModuleType
+from modarm.module import ModuleType, arrangement_param
 from modarm.physics.arrangements import parse
 from modarm.physics.geometry import VERTEX_INDEX, vertices
 
@@ -44,10 +43,7 @@ class GripperParams:
     friction: float = field(default=1.5, metadata={"check": positive()})
 
     def __validate__(self, ctx):
-        try:
-            arr = parse(self.arrangement)
-        except ConfigError as exc:
-            ctx.error("arrangement", exc.detail)
+        arr = arrangement_param(ctx, self.arrangement)
         if arr.self_mirror:
             ctx.error("arrangement", f"{arr.name} is its own mirror: the gripper needs an "
                       f"arrangement and its mirror (twelve different muscles)")

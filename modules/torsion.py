@@ -9,8 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from modarm.config.loader import positive
-from modarm.errors import ConfigError
-from modarm.module import ModuleType
+from modarm.module import ModuleType, arrangement_param
 from modarm.physics.arrangements import parse
 
 
@@ -24,10 +23,7 @@ class TorsionParams:
     arrangement: str = "(A11 A21, A12 C22)"
 
     def __validate__(self, ctx):
-        try:
-            arr = parse(self.arrangement)
-        except ConfigError as exc:
-            ctx.error("arrangement", exc.detail)
+        arr = arrangement_param(ctx, self.arrangement)
         if arr.self_mirror:
             ctx.error("arrangement", f"{arr.name} is its own mirror: twist+ and twist- would be the same")
 
