@@ -411,11 +411,12 @@ class DeviceEmulator:
                 self._record(now, command, args, raw)
                 if command != "BAD_FRAME":
                     self._commands += 1
-                for reply in replies:
-                    self._queue_reply(reply, now)
                 if self.faults.disconnect_after and self._commands >= self.faults.disconnect_after:
+                    # gone before answering: the N-th command never gets its reply
                     self._disconnect(f"after {self._commands} commands")
                     return
+                for reply in replies:
+                    self._queue_reply(reply, now)
 
     def _record(self, now: float, command: str, args: tuple, raw: bytes) -> None:
         self._timeline.append(TimelineEvent(now, command, tuple(args), raw,
