@@ -79,8 +79,9 @@ def test_realtime_within_5_ms_and_drift_free() -> None:
     print(f"real-time step start error: max {max(errors_ms):.3f} ms, "
           f"mean {sum(errors_ms) / len(errors_ms):.3f} ms")
     assert all(-0.05 <= e < 5.0 for e in errors_ms), errors_ms
-    # no accumulation: the last step is no later than the first ones
-    assert errors_ms[-1] < 3.0
+    # no accumulation: a scheduler that waited 50 ms *after* each 3 ms apply would be
+    # 27 ms late by the last step; this one is as late at the end as at the start
+    assert errors_ms[-1] - min(errors_ms) < 3.0, errors_ms
     assert log.jitter()["max_abs_ms"] < 5.0
 
 
