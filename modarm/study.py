@@ -194,7 +194,8 @@ TABLE_HEADER = ("arrangement", "mirror", "psi_deg", "height_%", "max_dh_%", "end
 
 def table_rows(res: StudyResult) -> list[tuple]:
     rows = []
-    for pos, neg in sorted(res.classes, key=lambda c: -c[0].end_psi_deg):
+    # by twist; ties (the self-mirror classes at ψ = 0 ± rounding) by name
+    for pos, neg in sorted(res.classes, key=lambda c: (-round(c[0].end_psi_deg, 6), c[0].arrangement.name)):
         mirror = "(self)" if pos.arrangement.self_mirror else neg.arrangement.name
         rows.append((pos.arrangement.name, mirror, f"{pos.end_psi_deg:.2f}",
                      f"{100 * (pos.end_height_ratio - 1):+.2f}", f"{100 * pos.height_change:.2f}",

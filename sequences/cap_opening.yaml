@@ -13,7 +13,8 @@ task:                            # simulated environment (sim backend only)
     # calibrate_cap_torque(arm, loss_deg=20) = 460.9 N·mm: each torsion module twists
     # 20 deg less under it (20.3, 19.7 deg) at 0.4 MPa.
     torque_nmm: 461
-    # 3.5 cycles of cap rotation (105.17 deg each with the defaults): calibrate_release_deg.
+    # 3.5 cycles' worth of cap rotation with the defaults (calibrate_release_deg), so
+    # that the cap comes off in the fourth cycle as in the paper: a choice, not a result.
     release_deg: 368
 steps:
   - name: cycle

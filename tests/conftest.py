@@ -37,3 +37,13 @@ def pytest_collection_modifyitems(config, items):
     if dropped:
         config.hook.pytest_deselected(items=dropped)
         items[:] = keep
+
+
+@pytest.fixture(autouse=True)
+def _hang_guard():
+    """A test that hangs (a pty that never answers, say) dumps every thread's stack and
+    ends the run after 3 minutes instead of eating CI's time limit (stdlib only)."""
+    import faulthandler
+    faulthandler.dump_traceback_later(180, exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()

@@ -103,3 +103,37 @@ def test_sigterm_mid_run_vents_and_writes_the_log(tmp_path):
     log = json.loads(log_path.read_text())
     assert "SIGTERM" in (log["aborted"] or ""), log["aborted"]
     assert log["valves"] and not log["valves"][-1]["state"]
+
+
+def test_controller_falling_silent_aborts_and_its_watchdog_vents(tmp_path):
+    """Replies stop mid-run (retry budget spent): the run aborts with one clear message,
+    the host cannot confirm its vent and says so, the controller's own watchdog vents,
+    and the JSON log and the rerun recording both run up to the abort."""
+    import threading
+
+    from test_rerun_sink import read_chunks
+
+    seq = load_sequence(str(sequence(tmp_path, steps=40)))
+    log_path, rrd_path = tmp_path / "run.json", tmp_path / "run.rrd"
+    with DeviceEmulator("modarm") as emu:
+        silence = threading.Timer(1.4, lambda: setattr(emu, "faults", Faults(drop_every=1)))
+        silence.start()
+        try:
+            with pytest.raises(AbortedRun) as info:
+                run_sequence(seq, backend="serial", mode="realtime", port=emu.path,
+                             protocol="modarm", json_path=str(log_path), rrd=str(rrd_path))
+        finally:
+            silence.cancel()
+        # the unconfirmed VENT still reached it (only the replies are lost); else its
+        # watchdog would have vented 0.5 s after the host fell silent
+        assert emu.wait_until(lambda: emu.vented(), 2.0)
+        assert any(e.command in ("VENT", "WATCHDOG_VENT") for e in emu.timeline[-5:])
+    text = str(info.value)
+    assert "NoReplyError: controller did not acknowledge" in text and "could NOT be delivered" in text, text
+    log = json.loads(log_path.read_text())
+    t_abort = max(e["t_s"] for e in log["io"])
+    assert 1.3 < t_abort < 3.0
+    assert log["io"][-1]["dir"] == "tx"            # the unanswered retries are logged
+    found = read_chunks(rrd_path)
+    assert abs(max(found["events/io"]["times"]) - t_abort) < 0.01
+    assert any("ABORTED" in m["text"] for m in log["messages"])

@@ -13,6 +13,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
 # rerun 0.41 skips usage analytics when CI is set (its pipeline checks only that
@@ -110,15 +111,16 @@ def read_chunks(path: Path) -> dict[str, dict[str, object]]:
                 entry["archetypes"].add(archetype.decode().rsplit(".", 1)[-1])
                 entry["components"].add(f.name)
         if "run_time" in batch.schema.names:
-            entry["times"] += [d.total_seconds() for d in batch.column("run_time").to_pylist()]
+            # durations as integer nanoseconds: real-time runs are not whole microseconds
+            ns = batch.column("run_time").cast(pa.int64()).to_pylist()
+            entry["times"] += [v / 1e9 for v in ns if v is not None]
     return found
 
 
 def rerun_exe() -> str:
     """The ``rerun`` command installed next to this Python (the wheel ships it)."""
     exe = Path(sys.executable).with_name("rerun")
-    if not exe.exists():
-        pytest.skip(f"no rerun executable at {exe}")
+    assert exe.exists(), f"no rerun executable at {exe}: the rerun-sdk wheel ships it"
     return str(exe)
 
 

@@ -117,3 +117,38 @@ def test_strut_length_scales_the_rest_shape(materials):
     eq = solve(Problem(E.fgh, E.scale, E.L, E.f), E.rest.q, E.params(0.0))
     # threads are 60 mm: with L = 100 the rest threads (61.2 mm) are barely stretched
     assert eq.ok
+
+
+def test_solve_falls_back_to_ipopt_when_newton_fails(monkeypatch, materials):
+    from modarm.physics import solver
+    E, prob = module(materials, ["(A11 A21, A12 C22)"])
+    p = E.params(0.3)
+    reference = solve(prob, E.rest.q, p)
+    real, calls = solver.newton, []
+
+    def hobbled(problem, x0, params, max_iter=60):
+        calls.append(max_iter)
+        return real(problem, x0, params, max_iter=1 if len(calls) == 1 else max_iter)
+    monkeypatch.setattr(solver, "newton", hobbled)
+    eq = solver.solve(prob, E.rest.q, p)
+    assert eq.ok and eq.method == "ipopt" and len(calls) == 2   # Newton, IPOPT (+ polish)
+    np.testing.assert_allclose(eq.x, reference.x, atol=1e-7)
+
+
+def test_a_fold_ends_the_branch_as_snap(materials, study_result):
+    """(A11 B22, A21 B12) loses stability at a fold: just past the reported pressure the
+    warm-started solve leaves the branch (or fails); just before, it stays on it."""
+    from modarm.physics.continuation import JUMP_TOL
+    r = study_result.by_name("(A11 B22, A21 B12)")
+    assert r.end_reason == "snap" and r.end_pressure < 0.4
+    E, orbits = study_energy(StudyConfig(materials))
+    prob = Problem(E.fgh, E.scale, E.L, E.f)
+    inst = np.array([1.0 if o in r.arrangement.orbits else 0.0 for o in orbits])
+    end = r.branch.end.eq.x
+
+    def at(pressure):
+        return solve(prob, end, E.params(pressure * inst, installed=inst), fallback=False)
+    before = at(r.end_pressure - 2e-4)
+    assert before.ok and np.max(np.abs(before.x - end) / E.scale) < JUMP_TOL
+    past = at(r.end_pressure + 5e-3)
+    assert not past.ok or np.max(np.abs(past.x - end) / E.scale) > JUMP_TOL

@@ -95,8 +95,9 @@ def follow(problem: Problem, x0: np.ndarray, params_at: Callable[[float], np.nda
             continue
         new = BranchPoint(target, eq, distance_of(eq.x))
         if new.min_strut_distance_mm <= contact_mm:
-            located, n = _locate_contact(problem, cur, new, params_at, distance_of, contact_mm, dp_min)
-            return Branch(tuple(points), located, "contact", solves + n)
+            located, n, note = _locate_contact(problem, cur, new, params_at, distance_of,
+                                               contact_mm, dp_min)
+            return Branch(tuple(points), located, "contact", solves + n, (note,) if note else ())
         prev, cur = cur, new
         if abs(target - grid[gi]) < 1e-12:
             points.append(new)
@@ -106,8 +107,11 @@ def follow(problem: Problem, x0: np.ndarray, params_at: Callable[[float], np.nda
 
 
 def _locate_contact(problem, lo: BranchPoint, hi: BranchPoint, params_at, distance_of,
-                    contact_mm: float, tol: float) -> tuple[BranchPoint, int]:
-    """Illinois regula falsi on d(P) − contact between a free and a touching state."""
+                    contact_mm: float, tol: float) -> tuple[BranchPoint, int, str]:
+    """Illinois regula falsi on d(P) − contact between a free and a touching state.
+
+    Returns the touching end of the final bracket, the solves spent and a note ('' when
+    the contact was located to ``tol``)."""
     n = 0
     f_lo, f_hi = lo.min_strut_distance_mm - contact_mm, hi.min_strut_distance_mm - contact_mm
     side = 0
@@ -118,7 +122,8 @@ def _locate_contact(problem, lo: BranchPoint, hi: BranchPoint, params_at, distan
         eq = solve(problem, start.eq.x, params_at(p))
         n += 1
         if not eq.ok:
-            break
+            return hi, n, (f"contact only bracketed to [{lo.pressure_mpa:.4f}, {hi.pressure_mpa:.4f}] "
+                           f"MPa: no stable state at {p:.4f} MPa ({eq.message})")
         mid = BranchPoint(p, eq, distance_of(eq.x))
         f_mid = mid.min_strut_distance_mm - contact_mm
         if f_mid > 0:
@@ -132,6 +137,6 @@ def _locate_contact(problem, lo: BranchPoint, hi: BranchPoint, params_at, distan
                 f_lo /= 2
             side = 1
         if abs(f_mid) < 1e-6:
-            return mid, n
+            return mid, n, ""
     # report the state at contact: the touching end of the final bracket
-    return hi, n
+    return hi, n, ""
