@@ -197,7 +197,8 @@ def table_rows(res: StudyResult) -> list[tuple]:
     # by twist; ties (the self-mirror classes at ψ = 0 ± rounding) by name
     for pos, neg in sorted(res.classes, key=lambda c: (-round(c[0].end_psi_deg, 6), c[0].arrangement.name)):
         mirror = "(self)" if pos.arrangement.self_mirror else neg.arrangement.name
-        rows.append((pos.arrangement.name, mirror, f"{pos.end_psi_deg:.2f}",
+        psi = pos.end_psi_deg if abs(pos.end_psi_deg) >= 5e-3 else 0.0   # no "-0.00"
+        rows.append((pos.arrangement.name, mirror, f"{psi:.2f}",
                      f"{100 * (pos.end_height_ratio - 1):+.2f}", f"{100 * pos.height_change:.2f}",
                      pos.end_reason, f"{pos.end_pressure:.4f}"))
     return rows
