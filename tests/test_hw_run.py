@@ -137,3 +137,23 @@ def test_controller_falling_silent_aborts_and_its_watchdog_vents(tmp_path):
     found = read_chunks(rrd_path)
     assert abs(max(found["events/io"]["times"]) - t_abort) < 0.01
     assert any("ABORTED" in m["text"] for m in log["messages"])
+
+
+@pytest.mark.parametrize("protocol", ["firmata", "modarm"])
+def test_device_timeline_follows_the_plan(tmp_path, protocol):
+    """What the device saw, when: V1's level changes at the planned step times."""
+    seq = load_sequence(str(sequence(tmp_path, steps=10, period=0.1)))
+    with DeviceEmulator(protocol) as emu:
+        log = run_sequence(seq, backend="serial", mode="realtime", port=emu.path, protocol=protocol)
+        changes, level = [], 0
+        for e in emu.timeline:
+            lv = e.outputs.get(2)
+            if lv is not None and lv != level:
+                changes.append((e.t, lv))
+                level = lv
+    planned = [s["planned_s"] for s in log.steps if s["name"].startswith("s")]
+    levels = [1 if k % 2 == 0 else 0 for k in range(len(planned))]
+    assert [lv for _, lv in changes[:len(planned)]] == levels
+    t0 = changes[0][0]
+    for (t, _), p in zip(changes, planned):
+        assert abs((t - t0) - (p - planned[0])) < 0.010, (t - t0, p - planned[0])
