@@ -44,7 +44,9 @@ skips it when the ``CI`` environment variable is set, or after
 """
 from __future__ import annotations
 
+import sys
 import time
+from pathlib import Path
 import warnings
 import uuid
 from collections import defaultdict
@@ -54,7 +56,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import rerun as rr
 
-from modarm.errors import ConfigError
+from modarm.errors import ConfigError, HardwareError
 from modarm.run.backend import ValveCommand
 
 TIMELINE = "run_time"
@@ -181,11 +183,21 @@ class RerunSink:
             sinks.append(rr.FileSink(str(rrd_path)))
         if spawn:
             # Start the viewer only and connect to it with a gRPC sink, so that
-            # set_sinks can combine it with the file.
-            rr.spawn(connect=False, recording=self._rec)
+            # set_sinks can combine it with the file.  The viewer is the `rerun` the
+            # rerun-sdk wheel put beside this Python (the venv need not be on PATH).
+            beside = Path(sys.executable).with_name("rerun")
+            try:
+                rr.spawn(connect=False, recording=self._rec,
+                         executable_path=str(beside) if beside.exists() else None)
+            except RuntimeError as err:
+                first = str(err).strip().splitlines()[0]
+                raise HardwareError(f"could not start the rerun viewer: {first}") from None
             sinks.append(rr.GrpcSink(DEFAULT_VIEWER_URL))
         if connect_url is not None and not (spawn and connect_url == DEFAULT_VIEWER_URL):
-            sinks.append(rr.GrpcSink(connect_url))
+            try:
+                sinks.append(rr.GrpcSink(connect_url))
+            except Exception as err:  # noqa: BLE001 - rerun raises plain errors on bad URLs
+                raise ConfigError(f"cannot stream to {connect_url!r}: {err}", field="--connect") from None
         self._rec.set_sinks(*sinks)
         # run_time is the only timeline: log_tick/log_time would only clutter the
         # time panel for the few rr.log calls (all static anyway).
