@@ -139,3 +139,10 @@ def test_an_undelivered_vent_is_not_logged_as_vented():
         Sequencer(plan(), backend, [log], "fast", valves=VALVES, supply_mpa=0.4).run()
     assert all(e["state"] for e in log.valve_events)       # no vent entry invented
     assert ("close",) in backend.calls
+
+
+def test_a_bad_viewer_url_is_one_line(tmp_path, capsys):
+    seq = sequence(tmp_path, "steps:\n  - {duration_s: 0.5, valves: {V1: on}}\n")
+    status, err = cli(capsys, "run", str(seq), "--connect", "not a url")
+    assert status == 2
+    assert err.startswith("modarm: --connect: cannot stream to 'not a url': ") and "\n" not in err
