@@ -231,6 +231,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("modarm: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:   # an output path that cannot be written, say
+        where = f"'{exc.filename}': " if exc.filename else ""
+        print(f"modarm: cannot use {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1

@@ -89,3 +89,18 @@ def test_run_with_a_bad_sequence_is_one_line(tmp_path, capsys):
     seq = write(tmp_path / "s.yaml", "arm: ../nowhere.yaml\nsteps: []\n")
     status, _, err = run(capsys, "run", seq)
     assert status == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_an_unwritable_output_is_one_line(capsys):
+    status, _, err = run(capsys, "study", "--plots", "/dev/null/figures")
+    assert status == 2 and err.strip() == "modarm: cannot use '/dev/null/figures': Not a directory"
+
+
+def test_a_controller_that_never_answers_is_reported_without_alarm(capsys):
+    """No handshake, nothing energised: say so rather than 'valves may be energised'."""
+    status, _, err = run(capsys, "run", "sequences/cap_opening.yaml", "--backend", "serial",
+                         "--port", "loop://", "--protocol", "modarm")
+    assert status == 1
+    assert err.strip().endswith("controller did not acknowledge HELLO (seq 0) after 4 attempts of "
+                                "50 ms each (last: timeout); check the cable, the baud rate and the "
+                                "controller firmware; no valve was energised"), err

@@ -85,6 +85,7 @@ class Sequencer:
         self._t = 0.0
         self._t0 = 0.0
         self._shutting_down = False
+        self._ever_energised = False
 
     # ------------------------------------------------------------------ public
     def run(self) -> RunResult:
@@ -112,7 +113,7 @@ class Sequencer:
         if failure is not None:
             reason = _reason(failure)
             raise AbortedRun(f"run aborted at t = {self._t:.3f} s{self._where()}: {reason}; "
-                             f"{_vent_text(vented)}") from failure
+                             f"{_vent_text(vented, self._ever_energised)}") from failure
         if not vented:
             raise AbortedRun(f"run ended at t = {self._t:.3f} s but {_vent_text(vented)}")
         return RunResult(self.records, time.perf_counter() - wall0, self._t)
@@ -147,6 +148,7 @@ class Sequencer:
         for sink in self.sinks:
             sink.step(start, step.name, step.cycle, planned)
         if step.commands:
+            self._ever_energised |= any(c.energised for c in step.commands.values())
             # pessimistic before the call: a command that fails halfway may still have
             # energised some valves, and those must get their vent entry on abort
             for vid, cmd in step.commands.items():
@@ -202,7 +204,8 @@ class Sequencer:
                     sink.valves(t, commands)
                 if failure is not None:
                     reason = _reason(failure)
-                    sink.message(t, f"ABORTED{self._where()}: {reason}; {_vent_text(confirmed)}")
+                    sink.message(t, f"ABORTED{self._where()}: {reason}; "
+                                    f"{_vent_text(confirmed, self._ever_energised)}")
                     abort = getattr(sink, "abort", None)
                     if callable(abort):
                         abort(t, reason)
@@ -290,9 +293,12 @@ class _Fanout:
         pass
 
 
-def _vent_text(confirmed: bool) -> str:
-    return ("all valves vented" if confirmed else
-            "the vent could NOT be delivered: valves may still be energised, shut off the air supply")
+def _vent_text(confirmed: bool, ever_energised: bool = True) -> str:
+    if confirmed:
+        return "all valves vented"
+    if not ever_energised:
+        return "no valve was energised"
+    return "the vent could NOT be delivered: valves may still be energised, shut off the air supply"
 
 
 def _reason(exc: BaseException) -> str:
