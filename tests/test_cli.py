@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import pytest
 
@@ -98,7 +99,8 @@ def test_an_unwritable_output_is_one_line(capsys):
 
 def test_a_controller_that_never_answers_is_reported_without_alarm(capsys):
     """No handshake, nothing energised: say so rather than 'valves may be energised'."""
-    status, _, err = run(capsys, "run", "sequences/cap_opening.yaml", "--backend", "serial",
+    seq = str(Path(__file__).resolve().parents[1] / "sequences" / "cap_opening.yaml")
+    status, _, err = run(capsys, "run", seq, "--backend", "serial",
                          "--port", "loop://", "--protocol", "modarm")
     assert status == 1
     assert err.strip().endswith("controller did not acknowledge HELLO (seq 0) after 4 attempts of "
