@@ -210,25 +210,19 @@ def read_thread_table(path: str | os.PathLike, branch: str = "loading"
         load = np.array([p[1] for p in picked])
         ln = [p[2] for p in picked]
         steps = np.diff(lam)
-        if name == "loading":
-            bad = np.flatnonzero(steps <= 0)
-            if bad.size:
-                i = bad[0] + 1
-                raise ConfigError(
-                    f"not strictly increasing in branch 'loading': {lam[i]:.4f} after "
-                    f"{lam[i - 1]:.4f} (list the loading branch from short to long)",
-                    file=fname, line=ln[i], field="normalised_length")
-        else:
-            direction = 1.0 if steps[0] > 0 else -1.0
-            bad = np.flatnonzero(direction * steps <= 0)
-            if bad.size:
-                i = bad[0] + 1
-                raise ConfigError(
-                    f"not monotone in branch 'unloading': {lam[i]:.4f} after {lam[i - 1]:.4f} "
-                    f"(list the branch in one direction, long to short or short to long)",
-                    file=fname, line=ln[i], field="normalised_length")
-            if direction < 0:
-                lam, load, ln = lam[::-1], load[::-1], ln[::-1]
+        # loading is recorded short to long; unloading may be listed either way
+        direction = 1.0 if name == "loading" or steps[0] > 0 else -1.0
+        bad = np.flatnonzero(direction * steps <= 0)
+        if bad.size:
+            i = bad[0] + 1
+            how = ("not strictly increasing in branch 'loading'", "list the loading branch from short to long") \
+                if name == "loading" else \
+                ("not monotone in branch 'unloading'",
+                 "list the branch in one direction, long to short or short to long")
+            raise ConfigError(f"{how[0]}: {lam[i]:.4f} after {lam[i - 1]:.4f} ({how[1]})",
+                              file=fname, line=ln[i], field="normalised_length")
+        if direction < 0:
+            lam, load, ln = lam[::-1], load[::-1], ln[::-1]
         _check_load_monotone(fname, lam, load, ln)
         if lam[-1] <= 1.0:
             raise ConfigError(
