@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import given, strategies as st
 
-from modarm.hw import firmata as fm
+from modarm.hw.links.firmata import codec as fm
 
 
 def test_exact_bytes_of_every_message():

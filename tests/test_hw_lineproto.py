@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from modarm.errors import HardwareError
-from modarm.hw import lineproto as lp
+from modarm.hw.links.modarm import lineproto as lp
 
 DOC = pathlib.Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 

@@ -10,8 +10,8 @@ import time
 import pytest
 
 from modarm.errors import ConfigError, HardwareError
-from modarm.hw import lineproto as lp
 from modarm.hw.emulator import DeviceEmulator, Faults
+from modarm.hw.links.modarm import lineproto as lp
 from modarm.hw.serial_backend import SerialBackend, list_ports
 from modarm.run.backend import Backend, ValveCommand, ValveSpec
 
@@ -288,13 +288,13 @@ def test_pressure_readback_follows_the_valve():
     with DeviceEmulator("modarm", tau_s=0.03) as emu:
         backend = SerialBackend(emu.path, protocol="modarm", readback_s=0.0)
         backend.open(VALVES, SUPPLY, ListSink())
-        assert backend.advance(0.0)["pressures_mpa"] == {"V1": 0.0, "V2": 0.0}
+        assert backend.advance(0.0).pressures_mpa == {"V1": 0.0, "V2": 0.0}
         backend.apply(0.0, {"V1": ON})
         time.sleep(0.15)  # five time constants
         state = backend.advance(0.15)
-        assert state["link"] == "ok"
-        assert state["pressures_mpa"]["V1"] == pytest.approx(0.4, abs=0.01)
-        assert state["pressures_mpa"]["V2"] == 0.0
+        assert state.link == "ok"
+        assert state.pressures_mpa["V1"] == pytest.approx(0.4, abs=0.01)
+        assert state.pressures_mpa["V2"] == 0.0
         backend.close()
 
 

@@ -8,6 +8,7 @@ import argparse
 import signal
 import sys
 
+from modarm import plugins
 from modarm.errors import ConfigError
 
 
@@ -20,9 +21,11 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:
         "emulate", help="emulate a valve bank on a pseudo-terminal (prints its path)",
         description="Emulate a valve bank behind a pseudo-terminal. The first line printed is "
                     "the port path to give `modarm run --port`. Stop with Ctrl-C.")
-    emulate.add_argument("--protocol", choices=("firmata", "modarm"), default="firmata",
-                         help="firmata: StandardFirmata 2.5 board; modarm: docs/protocol.md "
-                              "controller (default: firmata)")
+    # Names only (an entry-point scan, no import): a broken third-party link must not
+    # break `modarm --help`; it fails when chosen, in one line.
+    emulate.add_argument("--protocol", choices=plugins.names(plugins.LINKS), default="firmata",
+                         help="the device's serial protocol, one of the installed ones "
+                              "(default: firmata)")
     emulate.add_argument("--drop", type=int, default=0, metavar="N",
                          help="drop every N-th reply")
     emulate.add_argument("--corrupt", type=int, default=0, metavar="N",
@@ -60,7 +63,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         raise ConfigError(f"--delay-ms must be >= 0, got {args.delay_ms}")
     faults = Faults(drop_every=args.drop, corrupt_every=args.corrupt, delay_ms=args.delay_ms,
                     disconnect_after=args.disconnect_after)
-    emulator = DeviceEmulator(args.protocol, faults=faults)
+    emulator = DeviceEmulator(args.protocol, faults=faults)  # ConfigError: no device
     # Ctrl-C and `kill` both end the run cleanly (and write --record); set SIGINT
     # explicitly because a shell's background job inherits it ignored.
     signal.signal(signal.SIGINT, signal.default_int_handler)

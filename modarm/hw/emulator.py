@@ -1,25 +1,27 @@
-"""A valve-bank emulator behind a real pseudo-terminal, for both protocols.
+"""A valve-bank emulator behind a real pseudo-terminal, for any protocol that has a device.
 
 ``DeviceEmulator(protocol)`` opens a pty pair; :attr:`DeviceEmulator.path`
 (``/dev/pts/N``) is opened by pyserial exactly like ``/dev/ttyACM0``, so tests and
-rehearsals exercise the real serial stack.  The emulator behaves like
+rehearsals exercise the real serial stack.  What the device does comes from the
+protocol's link (``Link.device``, a :class:`~modarm.hw.device.Device`): modarm's own
 
 * ``"firmata"``: a board running StandardFirmata 2.5 (answers the version and
   firmware queries, tracks pin modes and pin levels; a HIGH output pin is an
-  energised valve);
+  energised valve), ``modarm/hw/links/firmata/device.py``;
 * ``"modarm"``: a controller speaking ``docs/protocol.md`` (ACK/NAK, a heartbeat
-  watchdog that vents on its own, pressure readback from a first-order model).
+  watchdog that vents on its own, pressure readback from a first-order model),
+  ``modarm/hw/links/modarm/device.py``.
 
-It records a timeline of what it received (monotonic time, decoded command,
-output levels afterwards) and can inject faults (:class:`Faults`).  Run it in a
-background thread (:meth:`DeviceEmulator.start`, for tests) or in the
-foreground (:meth:`DeviceEmulator.run`, for ``modarm emulate``).
+This module owns what every device shares: the pty loop, the timeline of what was
+received (monotonic time, decoded command, output levels afterwards) and fault
+injection (:class:`Faults`).  Run it in a background thread
+(:meth:`DeviceEmulator.start`, for tests) or in the foreground
+(:meth:`DeviceEmulator.run`, for ``modarm emulate``).
 """
 from __future__ import annotations
 
 import errno
 import json
-import math
 import os
 import pty
 import random
@@ -29,15 +31,33 @@ import time
 import tty
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable
 
-from modarm.hw import firmata as fm
-from modarm.hw import lineproto as lp
+from modarm import plugins
+from modarm.errors import ConfigError
+from modarm.hw.device import Device
+from modarm.hw.link import Link, check_options
 
-PROTOCOLS = ("firmata", "modarm")
-FIRMATA_VERSION = (2, 5)
-FIRMATA_FIRMWARE = "StandardFirmata.ino"
 _TICK_S = 0.002  # select timeout: bounds watchdog, model and delayed-reply jitter
+
+
+def device_class(protocol: str) -> type[Device]:
+    """The emulated device of the installed link ``protocol``.
+
+    Raises
+    ------
+    ConfigError
+        Unknown protocol (listing the installed ones), or a link that offers no device.
+    """
+    link = plugins.load(plugins.LINKS, protocol, Link)
+    device = link.device
+    if device is None:
+        raise ConfigError(f"{plugins.where(plugins.LINKS, protocol)} has no emulated device "
+                          "(its link sets no 'device'), so it cannot be emulated")
+    if not (isinstance(device, type) and issubclass(device, Device)):
+        raise ConfigError(f"{plugins.where(plugins.LINKS, protocol)}: its device {device!r} does "
+                          "not derive from modarm.hw.device.Device: did you forget to subclass it?")
+    return device
 
 
 @dataclass(frozen=True)
@@ -96,191 +116,33 @@ class TimelineEvent:
                 "raw": self.raw.hex(" "), "outputs": {str(k): v for k, v in self.outputs.items()}}
 
 
-# --------------------------------------------------------------------------- device models
-class _FirmataBoard:
-    """StandardFirmata's behaviour for the messages modarm uses."""
-
-    def __init__(self, channels: int):
-        self.channels = channels
-        self.modes: dict[int, int] = {}
-        self.levels: dict[int, int] = {}
-        self._parser = fm.FirmataParser(from_host=True)
-
-    def outputs(self) -> dict[int, int]:
-        return {pin: self.levels.get(pin, 0) for pin in sorted(self.modes)
-                if self.modes[pin] == fm.MODE_OUTPUT}
-
-    def vent(self) -> None:
-        for pin in self.levels:
-            self.levels[pin] = 0
-
-    def receive(self, data: bytes, now: float) -> Iterator[tuple[str, tuple, bytes, list[bytes]]]:
-        """(command, args, raw, replies) for every message completed by ``data``.
-
-        A generator: the caller records each message's effect before the next runs.
-        """
-        for msg in self._parser.feed(data):
-            replies: list[bytes] = []
-            if isinstance(msg, fm.VersionQuery):
-                name, args = "VERSION_QUERY", ()
-                replies.append(fm.encode_version_report(*FIRMATA_VERSION))
-            elif isinstance(msg, fm.FirmwareQuery):
-                name, args = "FIRMWARE_QUERY", ()
-                replies.append(fm.encode_firmware_report(*FIRMATA_VERSION, FIRMATA_FIRMWARE))
-            elif isinstance(msg, fm.SetPinMode):
-                name, args = "SET_PIN_MODE", (msg.pin, msg.mode)
-                if msg.pin < self.channels:
-                    self.modes[msg.pin] = msg.mode
-                    if msg.mode == fm.MODE_OUTPUT:
-                        self.levels[msg.pin] = 0  # StandardFirmata writes LOW first
-            elif isinstance(msg, fm.DigitalPortMessage):
-                name, args = "DIGITAL_PORT", (msg.port, msg.mask)
-                for bit in range(8):  # only OUTPUT pins follow the port byte
-                    pin = 8 * msg.port + bit
-                    if self.modes.get(pin) == fm.MODE_OUTPUT:
-                        self.levels[pin] = (msg.mask >> bit) & 1
-            elif isinstance(msg, fm.SetDigitalPinValue):
-                name, args = "SET_DIGITAL_PIN", (msg.pin, msg.value)
-                if self.modes.get(msg.pin) == fm.MODE_OUTPUT:
-                    self.levels[msg.pin] = msg.value & 1
-            else:
-                name, args = type(msg).__name__.upper(), ()
-            yield name, args, fm.encode(msg), replies
-
-    def tick(self, now: float) -> str | None:
-        return None  # StandardFirmata has no watchdog: a silent host leaves pins as they are
-
-
-class _ModarmController:
-    """A controller speaking docs/protocol.md, with a first-order pressure model."""
-
-    def __init__(self, channels: int, supply_kpa: float, tau_s: float,
-                 proportional: bool, readback: bool):
-        self.hello = lp.HelloReply(lp.PROTOCOL_VERSION, channels, proportional, readback)
-        self.supply_kpa, self.tau_s = supply_kpa, tau_s
-        self.setpoints = {ch: 0.0 for ch in range(channels)}   # kPa
-        self.pressures = {ch: 0.0 for ch in range(channels)}   # kPa, modelled
-        self.session = False      # a HELLO was accepted and not tripped since
-        self.tripped = False      # the watchdog vented; needs a new HELLO
-        self.watchdog_s = lp.DEFAULT_WATCHDOG_MS / 1000
-        self.last_valid = 0.0
-        self._last_tick: float | None = None
-        self._lines = lp.LineSplitter()
-
-    def outputs(self) -> dict[int, int]:
-        return {ch: int(sp > 0) for ch, sp in self.setpoints.items()}
-
-    def vent(self) -> None:
-        for ch in self.setpoints:
-            self.setpoints[ch] = 0.0
-
-    def receive(self, data: bytes, now: float) -> Iterator[tuple[str, tuple, bytes, list[bytes]]]:
-        """Like :meth:`_FirmataBoard.receive`, one event per line."""
-        for line in self._lines.feed(data):
-            try:
-                frame = lp.parse_frame(line)
-            except lp.FrameError as exc:
-                replies = [] if exc.seq is None else [lp.encode_frame(exc.seq, lp.NAK, exc.reason)]
-                yield "BAD_FRAME", (exc.reason,), line, replies
-                continue
-            self.last_valid = now  # any valid frame feeds the watchdog
-            reply = self._execute(frame)
-            yield frame.command, frame.args, line, [lp.encode_frame(frame.seq, *reply)]
-
-    def _execute(self, frame: lp.Frame) -> tuple:
-        """Reply (command, *args) to one valid frame; state changes only when valid."""
-        cmd, args = frame.command, frame.args
-        if cmd == lp.HELLO:
-            try:
-                version, watchdog_ms = int(args[0]), int(args[1])
-            except (IndexError, ValueError):
-                return lp.NAK, lp.NAK_ARG
-            if version != lp.PROTOCOL_VERSION or not (
-                    lp.MIN_WATCHDOG_MS <= watchdog_ms <= lp.MAX_WATCHDOG_MS):
-                return lp.NAK, lp.NAK_ARG
-            self.vent()
-            self.watchdog_s, self.session, self.tripped = watchdog_ms / 1000, True, False
-            return (lp.ACK, *self.hello.args())
-        if cmd == lp.VENT:
-            self.vent()
-            return (lp.ACK,)
-        if cmd == lp.READ:
-            if not self.hello.readback:
-                return lp.NAK, lp.NAK_CMD
-            try:
-                channels = [int(a) for a in args] or sorted(self.pressures)
-            except ValueError:
-                return lp.NAK, lp.NAK_ARG
-            if any(ch not in self.pressures for ch in channels):
-                return lp.NAK, lp.NAK_CHAN
-            return (lp.ACK, *(x for ch in channels for x in (ch, f"{self.pressures[ch]:.1f}")))
-        if cmd not in (lp.SET, lp.PSET, lp.HB):
-            return lp.NAK, lp.NAK_CMD
-        if cmd == lp.PSET and not self.hello.proportional:
-            return lp.NAK, lp.NAK_CMD
-        if not self.session:
-            return lp.NAK, (lp.NAK_WDT if self.tripped else lp.NAK_NOHELLO)
-        if cmd == lp.HB:
-            return (lp.ACK,)
-        try:
-            values = [(int(ch), float(v)) for ch, v in lp.pairs(args)]
-        except ValueError:
-            return lp.NAK, lp.NAK_ARG
-        if not values:
-            return lp.NAK, lp.NAK_ARG
-        if any(ch not in self.setpoints for ch, _ in values):
-            return lp.NAK, lp.NAK_CHAN
-        if cmd == lp.SET and any(v not in (0.0, 1.0) for _, v in values):
-            return lp.NAK, lp.NAK_ARG
-        if cmd == lp.PSET and any(v < 0 or not math.isfinite(v) for _, v in values):
-            return lp.NAK, lp.NAK_ARG
-        for ch, v in values:  # all checked first, so a frame applies whole or not at all
-            self.setpoints[ch] = v * self.supply_kpa if cmd == lp.SET else min(v, self.supply_kpa)
-        return (lp.ACK,)
-
-    def tick(self, now: float) -> str | None:
-        if self._last_tick is not None:
-            gain = 1.0 - math.exp(-(now - self._last_tick) / self.tau_s)
-            for ch, sp in self.setpoints.items():
-                self.pressures[ch] += (sp - self.pressures[ch]) * gain
-        self._last_tick = now
-        if self.session and now - self.last_valid > self.watchdog_s:
-            self.vent()
-            self.session, self.tripped = False, True
-            return "WATCHDOG_VENT"
-        return None
-
-
 # --------------------------------------------------------------------------- emulator
 class DeviceEmulator:
     """A device behind a pseudo-terminal (see the module docstring).
 
     Parameters
     ----------
-    protocol : {"firmata", "modarm"}
+    protocol : str
+        An installed link whose class offers a device (``firmata``, ``modarm``).
     faults : Faults
     channels : int, optional
-        Firmata: pins 0..channels-1 exist (default 20, an Uno); modarm: channels
-        0..channels-1 (default 16).
-    supply_kpa : float, kPa
-        Pressure an energised on/off channel reaches (modarm model).
-    tau_s : float, s
-        Time constant of the first-order pressure model (modarm).
-    proportional, readback : bool
-        Features the modarm controller reports in its HELLO reply.
+        Outputs 0..channels-1 exist (default: the device's ``default_channels``:
+        20 firmata pins, an Uno; 16 modarm channels).
+    **device_options
+        Passed to the device; each takes its own and refuses the rest with a
+        ConfigError.  modarm: ``supply_kpa`` (kPa an energised on/off channel
+        reaches, 400), ``tau_s`` (s, time constant of its first-order pressure model,
+        0.05), ``proportional`` and ``readback`` (features reported in its HELLO
+        reply, both True).  firmata: none.
     """
 
     def __init__(self, protocol: str = "firmata", *, faults: Faults = Faults(),
-                 channels: int | None = None,
-                 supply_kpa: float = 400.0, tau_s: float = 0.05, proportional: bool = True,
-                 readback: bool = True):
-        if protocol not in PROTOCOLS:
-            raise ValueError(f"unknown protocol {protocol!r} (known: {', '.join(PROTOCOLS)})")
-        if channels is None:  # an Uno's 20 digital pins; a 16-valve controller
-            channels = 20 if protocol == "firmata" else 16
+                 channels: int | None = None, **device_options: object):
+        device_cls = device_class(protocol)
+        check_options(device_cls, device_options, f"the {protocol} emulator")
         self.protocol, self.faults = protocol, faults
-        self._device = (_FirmataBoard(channels) if protocol == "firmata" else
-                        _ModarmController(channels, supply_kpa, tau_s, proportional, readback))
+        self._device: Device = device_cls(
+            device_cls.default_channels if channels is None else channels, **device_options)
         self._master, self._slave = pty.openpty()
         # Raw on both ends: no echo, no CR/LF translation, no ^C or XON handling.
         tty.setraw(self._master)
@@ -328,9 +190,9 @@ class DeviceEmulator:
         return not any(self.outputs().values())
 
     def pressures_kpa(self) -> dict[int, float]:
-        """Modelled pressure per channel (modarm), kPa; empty for firmata."""
+        """Modelled pressure per channel, kPa (modarm); empty when the device has no model."""
         with self._lock:
-            return dict(getattr(self._device, "pressures", {}))
+            return self._device.pressures_kpa()
 
     def wait_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
         """Poll ``condition`` until it holds or ``timeout_s`` passes; return it."""
@@ -407,9 +269,9 @@ class DeviceEmulator:
     def _handle(self, data: bytes, now: float) -> None:
         with self._lock:
             self._received += data
-            for command, args, raw, replies in self._device.receive(data, now):
+            for command, args, raw, replies, is_command in self._device.receive(data, now):
                 self._record(now, command, args, raw)
-                if command != "BAD_FRAME":
+                if is_command:
                     self._commands += 1
                 if self.faults.disconnect_after and self._commands >= self.faults.disconnect_after:
                     # gone before answering: the N-th command never gets its reply
@@ -495,7 +357,7 @@ def measure_command_latency(protocol: str = "firmata", n: int = 50, period_s: fl
         ``median_ms``, ``p95_ms``, ``max_ms`` and ``n``.
     """
     from modarm.hw.serial_backend import SerialBackend  # the backend is a layer above us
-    from modarm.run.backend import ValveCommand, ValveSpec
+    from modarm.plan import ValveCommand, ValveSpec
 
     class _Counter:
         tx_bytes = 0

@@ -1,11 +1,20 @@
 """A :class:`~modarm.run.backend.Backend` that drives a real valve bank over serial.
 
-Two wire protocols:
+The wire protocol is a plugin (:class:`~modarm.hw.link.Link`, entry-point group
+``modarm.links``), looked up by name: modarm ships ``firmata`` (StandardFirmata) and
+``modarm`` (docs/protocol.md); ``modarm.plugins.names(LINKS)`` lists what is
+installed.  This class holds what every protocol shares: the port, the run-time
+stamps of every byte, the safety rules and the lost-link messages.
 
-* ``"firmata"``: a board running StandardFirmata (no replies to commands, no
-  watchdog); valve channel = digital pin, energised = HIGH;
-* ``"modarm"``: a controller speaking ``docs/protocol.md`` (ACK/retry, heartbeat
-  watchdog, optional pressure set-points and readback).
+Safety rules, the same for every link:
+
+* a valve map the link cannot drive is refused before the port opens
+  (:meth:`SerialBackend.check_config`);
+* a command for an unmapped valve or above a valve's ``limit_mpa`` is refused before
+  any byte of it (or of the other valves in the same call) is sent;
+* every valve is vented at open, on :meth:`~SerialBackend.close` and on every abort;
+  :meth:`~SerialBackend.vent_all` never raises and returns False when the vent could
+  not be delivered.
 
 The port is opened with :func:`serial.serial_for_url`, so any pyserial URL works
 (``/dev/ttyACM0``, ``/dev/pts/5`` from ``modarm emulate``, ``loop://``).  Every byte
@@ -15,26 +24,43 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Mapping
+from typing import Callable, Mapping
 
 import serial
 import serial.tools.list_ports
 
+from modarm import plugins
 from modarm.errors import ConfigError, HardwareError
-from modarm.hw import firmata as fm
-from modarm.hw import lineproto as lp
-from modarm.run.backend import RunSink, ValveCommand, ValveSpec
+from modarm.hw.link import Link, LinkLostError, TickRequirement, check_options, options_of
+from modarm.plan import EPS_MPA, ValveCommand, ValveSpec
+from modarm.run.backend import RunSink
+from modarm.telemetry import Telemetry
 
-PROTOCOLS = ("firmata", "modarm")
-DEFAULT_BAUD = {"firmata": 57600, "modarm": 115200}
 _POLL_S = 0.005       # read timeout of the port = polling slice of every wait
 _WRITE_TIMEOUT_S = 0.5
-_EPS_MPA = 1e-9       # float slack in limit checks (0.4 vs 0.4000000001)
 
 
 def list_ports() -> list[tuple[str, str]]:
     """Serial ports pyserial sees, as ``(device, description)``, sorted by device."""
     return sorted((p.device, p.description) for p in serial.tools.list_ports.comports())
+
+
+def load_link(protocol: str) -> type[Link]:
+    """The installed link class named ``protocol``, checked to be a complete Link.
+
+    Raises
+    ------
+    ConfigError
+        Unknown name (listing the installed ones), an import that fails, a class not
+        derived from :class:`~modarm.hw.link.Link`, or one that leaves a method of it
+        unimplemented.
+    """
+    cls = plugins.load(plugins.LINKS, protocol, Link)
+    missing = sorted(getattr(cls, "__abstractmethods__", ()))
+    if missing:
+        raise ConfigError(f"{plugins.where(plugins.LINKS, protocol)} does not implement "
+                          f"{', '.join(missing)}")
+    return cls
 
 
 class _NullSink:
@@ -54,56 +80,45 @@ class SerialBackend:
     ----------
     port_url : str
         Device path or pyserial URL.
-    baud : int, optional
-        Default 57600 for firmata (StandardFirmata's), 115200 for modarm.
-    protocol : {"firmata", "modarm"}
-    reply_timeout_s : float, s
-        modarm: wait for one ACK before retrying.
-    retries : int
-        modarm: retry budget per command (attempts = 1 + retries).
-    watchdog_ms : int, ms
-        modarm: the controller vents by itself after this long without a valid frame.
-    heartbeat_s : float, s, optional
-        modarm: send ``HB`` when nothing was sent for this long (default watchdog/5).
+    baud : int, Bd, optional
+        Default: the link's ``default_baud`` (57600 for firmata, StandardFirmata's;
+        115200 for modarm).
+    protocol : str
+        Name of an installed link (``modarm.plugins.names(modarm.plugins.LINKS)``).
     readback_s : float, s, optional
-        modarm: read measured pressures at most this often in :meth:`advance`
-        (when the controller supports it; None disables readback).
-    handshake_timeout_s : float, s
-        firmata: how long to wait for the version report (a real Arduino resets
-        when the port opens and its bootloader takes ~2 s).
-    write_mode : {"port", "pin"}
-        firmata: digital port messages (0x90, default: every StandardFirmata) or
-        set-digital-pin messages (0xF5, Firmata 2.5+).
+        Read measured pressures at most this often in :meth:`advance`, when the link's
+        device can measure (None disables readback; a device that cannot measure
+        ignores it).
+    **link_options
+        Passed to the link class; each protocol takes its own and refuses the rest
+        with a ConfigError.  firmata: ``handshake_timeout_s``, ``write_mode``;
+        modarm: ``reply_timeout_s``, ``retries``, ``watchdog_ms``, ``heartbeat_s``
+        (see :class:`~modarm.hw.links.firmata.FirmataLink`,
+        :class:`~modarm.hw.links.modarm.ModarmLink`).  They stay readable as
+        attributes of the backend (``backend.heartbeat_s``).
+
+    Attributes
+    ----------
+    link : Link
+        The protocol's link (configured, not yet open).
+    max_tick_period_s : float or None, s
+        Ticks must come more often than this for the link to keep its device alive
+        (see :meth:`tick_requirement`); None when the link does not care.
     """
 
     def __init__(self, port_url: str, baud: int | None = None, protocol: str = "firmata", *,
-                 reply_timeout_s: float = 0.05, retries: int = 3,
-                 watchdog_ms: int = lp.DEFAULT_WATCHDOG_MS, heartbeat_s: float | None = None,
-                 readback_s: float | None = 0.05, handshake_timeout_s: float = 5.0,
-                 write_mode: str = "port"):
-        if protocol not in PROTOCOLS:
-            raise ConfigError(f"unknown serial protocol {protocol!r} (known: "
-                              f"{', '.join(PROTOCOLS)})", field="hardware.protocol")
-        if write_mode not in ("port", "pin"):
-            raise ConfigError(f"write_mode must be 'port' or 'pin', got {write_mode!r}")
-        if not lp.MIN_WATCHDOG_MS <= watchdog_ms <= lp.MAX_WATCHDOG_MS:
-            raise ConfigError(f"watchdog {watchdog_ms} ms outside {lp.MIN_WATCHDOG_MS}.."
-                              f"{lp.MAX_WATCHDOG_MS} ms")
+                 readback_s: float | None = 0.05, **link_options: object):
+        link_cls = load_link(protocol)
+        check_options(link_cls, link_options, plugins.where(plugins.LINKS, protocol))
         self.port_url, self.protocol = port_url, protocol
-        self.baud = baud or DEFAULT_BAUD[protocol]
-        self.reply_timeout_s, self.retries = reply_timeout_s, retries
-        self.watchdog_ms = int(watchdog_ms)
-        self.heartbeat_s = heartbeat_s if heartbeat_s is not None else watchdog_ms / 5000
+        self.link: Link = link_cls(**link_options)
+        self.baud = baud or link_cls.default_baud
         self.readback_s = readback_s
-        self.handshake_timeout_s = handshake_timeout_s
-        self.write_mode = write_mode
+        self._option_names = frozenset(options_of(link_cls))
         self._port: serial.SerialBase | None = None
         self._log: RunSink | _NullSink = _NullSink()
         self._valves: dict[str, ValveSpec] = {}
         self._supply_mpa = 0.0
-        self._shadow = fm.PortShadow()
-        self._session: lp.LineSession | None = None
-        self._hello: lp.HelloReply | None = None
         self._pressures_mpa: dict[str, float] = {}
         self._last_read_s = float("-inf")
         self._link_error: str | None = None
@@ -113,6 +128,67 @@ class SerialBackend:
         # (a call that comes late must not make the log run backwards).  I/O in open(),
         # before the run's first call, is stamped 0.
         self._t_base, self._mono_base, self._last_stamp = 0.0, None, 0.0
+
+    def __getattr__(self, name: str) -> object:
+        # Only reached for names the backend itself lacks: a link option, read from
+        # the link (callers read backend.heartbeat_s from before links were plugins).
+        if name != "_option_names" and name in self.__dict__.get("_option_names", ()):
+            return getattr(self.link, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    # -- what the run layer checks before it starts (no I/O)
+    @property
+    def max_tick_period_s(self) -> float | None:
+        return self.link.max_tick_period_s
+
+    def tick_requirement(self) -> TickRequirement | None:
+        """The link's ``(max_period_s, reason)`` or None (see :class:`TickRequirement`)."""
+        return self.link.tick_requirement()
+
+    def tick_refusal(self, tick_hz: float) -> str | None:
+        """Why ticks at ``tick_hz`` (Hz) are too slow for this link, or None if they are not.
+
+        The sentence the run layer raises (as a ConfigError on ``--tick-hz``), e.g.
+        "the modarm protocol needs a tick at least every 0.1 s (its heartbeat keeps the
+        controller's watchdog from venting), got 5 Hz".
+        """
+        req = self.link.tick_requirement()
+        if req is None or 1.0 / tick_hz < req.max_period_s:
+            return None
+        return (f"the {self.protocol} protocol needs a tick at least every "
+                f"{req.max_period_s:g} s ({req.reason}), got {tick_hz:g} Hz")
+
+    def check_config(self, valves: tuple[ValveSpec, ...], supply_mpa: float) -> None:
+        """Refuse a valve map or supply this backend cannot drive; opens nothing.
+
+        :meth:`open` calls it first.  Checks what every protocol needs (finite supply,
+        one channel per valve, none shared), then the link's own rules
+        (:meth:`Link.check_valves`), then that proportional valves have a link that
+        can drive them.
+
+        Raises
+        ------
+        ConfigError
+            One line, with ``field`` = ``valves.<id>.channel`` (or ``.proportional``).
+        """
+        if not math.isfinite(supply_mpa) or supply_mpa < 0:
+            raise ConfigError(f"supply pressure {supply_mpa} MPa must be finite and >= 0")
+        seen: dict[int, str] = {}
+        for v in valves:
+            if v.channel is None:
+                raise ConfigError(f"valve {v.valve} has no channel: the serial backend needs "
+                                  "one per valve", field=f"valves.{v.valve}.channel")
+            if v.channel in seen:
+                raise ConfigError(f"valves {seen[v.channel]} and {v.valve} share channel "
+                                  f"{v.channel}", field=f"valves.{v.valve}.channel")
+            seen[v.channel] = v.valve
+        self.link.check_valves(tuple(valves))
+        if not self.link.supports_proportional:
+            for v in valves:
+                if v.proportional:
+                    raise ConfigError(f"valve {v.valve} is proportional but the {self.protocol} "
+                                      "protocol drives on/off valves only",
+                                      field=f"valves.{v.valve}.proportional")
 
     # -- time and logging
     def _mark(self, t_s: float) -> None:
@@ -130,7 +206,8 @@ class SerialBackend:
     # -- Backend protocol
     def open(self, valves: tuple[ValveSpec, ...], supply_mpa: float, log: RunSink) -> None:
         """Check the valve map, connect, handshake, vent every valve."""
-        self._check_map(valves, supply_mpa)
+        valves = tuple(valves)
+        self.check_config(valves, supply_mpa)
         self._valves = {v.valve: v for v in valves}
         self._supply_mpa, self._log = float(supply_mpa), log
         self._mark(0.0)
@@ -140,8 +217,13 @@ class SerialBackend:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise HardwareError(f"cannot open serial port {self.port_url!r}: {exc} "
                                 "(see `modarm ports` for the ports this machine has)") from exc
+
+        def handshake() -> None:
+            self._port.reset_input_buffer()  # boot chatter or replies from an earlier run
+            self.link.open(self._port, valves, self._supply_mpa, self._io)
+
         try:
-            self._guard(self._handshake, "open")
+            self._guard(handshake, "open")
         except BaseException:
             self.close()
             raise
@@ -153,19 +235,29 @@ class SerialBackend:
         self._mark(t_s)
         self._require_open()
         targets = self._check_commands(commands)
-        self._guard(lambda: self._send(targets), "apply")
+        if targets:
+            self._guard(lambda: self.link.write(targets), "apply")
 
-    def advance(self, t_s: float) -> Mapping[str, object]:
-        """Heartbeat when due, read replies/pressures; return telemetry.
+    def advance(self, t_s: float) -> Telemetry:
+        """Service the link (heartbeat when due, replies, readback); return telemetry.
 
-        Call this at least every ``heartbeat_s``: the heartbeat deliberately lives
-        in the sequencer's loop (not a thread) so that a stalled host stops it
+        Call this more often than :attr:`max_tick_period_s`: a heartbeat deliberately
+        lives in the sequencer's loop (not a thread) so that a stalled host stops it
         and the controller's watchdog vents.
         """
         self._mark(t_s)
         self._require_open()
-        self._guard(self._poll, "advance")
-        return {"pressures_mpa": dict(self._pressures_mpa), "link": "ok"}
+        now = time.monotonic()
+        due = self.readback_s is not None and now - self._last_read_s >= self.readback_s
+
+        def service() -> None:
+            measured = self.link.poll(due)
+            if measured is not None:
+                self._last_read_s = now
+                self._pressures_mpa = dict(measured)
+
+        self._guard(service, "advance")
+        return Telemetry(pressures_mpa=dict(self._pressures_mpa), link="ok")
 
     def vent_all(self) -> bool:
         """Every valve to vent now; best effort, never raises.
@@ -177,10 +269,7 @@ class SerialBackend:
         if not self._valves:
             return True
         try:
-            if self.protocol == "firmata":
-                self._write_ports(self._shadow.clear(), "vent all")
-            elif self._session is not None:
-                self._session.vent_all()
+            self.link.vent_all()
             self._vented = True
         except Exception as exc:  # noqa: BLE001 - the safe path must never raise
             self._vented = False
@@ -196,40 +285,17 @@ class SerialBackend:
         if self._port is None:
             return
         self.vent_all()
-        if self._session is not None:
-            self._session.flush_pending()
+        try:
+            self.link.close()
+        except Exception:  # noqa: BLE001 - a broken link must not keep the port open
+            pass
         try:
             self._port.close()
         except Exception:  # noqa: BLE001 - a vanished port may fail to close
             pass
-        self._port, self._session = None, None
+        self._port = None
 
     # -- checks (no I/O)
-    def _check_map(self, valves: tuple[ValveSpec, ...], supply_mpa: float) -> None:
-        if not math.isfinite(supply_mpa) or supply_mpa < 0:
-            raise ConfigError(f"supply pressure {supply_mpa} MPa must be finite and >= 0")
-        seen: dict[int, str] = {}
-        for v in valves:
-            if v.channel is None:
-                raise ConfigError(f"valve {v.valve} has no channel: the serial backend needs "
-                                  "one per valve", field=f"valves.{v.valve}.channel")
-            if v.channel in seen:
-                raise ConfigError(f"valves {seen[v.channel]} and {v.valve} share channel "
-                                  f"{v.channel}", field=f"valves.{v.valve}.channel")
-            seen[v.channel] = v.valve
-            if self.protocol == "firmata":
-                if not 2 <= v.channel <= fm.MAX_PIN:
-                    raise ConfigError(f"valve {v.valve}: Firmata pin {v.channel} unusable "
-                                      f"(pins 0 and 1 carry the serial link; max "
-                                      f"{fm.MAX_PIN})", field=f"valves.{v.valve}.channel")
-                if v.proportional:
-                    raise ConfigError(f"valve {v.valve} is proportional but Firmata drives "
-                                      "on/off valves only (use protocol: modarm)",
-                                      field=f"valves.{v.valve}.proportional")
-            elif v.channel < 0:
-                raise ConfigError(f"valve {v.valve}: channel {v.channel} < 0",
-                                  field=f"valves.{v.valve}.channel")
-
     def _check_commands(self, commands: Mapping[str, ValveCommand]) -> dict[str, float]:
         """Validated target per valve: 0 vent, else MPa (supply for on/off valves)."""
         targets: dict[str, float] = {}
@@ -245,7 +311,7 @@ class SerialBackend:
             what = "set-point" if spec.proportional else "supply pressure (on/off valve)"
             if not math.isfinite(value) or value < 0:
                 raise ConfigError(f"valve {name}: {what} {value} MPa is not a pressure")
-            if value > spec.limit_mpa + _EPS_MPA:
+            if value > spec.limit_mpa + EPS_MPA:
                 raise ConfigError(f"valve {name}: {what} {value:g} MPa exceeds its limit "
                                   f"{spec.limit_mpa:g} MPa; refused before sending anything")
             targets[name] = value
@@ -257,11 +323,11 @@ class SerialBackend:
                                 + (f" (link lost: {self._link_error})" if self._link_error
                                    else ""))
 
-    def _guard(self, action, what: str) -> None:
+    def _guard(self, action: Callable[[], None], what: str) -> None:
         """Run ``action``; turn a lost link into one clear HardwareError."""
         try:
             action()
-        except lp.LinkLostError as exc:
+        except LinkLostError as exc:
             self._lost(exc, what)
         except HardwareError:
             raise
@@ -273,126 +339,5 @@ class SerialBackend:
         raise HardwareError(f"serial link to {self.port_url!r} lost during {what}: {exc} "
                             "(device unplugged or reset?)") from exc
 
-    def _handshake(self) -> None:
-        self._port.reset_input_buffer()  # boot chatter or replies from an earlier run
-        if self.protocol == "firmata":
-            self._open_firmata()
-        else:
-            self._open_modarm()
 
-    # -- firmata
-    def _open_firmata(self) -> None:
-        self._shadow = fm.PortShadow(frozenset(v.channel for v in self._valves.values()))
-        parser = fm.FirmataParser(from_host=False)
-        deadline = time.monotonic() + self.handshake_timeout_s
-        report = None
-        while report is None:
-            # Re-ask every 0.5 s: queries sent while the bootloader runs are lost.
-            self._write(fm.encode_version_query(), "version query")
-            ask_again = min(deadline, time.monotonic() + 0.5)
-            while report is None and time.monotonic() < ask_again:
-                data = self._read_some()
-                for msg in parser.feed(data):
-                    if isinstance(msg, fm.VersionReport):
-                        report = msg
-            if report is None and time.monotonic() >= deadline:
-                raise HardwareError(
-                    f"no Firmata version report from {self.port_url!r} within "
-                    f"{self.handshake_timeout_s:g} s: is StandardFirmata loaded and the baud "
-                    f"rate {self.baud}?")
-        if report.major != 2:
-            raise HardwareError(f"board speaks Firmata {report.major}.{report.minor}; "
-                                "modarm needs 2.x")
-        pins = sorted(self._shadow.pins)
-        self._write(b"".join(fm.encode_set_pin_mode(p, fm.MODE_OUTPUT) for p in pins),
-                    f"pins {pins} OUTPUT")
-        self._write_ports(self._shadow.clear(), "vent all")
-
-    def _write_ports(self, ports: list[int], why: str) -> None:
-        data = b"".join(self._shadow.message(p) for p in ports)
-        if data:
-            self._write(data, f"{why}: " + ", ".join(
-                f"port {p}={self._shadow.masks[p]:08b}" for p in ports))
-
-    def _send_firmata(self, targets: dict[str, float]) -> None:
-        changed: list[int] = []
-        pin_msgs = []
-        for name, value in targets.items():
-            pin = self._valves[name].channel
-            port = self._shadow.set(pin, value > 0)
-            if port not in changed:
-                changed.append(port)
-            pin_msgs.append(fm.encode_set_digital_pin(pin, int(value > 0)))
-        note = ", ".join(f"{n} {'on' if v > 0 else 'off'}" for n, v in targets.items())
-        if self.write_mode == "pin":
-            self._write(b"".join(pin_msgs), note)
-        else:
-            self._write_ports(sorted(changed), note)
-
-    # -- modarm
-    def _open_modarm(self) -> None:
-        self._session = lp.LineSession(self._port, reply_timeout_s=self.reply_timeout_s,
-                                       retries=self.retries, on_io=self._io)
-        self._hello = self._session.hello(self.watchdog_ms)
-        top = max((v.channel for v in self._valves.values()), default=-1)
-        if top >= self._hello.channels:
-            raise ConfigError(f"valve map uses channel {top} but the controller has "
-                              f"{self._hello.channels} (0..{self._hello.channels - 1})")
-        if not self._hello.proportional:
-            for v in self._valves.values():
-                if v.proportional:
-                    raise ConfigError(f"valve {v.valve} is proportional but the controller "
-                                      "has no pressure set-points")
-        self._session.vent_all()
-
-    def _send_modarm(self, targets: dict[str, float]) -> None:
-        onoff = {self._valves[n].channel: v > 0 for n, v in targets.items()
-                 if not self._valves[n].proportional}
-        kpa = {self._valves[n].channel: lp.kpa_from_mpa(v) for n, v in targets.items()
-               if self._valves[n].proportional}
-        if onoff:
-            self._session.set_valves(onoff)
-        if kpa:
-            self._session.set_pressures(kpa)
-
-    def _poll(self) -> None:
-        if self.protocol == "firmata":
-            data = self._read_some(block=False)
-            if data:
-                self._io("rx", data, "unsolicited")
-            return
-        session = self._session
-        session.drain()
-        now = time.monotonic()
-        if (self.readback_s is not None and self._hello.readback
-                and now - self._last_read_s >= self.readback_s):
-            by_channel = {v.channel: n for n, v in self._valves.items()}
-            kpa = session.read_pressures(by_channel)  # also feeds the watchdog
-            self._last_read_s = now
-            self._pressures_mpa = {by_channel[ch]: p / 1000.0 for ch, p in kpa.items()
-                                   if ch in by_channel}
-        elif now - session.last_tx_s >= self.heartbeat_s:
-            session.heartbeat()
-
-    # -- shared
-    def _send(self, targets: dict[str, float]) -> None:
-        if not targets:
-            return
-        if self.protocol == "firmata":
-            self._send_firmata(targets)
-        else:
-            self._send_modarm(targets)
-
-    def _write(self, data: bytes, note: str) -> None:
-        self._port.write(data)
-        self._io("tx", data, note)
-
-    def _read_some(self, block: bool = True) -> bytes:
-        waiting = self._port.in_waiting
-        if waiting:
-            data = self._port.read(waiting)
-        else:
-            data = self._port.read(1) if block else b""
-        if data and block:
-            self._io("rx", data, "firmata reply")
-        return data
+__all__ = ["SerialBackend", "list_ports", "load_link"]

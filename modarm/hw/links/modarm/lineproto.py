@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator, Mapping, Protocol
 
 from modarm.errors import HardwareError
+from modarm.hw.link import LinkLostError  # raised by LineSession (the one for every link)
 
 PROTOCOL_VERSION = 1
 SEQ_MODULO = 256
@@ -238,10 +239,6 @@ class Port(Protocol):
 
 
 IoCallback = Callable[[str, bytes, str], None]
-
-
-class LinkLostError(HardwareError):
-    """The serial link failed (port vanished, I/O error)."""
 
 
 class NoReplyError(HardwareError):

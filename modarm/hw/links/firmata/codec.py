@@ -1,7 +1,7 @@
 """The subset of Firmata 2.x that StandardFirmata understands and modarm needs.
 
-Pure functions: no I/O, no ``serial`` import, so both the host backend and the
-device emulator use exactly the same byte values.
+Pure functions: no I/O, no ``serial`` import, so the host side (:mod:`.link`) and the
+emulated board (:mod:`.device`) use exactly the same byte values.
 
 Messages used (Firmata protocol 2.x, all values exact)::
 

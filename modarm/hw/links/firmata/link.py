@@ -1,0 +1,142 @@
+"""Host side of StandardFirmata: valve channel = digital pin, energised = HIGH.
+
+No replies to commands and no watchdog (docs/hardware.md): a board that hangs
+with a pin HIGH keeps its valve energised, so no tick requirement either.
+"""
+from __future__ import annotations
+
+import time
+from typing import Mapping
+
+from modarm.errors import ConfigError, HardwareError
+from modarm.hw.link import IoCallback, Link, Port
+from modarm.hw.links.firmata import codec as fm
+from modarm.hw.links.firmata.device import FirmataBoard
+from modarm.plan import ValveSpec
+
+#: a query sent while the bootloader runs is lost: ask again this often, s
+_REASK_S = 0.5
+
+
+class FirmataLink(Link):
+    """A board running StandardFirmata (Firmata 2.x).
+
+    Parameters
+    ----------
+    handshake_timeout_s : float, s
+        How long to wait for the version report (a real Arduino resets when the
+        port opens and its bootloader takes ~2 s).
+    write_mode : {"port", "pin"}
+        Digital port messages (0x90, default: every StandardFirmata) or
+        set-digital-pin messages (0xF5, Firmata 2.5+).
+    """
+
+    protocol_name = "firmata"
+    title = "a StandardFirmata 2.5 board"
+    default_baud = 57600          # StandardFirmata's
+    supports_proportional = False
+    device = FirmataBoard
+
+    def __init__(self, *, handshake_timeout_s: float = 5.0, write_mode: str = "port"):
+        if write_mode not in ("port", "pin"):
+            raise ConfigError(f"write_mode must be 'port' or 'pin', got {write_mode!r}")
+        self.handshake_timeout_s, self.write_mode = handshake_timeout_s, write_mode
+        self._port: Port | None = None
+        self._io: IoCallback = lambda direction, data, note: None
+        self._pins: dict[str, int] = {}
+        self._shadow = fm.PortShadow()
+
+    def check_valves(self, valves: tuple[ValveSpec, ...]) -> None:
+        for v in valves:
+            if not 2 <= v.channel <= fm.MAX_PIN:
+                raise ConfigError(f"valve {v.valve}: Firmata pin {v.channel} unusable "
+                                  f"(pins 0 and 1 carry the serial link; max {fm.MAX_PIN})",
+                                  field=f"valves.{v.valve}.channel")
+            if v.proportional:
+                raise ConfigError(f"valve {v.valve} is proportional but Firmata drives "
+                                  "on/off valves only (use protocol: modarm)",
+                                  field=f"valves.{v.valve}.proportional")
+
+    def open(self, port: Port, valves: tuple[ValveSpec, ...], supply_mpa: float,
+             io: IoCallback) -> None:
+        self._port, self._io = port, io
+        self._pins = {v.valve: v.channel for v in valves}
+        # Before the handshake: a failed handshake is followed by vent_all, which
+        # must know the pins.
+        self._shadow = fm.PortShadow(frozenset(self._pins.values()))
+        report = self._version_report()
+        if report.major != 2:
+            raise HardwareError(f"board speaks Firmata {report.major}.{report.minor}; "
+                                "modarm needs 2.x")
+        pins = sorted(self._shadow.pins)
+        self._write(b"".join(fm.encode_set_pin_mode(p, fm.MODE_OUTPUT) for p in pins),
+                    f"pins {pins} OUTPUT")
+        self._write_ports(self._shadow.clear(), "vent all")
+
+    def write(self, targets: Mapping[str, float]) -> None:
+        changed: list[int] = []
+        pin_msgs = []
+        for name, value in targets.items():
+            pin = self._pins[name]
+            port = self._shadow.set(pin, value > 0)
+            if port not in changed:
+                changed.append(port)
+            pin_msgs.append(fm.encode_set_digital_pin(pin, int(value > 0)))
+        note = ", ".join(f"{n} {'on' if v > 0 else 'off'}" for n, v in targets.items())
+        if self.write_mode == "pin":
+            self._write(b"".join(pin_msgs), note)
+        else:
+            self._write_ports(sorted(changed), note)
+
+    def poll(self, read_pressures: bool) -> None:
+        # A board sends nothing unasked; whatever came is logged, not acted on.
+        data = self._read_some(block=False)
+        if data:
+            self._io("rx", data, "unsolicited")
+        return None
+
+    def vent_all(self) -> None:
+        self._write_ports(self._shadow.clear(), "vent all")
+
+    def close(self) -> None:
+        self._port = None
+
+    # -- bytes
+    def _version_report(self) -> fm.VersionReport:
+        parser = fm.FirmataParser(from_host=False)
+        deadline = time.monotonic() + self.handshake_timeout_s
+        while True:
+            self._write(fm.encode_version_query(), "version query")
+            ask_again = min(deadline, time.monotonic() + _REASK_S)
+            while time.monotonic() < ask_again:
+                for msg in parser.feed(self._read_some(block=True)):
+                    if isinstance(msg, fm.VersionReport):
+                        return msg
+            if time.monotonic() >= deadline:
+                raise HardwareError(
+                    f"no Firmata version report from {self._port.port!r} within "
+                    f"{self.handshake_timeout_s:g} s: is StandardFirmata loaded and the baud "
+                    f"rate {self._port.baudrate}?")
+
+    def _write_ports(self, ports: list[int], why: str) -> None:
+        data = b"".join(self._shadow.message(p) for p in ports)
+        if data:
+            self._write(data, f"{why}: " + ", ".join(
+                f"port {p}={self._shadow.masks[p]:08b}" for p in ports))
+
+    def _write(self, data: bytes, note: str) -> None:
+        self._port.write(data)
+        self._io("tx", data, note)
+
+    def _read_some(self, block: bool) -> bytes:
+        waiting = self._port.in_waiting
+        if waiting:
+            data = self._port.read(waiting)
+        else:
+            data = self._port.read(1) if block else b""
+        if data and block:
+            self._io("rx", data, "firmata reply")
+        return data
+
+
+__all__ = ["FirmataLink"]
