@@ -1,6 +1,6 @@
 """How close to their planned time do valve commands leave, and reach the device?
 
-    .venv/bin/python bench/serial_latency.py [--steps 60] [--period-ms 50]
+    .venv/bin/python bench/serial_latency.py [--steps 60] [--period-ms 50] [--protocol NAME ...]
 
 The real path: ``modarm run --backend serial --realtime`` (sequencer + SerialBackend
 over pyserial) against ``modarm emulate`` running in its *own process* behind a
@@ -14,6 +14,9 @@ pseudo-terminal, so the device's clock is not stalled by the host's interpreter.
 
 Baseline in the same run: the same schedule driven by a bare ``time.sleep`` loop
 (no busy-wait), what a naive sequencer would do.  Informational: never gates CI.
+
+Protocols: every installed one whose link offers an emulated device (firmata and
+modarm, plus any plugin's), or those given with ``--protocol``.
 """
 from __future__ import annotations
 
@@ -100,17 +103,27 @@ def naive_baseline(steps: int, period_s: float) -> list[float]:
     return late
 
 
+def emulated_protocols() -> list[str]:
+    """Installed protocols that ``modarm emulate`` can serve."""
+    from modarm import plugins
+    from modarm.hw.link import Link
+    return [name for name in plugins.names(plugins.LINKS)
+            if plugins.load(plugins.LINKS, name, Link).device is not None]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=60)
     parser.add_argument("--period-ms", type=float, default=50.0)
+    parser.add_argument("--protocol", action="append", metavar="NAME",
+                        help="measure this protocol (repeatable; default: every emulated one)")
     args = parser.parse_args()
     os.environ.setdefault("CI", "1")
     period = args.period_ms / 1000
     print(f"{args.steps} valve steps every {args.period_ms:g} ms, emulator in its own process")
     base = naive_baseline(args.steps, period)
     print(f"  baseline time.sleep loop wake-up      {_stats(base)}")
-    for protocol in ("firmata", "modarm"):
+    for protocol in args.protocol or emulated_protocols():
         r = measure(protocol, args.steps, period)
         print(f"  {protocol:<8} departure (host wrote)     {_stats(r['departure'])}")
         print(f"  {protocol:<8} arrival (device, rel.)     {_stats([abs(a) for a in r['arrival']])}")
