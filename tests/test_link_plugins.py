@@ -12,6 +12,7 @@ import argparse
 import ast
 import importlib
 import re
+import subprocess
 import sys
 import textwrap
 import time
@@ -221,6 +222,21 @@ def test_the_hardware_layer_never_compares_with_a_protocol_name():
                 named = [n.value for o in operands for n in ast.walk(o)
                          if isinstance(n, ast.Constant) and n.value in BUILT_INS]
                 assert not named, f"{path.name}:{node.lineno} compares with {named}"
+
+
+def test_links_load_without_the_serial_stack():
+    """A link (and its device) imports neither pyserial nor the POSIX terminal modules,
+    so the registry can load it anywhere (the emulator's pty is POSIX only)."""
+    code = ("import sys, modarm.hw.links.firmata, modarm.hw.links.modarm; "
+            "print(sorted(m for m in ('serial', 'pty', 'tty', 'termios') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_device_options_a_device_does_not_take_are_config_errors():
+    with pytest.raises(ConfigError, match=exactly(
+            "the firmata emulator takes no option 'tau_s' (its options: channels)")):
+        DeviceEmulator("firmata", tau_s=0.03)
 
 
 def test_a_third_party_protocol_is_listed_by_the_registry_and_by_emulate(acme, capsys):
