@@ -26,10 +26,13 @@ from __future__ import annotations
 
 import inspect
 from abc import ABC, abstractmethod
-from typing import Callable, ClassVar, Mapping, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Callable, ClassVar, Mapping, NamedTuple, Protocol
 
 from modarm.errors import ConfigError, HardwareError
 from modarm.plan import ValveSpec
+
+if TYPE_CHECKING:
+    from modarm.hw.device import Device
 
 #: ``io(direction, data, note)``: direction ``"tx"`` (written) or ``"rx"`` (read); the
 #: backend stamps the run time, so a link never touches the clock of the log.
@@ -103,7 +106,7 @@ class Link(ABC):
     title: ClassVar[str] = ""
     default_baud: ClassVar[int] = 115200
     supports_proportional: ClassVar[bool] = False
-    device: ClassVar[type | None] = None
+    device: ClassVar[type[Device] | None] = None
 
     # -- pure checks and limits (no port)
     def check_valves(self, valves: tuple[ValveSpec, ...]) -> None:
