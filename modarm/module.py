@@ -1,4 +1,4 @@
-"""Module types are plugins: the base class they derive from and the registry.
+"""Module types are plugins: the base class they derive from and their registry.
 
 A module type is a class registered under the entry-point group ``modarm.modules``
 (``pyproject.toml``: ``[project.entry-points."modarm.modules"] mytype =
@@ -8,34 +8,37 @@ registered exactly the same way from the package ``modarm_modules`` (folder
 
 * ``Params``: a frozen dataclass, the YAML schema of its ``params:`` section;
 * ``groups``: its valve groups (named chambers, each a set of muscles on one valve);
-* :meth:`ModuleType.orbits`: the muscle orbits and the group of each: the CasADi
-  equilibrium model is then the core energy (:class:`~modarm.physics.energy.ModuleEnergy`)
-  with group pressures, loads and gravity as parameters;
+* :meth:`ModuleType.orbits`: the muscle orbits and the group of each; every model
+  family (C3, 3D) builds the module's compiled energy from them with group pressures,
+  loads and gravity as parameters;
 * optionally extra energy terms (:meth:`extra_energy`, e.g. gripper fingers on an
-  object) with their own run-time parameters (:attr:`extra_parameters`);
-* :meth:`outputs`: what it reports (ψ, height, aperture, ...).
+  object) with their own run-time parameters (:attr:`extra_parameters`), and outputs,
+  either symbolic (:meth:`output_expressions`, compiled with the energy) or numeric
+  (:meth:`outputs`).
+
+See docs/arm-format.md, "Writing your own module type".
 """
 from __future__ import annotations
 
 import dataclasses
-import functools
+from collections import OrderedDict
 from dataclasses import dataclass
-from importlib.metadata import entry_points
-from typing import Any, ClassVar, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
-import casadi as ca
 import numpy as np
 
+from . import plugins
 from .errors import ConfigError
 from .physics.arrangements import Arrangement, Orbit
 from .physics.arrangements import parse as parse_arrangement
-from .physics.energy import ModuleEnergy
-from .physics.geometry import vertices
-from .physics.jit import compile_function
 from .physics.materials import Materials
+from .physics.protocol import ExtraTerms, ModuleModel
+from .physics.topology import RestShape
 
-ENTRY_POINT_GROUP = "modarm.modules"
+ENTRY_POINT_GROUP = plugins.MODULES.group
 GRAVITY = 9.81  # m/s²
+#: model families a module can be built in
+FAMILIES = ("c3",)
 
 
 def arrangement_param(ctx, text: str, field: str = "arrangement") -> Arrangement:
@@ -49,7 +52,7 @@ def arrangement_param(ctx, text: str, field: str = "arrangement") -> Arrangement
 
 @dataclass(frozen=True)
 class ModuleContext:
-    """What a module type gets to build itself: its name, params and materials."""
+    """What a module type gets to build itself: its name and materials."""
 
     name: str
     materials: Materials
@@ -59,7 +62,8 @@ class ModuleType:
     """Base class of every module type (built-in or a lab's own).
 
     Subclasses set ``type_name``, ``Params``, ``groups`` and implement :meth:`orbits`.
-    ``Params`` must have at least ``strut_length_mm`` and ``mass_g`` fields.
+    ``Params`` must be a frozen dataclass with at least ``strut_length_mm`` and
+    ``mass_g`` fields.
     """
 
     type_name: ClassVar[str] = ""
@@ -79,12 +83,29 @@ class ModuleType:
         raise NotImplementedError
 
     def extra_energy(self, q, V, extra) -> Any:
-        """Extra CasADi energy (N·mm) from symbols q (8), local vertices V (12×3) and
-        the ``extra_parameters`` symbols (dict name -> SX).  Default: none."""
+        """Extra CasADi energy (N·mm).
+
+        Parameters
+        ----------
+        q : SX (8,)
+            The module's C3 reduced coordinates (r1, θ1, φ1, r2, θ2, φ2, h, ψ; mm, rad).
+        V : SX (12, 3)
+            Its vertices in the module frame, rows in
+            :data:`~modarm.physics.topology.VERTEX_NAMES` order (A11 B11 C11 A12 B12
+            C12 A21 B21 C21 A22 B22 C22), mm; the bottom triangle in z = 0.
+        extra : dict of str to SX
+            The :attr:`extra_parameters` symbols.
+        """
         return 0
 
+    def output_expressions(self, q, V, extra) -> Mapping[str, Any]:
+        """Reported quantities as CasADi expressions of the same symbols as
+        :meth:`extra_energy`; compiled once with the model, evaluated per state."""
+        return {}
+
     def outputs(self, q: np.ndarray, extra: dict[str, float]) -> dict[str, float]:
-        """Type-specific outputs at a solved state (beyond ψ and height)."""
+        """Numeric outputs at a solved state (beyond ψ and height): ``q`` the C3
+        coordinates (numpy), ``extra`` the numeric extra parameters."""
         return {}
 
     # -------------------------------------------------------------- provided
@@ -96,19 +117,29 @@ class ModuleType:
     def mass_kg(self) -> float:
         return float(self.params.mass_g) / 1000.0
 
-    @functools.cached_property
-    def energy(self) -> ModuleEnergy:
-        orbits, groups = self.orbits()
-        return _cached_energy(self.strut_length, self.materials, tuple(orbits), tuple(groups))
+    @property
+    def rest(self) -> RestShape:
+        """The analytic rest shape (``rest.q``: C3 coordinates, ``rest.height`` mm)."""
+        return RestShape(self.strut_length)
 
-    @functools.cached_property
-    def model(self) -> "ModuleModel":
-        """The module's equilibrium model: core energy + its extra terms, compiled once
-        per (type, params, materials) and shared by identical modules."""
-        key = (type(self), self.params, self.materials)
-        if key not in _MODELS:
-            _MODELS[key] = ModuleModel(self)
-        return _MODELS[key]
+    def extra_terms(self) -> ExtraTerms:
+        cls = type(self)
+        overridden = (lambda name: getattr(cls, name) is not getattr(ModuleType, name))
+        return ExtraTerms(
+            names=tuple(self.extra_parameters), defaults=tuple(float(v) for v in self.extra_parameters.values()),
+            energy=self.extra_energy if overridden("extra_energy") else None,
+            outputs=self.output_expressions if overridden("output_expressions") else None,
+            key=(f"{cls.__module__}.{cls.__qualname__}", self.params),
+            sources=(cls,), label=self.type_name or cls.__name__)
+
+    @property
+    def has_numeric_outputs(self) -> bool:
+        return type(self).outputs is not ModuleType.outputs
+
+    def model(self, family: str = "c3") -> ModuleModel:
+        """The module's compiled equilibrium model in ``family``: built once per (type,
+        params, materials, family) and shared by identical modules (a bounded cache)."""
+        return _model(family, type(self), self.params, self.materials, self)
 
     def group_index(self, group: str) -> int:
         try:
@@ -116,47 +147,47 @@ class ModuleType:
         except ValueError:
             raise KeyError(group) from None
 
-    def vertices(self, q: np.ndarray) -> np.ndarray:
-        return vertices(q, self.strut_length)
+
+def _build(family: str, module: ModuleType) -> ModuleModel:
+    if family != "c3":
+        raise ConfigError(f"unknown model family '{family}' (known: {', '.join(FAMILIES)})")
+    from .physics.c3 import C3Model
+    orbits, groups = module.orbits()
+    return C3Model(module.strut_length, module.materials, tuple(orbits), tuple(groups),
+                   module.extra_terms())
 
 
-class ModuleModel:
-    """A module's energy with its extra parameters appended: one CasADi graph.
+class _ModelCache:
+    """Compiled models by (family, type, params, materials), least recently used first
+    out: bounded, so a long sweep over many designs does not grow without limit."""
 
-    Parameter vector: the core :class:`ModuleEnergy` layout followed by the type's
-    ``extra_parameters`` in declaration order.
-    """
+    def __init__(self, size: int = 64):
+        self.size = size
+        self._models: OrderedDict = OrderedDict()
 
-    def __init__(self, module: ModuleType):
-        E = module.energy
-        self.energy = E
-        self.extra_names = tuple(module.extra_parameters)
-        n_core = E.layout.size
-        q = ca.SX.sym("q", 8)
-        p = ca.SX.sym("p", n_core + len(self.extra_names))
-        V = vertices(q, E.L)
-        extra = {k: p[n_core + j] for j, k in enumerate(self.extra_names)}
-        U = E.expression(q, p[:n_core], V) + module.extra_energy(q, V, extra)
-        self.f = ca.Function(f"{module.type_name}_U", [q, p], [U])
-        g = ca.densify(ca.gradient(U, q))
-        H = ca.densify(ca.hessian(U, q)[0])
-        name = "".join(c if c.isalnum() else "_" for c in module.type_name)
-        self.fgh = compile_function(ca.Function(f"{name}_fgh", [q, p], [U, g, H]))
-        self.n_params = n_core + len(self.extra_names)
+    def get(self, key, build):
+        if key in self._models:
+            self._models.move_to_end(key)
+            return self._models[key]
+        model = self._models[key] = build()
+        while len(self._models) > self.size:
+            self._models.popitem(last=False)
+        return model
+
+    def clear(self) -> None:
+        self._models.clear()
 
 
-_MODELS: dict = {}
+MODELS = _ModelCache()
 
 
-@functools.lru_cache(maxsize=None)
-def _cached_energy(L, materials, orbits, groups) -> ModuleEnergy:
-    # one graph per module type and geometry: two identical torsion modules share it
-    return ModuleEnergy(L, materials, orbits, groups)
+def _model(family, cls, params, materials, module) -> ModuleModel:
+    return MODELS.get((family, cls, params, materials), lambda: _build(family, module))
 
 
 def available_types() -> dict[str, Any]:
     """Entry points of the group ``modarm.modules``: name -> EntryPoint."""
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    return plugins.available(plugins.MODULES)
 
 
 def load_type(name: str) -> type[ModuleType]:
@@ -166,23 +197,17 @@ def load_type(name: str) -> type[ModuleType]:
     ------
     ConfigError
         Unknown type (the message lists the available ones) or a plugin that does not
-        derive from :class:`ModuleType`.
+        derive from :class:`ModuleType` or lacks a part the arm needs.
     """
-    eps = available_types()
-    if name not in eps:
-        known = ", ".join(sorted(eps)) or "none installed"
-        raise ConfigError(f"unknown module type '{name}' (available: {known})")
-    try:
-        cls = eps[name].load()
-    except Exception as exc:  # a broken third-party plugin must not crash the CLI
-        raise ConfigError(f"module type '{name}' failed to load from {eps[name].value}: {exc}") from None
-    where = f"module type '{name}' ({eps[name].value})"
-    if not (isinstance(cls, type) and issubclass(cls, ModuleType)):
-        raise ConfigError(f"{where} does not derive from "
-                          f"modarm.module.ModuleType: did you forget to subclass it?")
+    cls = plugins.load(plugins.MODULES, name, ModuleType)
+    where = plugins.where(plugins.MODULES, name)
     params = getattr(cls, "Params", None)
     if not dataclasses.is_dataclass(params):
         raise ConfigError(f"{where} has no Params dataclass (the schema of its YAML params)")
+    if not params.__dataclass_params__.frozen:
+        raise ConfigError(f"{where}: its Params dataclass must be frozen "
+                          f"(@dataclass(frozen=True)): modules with equal params share one "
+                          f"compiled model, so params must be hashable")
     fields = {f.name for f in dataclasses.fields(params)}
     missing = [f for f in ("strut_length_mm", "mass_g") if f not in fields]
     if missing:
@@ -192,3 +217,7 @@ def load_type(name: str) -> type[ModuleType]:
     if cls.orbits is ModuleType.orbits:
         raise ConfigError(f"{where} does not implement orbits() (its muscle orbits and groups)")
     return cls
+
+
+__all__ = ["ModuleType", "ModuleContext", "arrangement_param", "available_types", "load_type",
+           "GRAVITY", "ENTRY_POINT_GROUP", "FAMILIES"]

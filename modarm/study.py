@@ -14,12 +14,12 @@ from typing import Callable
 
 import numpy as np
 
+from .errors import SolverError
 from .physics.arrangements import Arrangement, all_arrangements
-from .physics.continuation import Branch, follow
-from .physics.energy import ModuleEnergy
-from .physics.geometry import min_strut_distance, vertices
+from .physics.c3 import C3Model
+from .physics.continuation import Branch, drive, drive_many, study_trace
 from .physics.materials import Materials
-from .physics.solver import Problem, solve
+from .physics.newton import MappedFGH, solve
 
 TWIST_THRESHOLD_DEG = 30.0  # physics.md §8: candidates must twist more than this
 
@@ -53,6 +53,7 @@ class ArrangementResult:
     def end_psi_deg(self) -> float:
         return 0.0 if self.branch is None else math.degrees(self.branch.end.eq.x[7])
 
+
     @property
     def end_height_ratio(self) -> float:
         return 1.0 if self.branch is None else self.branch.end.eq.x[6] / self.h0_mm
@@ -80,50 +81,73 @@ class StudyResult:
         return next(r for r in self.results if r.arrangement.name == name)
 
 
-def study_energy(config: StudyConfig) -> tuple[ModuleEnergy, list]:
+def study_energy(config: StudyConfig) -> tuple[C3Model, list]:
+    """One C3 graph over the 18 possible orbits (``installed`` picks the arrangement)."""
     orbits = sorted({o for a in all_arrangements() for o in a.orbits})
-    return ModuleEnergy(config.strut_length_mm, config.materials, orbits), orbits
+    return C3Model(config.strut_length_mm, config.materials, orbits), orbits
 
 
 def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | None = None,
-              energy: tuple[ModuleEnergy, list] | None = None) -> StudyResult:
+              energy: tuple[C3Model, list] | None = None, lockstep: bool = True) -> StudyResult:
     """Sweep the 27 arrangements and apply the selection rule.
 
     Parameters
     ----------
     progress : callable (done, total, name), optional
-        Called after each arrangement.
-    energy : (ModuleEnergy, orbits), optional
+        Called as each arrangement's branch is done.
+    energy : (C3Model, orbits), optional
         A graph built by :func:`study_energy` (lets a caller time the sweep alone).
+    lockstep : bool
+        Advance every arrangement's continuation together, one mapped compiled call per
+        round for all of them (default); False follows them one after another (the same
+        numbers, slower: the benchmark's reference).
+
+    Raises
+    ------
+    SolverError
+        When the rest shape itself is not a stable equilibrium (materials that cannot
+        hold the module up).
     """
     E, orbits = energy or study_energy(config)
-    problem = Problem(E.fgh, E.scale, E.L, E.f)
+    problem = E.problem
     rest = solve(problem, E.rest.q, E.params(0.0, installed=np.zeros(len(orbits))))
     if not rest.ok:
-        raise RuntimeError(f"the rest shape is not a stable equilibrium: {rest.message}")
+        raise SolverError(f"the rest shape is not a stable equilibrium with these materials "
+                          f"and a {config.strut_length_mm:g} mm strut: {rest.message}")
     h0 = float(rest.x[6])
-    L = config.strut_length_mm
-
-    def distance(x):
-        return min_strut_distance(vertices(x, L))
-
-    results, solves = [], 1
+    distance = E.min_strut_distance
     arrangements = all_arrangements()
+    active = [a for a in arrangements if not a.degenerate]
+
+    def trace_of(arr):
+        inst = np.array([1.0 if o in arr.orbits else 0.0 for o in orbits])
+        return study_trace(problem, rest.x, lambda p, inst=inst: E.params(p * inst, installed=inst),
+                           distance, pmax=config.pmax_mpa, dp=config.dp_mpa,
+                           contact_mm=config.contact_mm)
+
+    if lockstep:
+        branches = drive_many(problem, _mapped(E, len(active)), [trace_of(a) for a in active])
+    else:
+        branches = [drive(problem, trace_of(a)) for a in active]
+    by_name = dict(zip((a.name for a in active), branches))
+    results, solves = [], 1
     for k, arr in enumerate(arrangements, start=1):
-        if arr.degenerate:
-            results.append(ArrangementResult(arr, None, h0))
-        else:
-            inst = np.array([1.0 if o in arr.orbits else 0.0 for o in orbits])
-            branch = follow(problem, rest.x, lambda p, inst=inst: E.params(p * inst, installed=inst),
-                            distance, pmax=config.pmax_mpa, dp=config.dp_mpa,
-                            contact_mm=config.contact_mm)
-            solves += branch.solves
-            results.append(ArrangementResult(arr, branch, h0))
+        branch = by_name.get(arr.name)
+        results.append(ArrangementResult(arr, branch, h0))
+        solves += branch.solves if branch is not None else 0
         if progress:
             progress(k, len(arrangements), arr.name)
     classes = _mirror_classes(results)
     return StudyResult(config, rest.x, distance(rest.x), tuple(results), _select(classes),
                        solves, classes)
+
+
+def _mapped(E: C3Model, width: int) -> MappedFGH:
+    """The study graph mapped over ``width`` problems (cached on the model)."""
+    cache = E.__dict__.setdefault("_mapped", {})
+    if width not in cache:
+        cache[width] = MappedFGH(E.fgh, width)
+    return cache[width]
 
 
 def _mirror_classes(results) -> tuple:
@@ -202,11 +226,6 @@ def table_rows(res: StudyResult) -> list[tuple]:
                      f"{100 * (pos.end_height_ratio - 1):+.2f}", f"{100 * pos.height_change:.2f}",
                      pos.end_reason, f"{pos.end_pressure:.4f}"))
     return rows
-
-
-def format_table_subset(res: StudyResult, names: set[str]) -> str:
-    """The table restricted to the classes containing one of ``names``."""
-    return format_table(res, names)
 
 
 def format_table(res: StudyResult, only: set[str] | None = None) -> str:

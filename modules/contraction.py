@@ -40,5 +40,5 @@ class ContractionModule(ModuleType):
     def orbits(self):
         return list(parse(self.params.arrangement).orbits), [0, 0]
 
-    def outputs(self, q, extra):
-        return {"height_ratio": float(q[6] / self.energy.rest.height)}
+    def output_expressions(self, q, V, extra):
+        return {"height_ratio": q[6] / self.rest.height}

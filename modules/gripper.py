@@ -11,17 +11,15 @@ object also resists the closing.
 """
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 
 import casadi as ca
-import numpy as np
 
 from modarm.config.loader import in_range, non_negative, positive
 from modarm.module import ModuleType, arrangement_param
 from modarm.physics.arrangements import parse
-from modarm.physics.geometry import VERTEX_INDEX, vertices
+from modarm.physics.topology import VERTEX_INDEX
 
 _TIPS = [(VERTEX_INDEX[f"{x}21"], VERTEX_INDEX[f"{x}22"]) for x in "ABC"]
 
@@ -85,30 +83,14 @@ class GripperModule(ModuleType):
         delta = ca.if_else(D > 0, ca.fmax(D / 2 - rho, 0), 0)
         return 3 * 0.5 * self.params.finger_stiffness_n_per_mm * delta ** 2
 
-    @functools.cached_property
-    def _rho(self):
-        """q -> fingertip distance from the axis (mm), the same expression as the
-        energy's, as one CasADi call (the simulator asks for it at every tick)."""
-        q = ca.SX.sym("q", 8)
-        fn = ca.Function("fingertip_radius", [q], [self._tip_radius(vertices(q, self.strut_length))])
-        x, out = np.zeros(8), np.zeros(1)
-        buf, call = fn.buffer()
-        buf.set_arg(0, memoryview(x))
-        buf.set_res(0, memoryview(out))
-
-        def rho(qv):
-            x[:] = qv
-            call()
-            return float(out[0])
-        rho.keep = buf  # the buffer must live as long as the closure
-        return rho
-
-    def outputs(self, q, extra):
-        rho = self._rho(q)
-        D = float(extra.get("object_diameter_mm", 0.0))
-        delta = max(D / 2 - rho, 0.0) if D > 0 else 0.0
+    def output_expressions(self, q, V, extra):
+        """Aperture, grip force and holding torque: the same fingertip geometry as the
+        energy's, compiled with the model (the simulator asks for them at every tick)."""
+        D = extra["object_diameter_mm"]
+        rho = self._tip_radius(V)
+        delta = ca.if_else(D > 0, ca.fmax(D / 2 - rho, 0), 0)
         grip = 3 * self.params.finger_stiffness_n_per_mm * delta
-        return {"aperture_mm": 2 * rho if delta == 0 else D, "free_aperture_mm": 2 * rho,
+        return {"aperture_mm": ca.if_else(delta > 0, D, 2 * rho), "free_aperture_mm": 2 * rho,
                 "grip_force_n": grip,
                 # Coulomb friction of three fingers on a cylinder of radius D/2
                 "max_torque_nmm": self.params.friction * grip * D / 2}

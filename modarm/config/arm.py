@@ -10,9 +10,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from .. import plugins
 from ..errors import ConfigError
 from ..module import ModuleContext, ModuleType, load_type
 from ..physics.materials import Materials
+from ..arm import Arm, build_arm
 from .loader import (Deferred, error_at, in_range, load_deferred, load_file, non_negative,
                      positive)
 from .materials import load_materials
@@ -44,9 +46,16 @@ class ValveEntry:
 
 @dataclass(frozen=True)
 class HardwareSpec:
-    protocol: Literal["firmata", "modarm"] = "firmata"
+    #: a serial protocol plugin (``modarm.links``): firmata | modarm | a lab's own
+    protocol: str = "firmata"
     port: str | None = None
     baud: int = field(default=57600, metadata={"check": positive()})
+
+    def __validate__(self, ctx):
+        known = plugins.names(plugins.LINKS)
+        if self.protocol not in known:
+            ctx.error("protocol", f"unknown serial protocol '{self.protocol}' "
+                                  f"(available: {', '.join(known) or 'none installed'})")
 
 
 @dataclass(frozen=True)
@@ -119,6 +128,22 @@ class LoadedArm:
         if self.spec.interfaces is None:
             return ["vertex"] * (len(self.modules) - 1)
         return list(self.spec.interfaces)
+
+    @property
+    def limits_mpa(self) -> dict[str, float]:
+        """Highest pressure of every ``module.group``: its valve's limit (the supply for
+        a group no valve feeds)."""
+        out = {f"{m.name}.{g}": self.spec.supply_mpa for m in self.modules for g in m.groups}
+        out.update({g: self.spec.valves[v].limit_mpa for g, v in self.group_valve.items()})
+        return out
+
+    def build(self, family: str = "c3") -> Arm:
+        """The :class:`~modarm.arm.Arm` of this file in model ``family``."""
+        s = self.spec
+        return build_arm(self.modules, self.interfaces, mounting=s.mounting, base=s.base,
+                         payload_kg=s.payload_g / 1000.0, contact_mm=s.contact_mm,
+                         contact_stiffness=s.contact_stiffness_n_per_mm,
+                         limits_mpa=self.limits_mpa, family=family, name=s.name)
 
 
 def _resolve(base: Path, rel: str | None) -> str | None:

@@ -13,33 +13,11 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from ..run.backend import ValveCommand, ValveSpec
+from ..plan import EPS_MPA as _EPS_MPA
+from ..plan import PlanStep, ValveCommand, ValveSpec, check_plan, plan_duration_s
+from ..tasks import Task, load_task
 from .arm import LoadedArm, load_arm
-from .loader import error_at, load_file, non_negative, positive
-
-_EPS_MPA = 1e-9
-
-
-@dataclass(frozen=True)
-class BottleCapSpec:
-    """The simulated bottle cap (sim backend only); see :mod:`modarm.run.sim`."""
-
-    #: diameter the gripper closes on, mm
-    diameter_mm: float = field(metadata={"check": positive()})
-    #: Coulomb torque the thread resists the turn with, N·mm
-    torque_nmm: float = field(metadata={"check": non_negative()})
-    #: total rotation after which the thread lets the cap go, deg
-    release_deg: float = field(metadata={"check": positive()})
-    #: the hand is at the cap while the lift module is at least this fraction of its
-    #: rest height (arm down)
-    reach_ratio: float = field(default=0.8, metadata={"check": positive()})
-    #: module whose height decides whether the hand is down at the cap
-    lift_module: str | None = None
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    bottle_cap: BottleCapSpec | None = None
+from .loader import Deferred, error_at, load_deferred, load_file, non_negative, positive
 
 
 @dataclass(frozen=True)
@@ -76,42 +54,33 @@ class SequenceFile:
     initial: dict[str, Any] = field(default_factory=dict)
     #: time the initial state is held before the first step, s
     settle_s: float = field(default=1.0, metadata={"check": non_negative()})
-    task: TaskSpec | None = None
+    #: the simulated environment: one task plugin by name, with its own params
+    task: dict[str, Deferred] | None = None
 
     def __validate__(self, ctx):
         if not self.steps:
             ctx.error("steps", "a sequence needs at least one step")
-
-
-@dataclass(frozen=True)
-class PlanStep:
-    """One flattened step: commands issued at ``planned_start_s`` (s from the run start)."""
-
-    name: str
-    cycle: int
-    planned_start_s: float
-    duration_s: float
-    commands: dict[str, ValveCommand]
-
-    def __iter__(self):  # (name, cycle, planned_start_s, duration_s, commands)
-        return iter((self.name, self.cycle, self.planned_start_s, self.duration_s, self.commands))
+        if self.task is not None and len(self.task) != 1:
+            ctx.error("task", f"expected one task (e.g. bottle_cap: {{...}}), got {len(self.task)}")
 
 
 @dataclass
 class LoadedSequence:
+    """A sequence file with its arm, its plan (checked) and its task (if any)."""
+
     spec: SequenceFile
     path: str
     arm: LoadedArm
     plan: list[PlanStep]
+    task: Task | None = None
 
     @property
     def duration_s(self) -> float:
-        last = self.plan[-1]
-        return last.planned_start_s + last.duration_s
+        return plan_duration_s(self.plan)
 
     @property
-    def task(self) -> TaskSpec | None:
-        return self.spec.task
+    def valves(self) -> tuple[ValveSpec, ...]:
+        return valve_specs(self.arm)
 
 
 def valve_specs(arm: LoadedArm) -> tuple[ValveSpec, ...]:
@@ -147,12 +116,7 @@ def load_sequence(path: str, arm_path_override: str | None = None) -> LoadedSequ
         raise error_at(spec, "arm", "no arm given: put `arm: path/to/arm.yaml` in the sequence "
                        "or run `modarm run ARM.yaml SEQ.yaml`")
     arm = load_arm(arm_path)
-    if spec.task is not None and spec.task.bottle_cap is not None:
-        cap = spec.task.bottle_cap
-        names = [m.name for m in arm.modules]
-        if cap.lift_module is not None and cap.lift_module not in names:
-            raise error_at(spec, "task.bottle_cap.lift_module",
-                           f"unknown module '{cap.lift_module}' (modules: {', '.join(names)})")
+    task = _load_task(spec, arm)
     plan: list[PlanStep] = []
     initial = _commands(spec, "initial", spec.initial, arm)
     t = 0.0
@@ -166,7 +130,23 @@ def load_sequence(path: str, arm_path_override: str | None = None) -> LoadedSequ
         if plan:
             plan[0] = PlanStep(plan[0].name, plan[0].cycle, 0.0, plan[0].duration_s,
                                {**first.commands, **plan[0].commands})
-    return LoadedSequence(spec, path, arm, plan)
+    return LoadedSequence(spec, path, arm, plan, task)
+
+
+def _load_task(spec: SequenceFile, arm: LoadedArm) -> Task | None:
+    """The task plugin named in ``task:``, its params read by its own schema and checked
+    against the arm (errors at the sequence file's lines)."""
+    if spec.task is None:
+        return None
+    (name, node), = spec.task.items()
+    try:
+        cls = load_task(name)
+    except ConfigError as exc:
+        raise error_at(spec, f"task.{name}", exc.detail) from None
+    params = load_deferred(node, cls.Params)
+    task = cls(params)
+    task.check(arm)
+    return task
 
 
 #: a plan longer than this is almost surely a typo in a repeat count (one step per 0.1 s
@@ -241,30 +221,3 @@ def _command(spec: SequenceFile, here: str, vid: str, value: Any, arm: LoadedArm
     shown = "a mapping" if isinstance(value, dict) else "a list" if isinstance(value, list) \
         else "null" if value is None else repr(value)
     raise error_at(spec, here, f"expected on, off or a pressure in MPa, got {shown}")
-
-
-def check_plan(plan: list[PlanStep], valves: tuple[ValveSpec, ...]) -> None:
-    """Refuse a plan that names unknown valves or exceeds a valve limit (no I/O).
-
-    Raises
-    ------
-    ConfigError
-        Naming the step, the valve and the limit.
-    """
-    by_id = {v.valve: v for v in valves}
-    for step in plan:
-        for vid, cmd in step.commands.items():
-            where = f"step '{step.name}' at {step.planned_start_s:.3f} s"
-            if vid not in by_id:
-                raise ConfigError(f"{where}: unknown valve '{vid}' (known: {', '.join(by_id)})")
-            v = by_id[vid]
-            p = float(cmd.pressure_mpa)
-            if not math.isfinite(p) or p < 0:
-                raise ConfigError(f"{where}: valve {vid}: pressure {p} MPa must be finite, >= 0")
-            if p > v.limit_mpa + _EPS_MPA:
-                raise ConfigError(f"{where}: valve {vid}: {p} MPa is above its limit "
-                                  f"{v.limit_mpa} MPa")
-            if not cmd.energised and p > 0:
-                raise ConfigError(f"{where}: valve {vid}: vented with a pressure of {p} MPa")
-        if not step.duration_s > 0:
-            raise ConfigError(f"step '{step.name}': duration {step.duration_s} s must be > 0")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 from ..errors import ConfigError
-from .geometry import LETTERS, layer_of, shift, strut_partner, vertex_in_layer
+from .topology import LETTERS, layer_of, shift, strut_partner, vertex_in_layer
 
 PARTITIONS: tuple[tuple[tuple[int, int], tuple[int, int]], ...] = (
     ((1, 2), (3, 4)), ((1, 3), (2, 4)), ((1, 4), (2, 3)))

@@ -1,51 +1,17 @@
-"""The one small interface the sequencer drives: simulated arm or real valves.
+"""The two small interfaces a run is made of: the backend it drives and the sinks it feeds.
 
 A backend never decides timing; the sequencer calls it at planned times.  Every
 backend must leave every valve vented after :meth:`Backend.close` and after
-:meth:`Backend.vent_all`, whatever happened before.
+:meth:`Backend.vent_all`, whatever happened before.  Sinks are observers: they receive
+steps, valve commands, I/O, typed :class:`~modarm.telemetry.Telemetry` and messages,
+and never feed anything back.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Mapping, Protocol, runtime_checkable
 
-
-@dataclass(frozen=True)
-class ValveSpec:
-    """One valve of the arm's valve map.
-
-    Parameters
-    ----------
-    valve : str
-        Valve id as written in the arm YAML (``V1`` ...).
-    groups : tuple of str
-        ``module_name.group`` names this valve feeds.
-    channel : int or None
-        Hardware channel (Firmata pin, controller channel); None in simulation only.
-    limit_mpa : float
-        Highest pressure this valve may ever be commanded to, MPa.
-    proportional : bool
-        True when the controller accepts pressure set-points, not just on/off.
-    """
-
-    valve: str
-    groups: tuple[str, ...]
-    channel: int | None
-    limit_mpa: float
-    proportional: bool = False
-
-
-@dataclass(frozen=True)
-class ValveCommand:
-    """Desired state of one valve.
-
-    ``energised`` True connects the muscles to supply (a 3/2 normally-closed valve:
-    False vents them).  ``pressure_mpa`` is a set-point for proportional valves; for
-    on/off valves it is the supply pressure when energised and 0 when vented.
-    """
-
-    energised: bool
-    pressure_mpa: float
+from modarm.plan import ValveCommand, ValveSpec
+from modarm.telemetry import Telemetry
 
 
 @runtime_checkable
@@ -58,8 +24,8 @@ class Backend(Protocol):
     def apply(self, t_s: float, commands: Mapping[str, ValveCommand]) -> None:
         """Set the valves named in ``commands`` at run time ``t_s`` (s)."""
 
-    def advance(self, t_s: float) -> Mapping[str, object]:
-        """Bring the backend to run time ``t_s`` (s) and return its state (telemetry)."""
+    def advance(self, t_s: float) -> Telemetry | None:
+        """Bring the backend to run time ``t_s`` (s) and return its state."""
 
     def vent_all(self) -> bool:
         """Vent every valve now (safe state).  Must not raise if the link is gone.
@@ -81,8 +47,39 @@ class RunSink(Protocol):
 
     def io(self, t_s: float, direction: str, data: bytes, note: str = "") -> None: ...
 
-    def state(self, t_s: float, state: Mapping[str, object]) -> None: ...
+    def state(self, t_s: float, state: Telemetry) -> None: ...
 
     def message(self, t_s: float, text: str) -> None: ...
 
+    def abort(self, t_s: float, reason: str) -> None:
+        """The run stopped early for ``reason`` (called before :meth:`close`)."""
+
     def close(self) -> None: ...
+
+
+class NullSink:
+    """A sink that keeps nothing (a base for sinks that want only some events)."""
+
+    def step(self, t_s: float, name: str, cycle: int, planned_s: float) -> None:
+        pass
+
+    def valves(self, t_s: float, commands: Mapping[str, ValveCommand]) -> None:
+        pass
+
+    def io(self, t_s: float, direction: str, data: bytes, note: str = "") -> None:
+        pass
+
+    def state(self, t_s: float, state: Telemetry) -> None:
+        pass
+
+    def message(self, t_s: float, text: str) -> None:
+        pass
+
+    def abort(self, t_s: float, reason: str) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+__all__ = ["Backend", "RunSink", "NullSink", "ValveCommand", "ValveSpec"]

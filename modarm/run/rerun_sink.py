@@ -32,8 +32,9 @@ Entity tree (``<m>`` is a module name from the arm YAML)::
     plots/psi/<m>            Scalars, deg
     plots/height/<m>         Scalars, mm
     plots/tip_rotation       Scalars, deg
-    plots/cap_angle          Scalars, deg (when the task environment reports it)
-    plots/grip_force         Scalars, N (when reported)
+    plots/<key>              Scalars: a task's scalars (the bottle cap: cap_angle deg,
+                             grip_force N) and any other scalar the backend reports
+    task/...                 a task's shapes (LineStrips3D / Points3D), e.g. task/cap
     events/steps             TextLog
     events/messages          TextLog
     events/io                TextLog (bytes as hex)
@@ -57,7 +58,8 @@ import numpy as np
 import rerun as rr
 
 from modarm.errors import ConfigError, HardwareError
-from modarm.run.backend import ValveCommand
+from modarm.plan import ValveCommand
+from modarm.telemetry import ArmDrawing, ArmTopology, Lines, Points, Scalar, Telemetry
 
 TIMELINE = "run_time"
 #: Where ``rr.spawn()`` puts the viewer (and ``--connect``'s usual value).
@@ -212,16 +214,18 @@ class RerunSink:
         self._valve_state: dict[str, float] = {}
         self._module_names: list[str] = []
         self._topology: list[_ModuleTopology] | None = None
-        self._topology_key: tuple | None = None
+        self._topology_key: ArmTopology | None = None
         self._geometry: list[_GeometryBuffer] = []
         self._geometry_times: list[float] = []
         self._tip_times: list[float] = []
         self._tip_translation: list[Sequence[float]] = []
-        self._tip_rotation_deg: list[float] = []
+        self._tip_rotation: list[np.ndarray] = []
+        self._shapes: dict[str, list[tuple[float, Lines | Points]]] = {}
         self._next_geometry_t = -np.inf
         self._last_flush_t: float | None = None
         self._last_t = 0.0
         self._closed = False
+        self._styled: set[str] = set()
         #: Cumulative wall time (s) per activity, for bench/rerun_sink_bench.py.
         self.timings: dict[str, float] = defaultdict(float)
         self._log_static()
@@ -253,43 +257,41 @@ class RerunSink:
         self._event("events/messages", t_s, text, "INFO")
         self._tick(t_s)
 
-    def state(self, t_s: float, state: Mapping[str, object]) -> None:
+    def state(self, t_s: float, state: Telemetry) -> None:
         """Buffer one tick of telemetry (see the module docstring for what is drawn).
 
         Parameters
         ----------
         t_s : float, s
             Run time of this tick.
-        state : mapping
-            ``pressures_mpa`` {valve: MPa}, ``modules`` [{name, psi_deg, height_mm}],
-            ``tip_rotation_deg``, ``tip_position_mm`` (3,), optional ``cap_angle_deg``,
-            ``grip_force_n`` and ``geometry`` (stacked world-frame arrays, mm).
+        state : Telemetry
+            Valve pressures, per-module ψ and height, the tip, the drawing (stacked
+            base-frame arrays, mm), a task's scalars and shapes, other scalars.
         """
         t0 = time.perf_counter()
-        for valve, p in state.get("pressures_mpa", {}).items():  # type: ignore[union-attr]
+        for valve, p in state.pressures_mpa.items():
             self._scalar(self._path("pressure", valve), t_s, float(p), f"{valve} (MPa)")
         # Valve states are commands, known only when they change; repeating them each
         # tick makes the plot a clean step and keeps every plot on the same samples.
         for valve, v in self._valve_state.items():
             self._scalar(self._path("valves", valve), t_s, v, f"{valve} (0/1)")
-        modules = state.get("modules", ())
-        for module in modules:  # type: ignore[union-attr]
-            name = module["name"]
-            self._scalar(self._path("psi", name), t_s, float(module["psi_deg"]),
-                         f"ψ {name} (deg)")
-            self._scalar(self._path("height", name), t_s, float(module["height_mm"]),
-                         f"h {name} (mm)")
-        for key, path, label in (("tip_rotation_deg", "plots/tip_rotation", "tip rotation (deg)"),
-                                 ("cap_angle_deg", "plots/cap_angle", "cap angle (deg)"),
-                                 ("grip_force_n", "plots/grip_force", "grip force (N)")):
-            if state.get(key) is not None:
-                self._scalar(path, t_s, float(state[key]), label)  # type: ignore[arg-type]
+        for module in state.modules:
+            name = module.name
+            self._scalar(self._path("psi", name), t_s, float(module.psi_deg), f"ψ {name} (deg)")
+            self._scalar(self._path("height", name), t_s, float(module.height_mm), f"h {name} (mm)")
+            if module.bend_deg is not None:
+                self._scalar(self._path("bend", name), t_s, float(module.bend_deg), f"bend {name} (deg)")
+        if state.tip_rotation_deg is not None:
+            self._scalar("plots/tip_rotation", t_s, float(state.tip_rotation_deg), "tip rotation (deg)")
+        scalars: tuple[Scalar, ...] = state.scalars + (state.task.scalars if state.task else ())
+        for sc in scalars:
+            self._scalar(self._plot(sc.key), t_s, float(sc.value), sc.label)
         if t_s >= self._next_geometry_t:
             # Schedule on the ideal grid, not on t_s, so 100 Hz ticks decimate
             # evenly to 25 Hz instead of drifting by float jitter.
             self._next_geometry_t = (np.floor(t_s / self.geometry_period_s + 1e-6) + 1.0) \
                 * self.geometry_period_s - 1e-9
-            self._buffer_frame(t_s, state, [m["name"] for m in modules])  # type: ignore[index]
+            self._buffer_frame(t_s, state)
         self.timings["buffer"] += time.perf_counter() - t0
         self._tick(t_s)
 
@@ -359,6 +361,12 @@ class RerunSink:
             self._last_flush_t = t_s
             self.flush()
 
+    def _plot(self, key: str) -> str:
+        path = self._paths.get(("", key))
+        if path is None:
+            path = self._paths[("", key)] = "plots/" + "/".join(_part(k) for k in key.split("/"))
+        return path
+
     def _path(self, plot: str, name: str) -> str:
         # Cached: escaping and formatting ~40 paths per tick would cost more than
         # buffering the values.
@@ -385,17 +393,20 @@ class RerunSink:
 
     # ----------------------------------------------------------------- geometry
 
-    def _buffer_frame(self, t_s: float, state: Mapping[str, object], names: list[str]) -> None:
-        if state.get("tip_position_mm") is not None:
+    def _buffer_frame(self, t_s: float, state: Telemetry) -> None:
+        if state.tip_position_mm is not None:
             self._tip_times.append(t_s)
-            self._tip_translation.append(np.asarray(state["tip_position_mm"], dtype=float))
-            self._tip_rotation_deg.append(float(state.get("tip_rotation_deg", 0.0)))  # type: ignore[arg-type]
-        geometry = state.get("geometry")
+            self._tip_translation.append(np.asarray(state.tip_position_mm, dtype=float))
+            self._tip_rotation.append(_quaternion(state))
+        if state.task is not None:
+            for shape in state.task.shapes:
+                self._shapes.setdefault(shape.path, []).append((t_s, shape))
+        geometry = state.drawing
         if geometry is None:
             return
-        topology = self._topology_for(geometry, names)  # type: ignore[arg-type]
-        vertices = np.asarray(geometry["vertices"], dtype=float)  # type: ignore[index]
-        pressure = np.asarray(geometry["muscle_pressure_mpa"], dtype=float)  # type: ignore[index]
+        topology = self._topology_for(geometry.topology)
+        vertices = np.asarray(geometry.vertices, dtype=float)
+        pressure = np.asarray(geometry.muscle_pressure_mpa, dtype=float)
         self._geometry_times.append(t_s)
         for topo, buf in zip(topology, self._geometry):
             buf.struts.append(vertices[topo.struts])
@@ -404,18 +415,17 @@ class RerunSink:
             buf.muscle_colors.append(pressure_colors(pressure[topo.muscle_rows], self.pmax_mpa))
             buf.vertices.append(vertices[topo.vertices])
 
-    def _topology_for(self, geometry: Mapping[str, np.ndarray],
-                      names: list[str]) -> list[_ModuleTopology]:
+    def _topology_for(self, arm: ArmTopology) -> list[_ModuleTopology]:
         """Split the stacked index arrays by module, once (they are fixed for a run)."""
-        owner = np.asarray(geometry["module_of_vertex"], dtype=int)
-        struts = np.asarray(geometry["struts"], dtype=int).reshape(-1, 2)
-        threads = np.asarray(geometry["threads"], dtype=int).reshape(-1, 2)
-        muscles = np.asarray(geometry["muscles"], dtype=int).reshape(-1, 4)
-        key = (tuple(names), owner.shape, struts.shape, threads.shape, muscles.shape)
-        if self._topology is not None and key == self._topology_key:
+        if self._topology is not None and arm is self._topology_key:
             return self._topology
         if self._topology is not None:
             self._flush_geometry()  # frames buffered so far belong to the old layout
+        owner = np.asarray(arm.module_of_vertex, dtype=int)
+        struts = np.asarray(arm.struts, dtype=int).reshape(-1, 2)
+        threads = np.asarray(arm.threads, dtype=int).reshape(-1, 2)
+        muscles = np.asarray(arm.muscles, dtype=int).reshape(-1, 4)
+        names = list(arm.module_names)
         n_modules = max(len(names), int(owner.max()) + 1 if owner.size else 0)
         self._module_names = [_part(names[i]) if i < len(names) else f"module_{i}"
                               for i in range(n_modules)]
@@ -427,7 +437,7 @@ class RerunSink:
                             muscles=muscles[owner[muscles[:, 1]] == i],
                             muscle_rows=np.flatnonzero(owner[muscles[:, 1]] == i))
             for i in range(n_modules)]
-        self._topology_key = key
+        self._topology_key = arm
         self._geometry = [_GeometryBuffer() for _ in range(n_modules)]
         for name in self._module_names:
             self._log_module_style(name)
@@ -435,18 +445,19 @@ class RerunSink:
 
     def _flush_geometry(self) -> None:
         if self._tip_times:
-            theta = np.radians(np.asarray(self._tip_rotation_deg)) / 2.0
-            zeros = np.zeros_like(theta)
-            # Rotation about the arm axis z as quaternions (x, y, z, w): vectorised,
-            # unlike one RotationAxisAngle object per row.
-            quaternion = np.column_stack([zeros, zeros, np.sin(theta), np.cos(theta)])
+            # quaternions (x, y, z, w) in one column: vectorised, unlike one
+            # RotationAxisAngle object per row
             self._rec.send_columns("arm/tip", [_time_column(self._tip_times)],
                                    rr.Transform3D.columns(
                                        translation=np.asarray(self._tip_translation),
-                                       quaternion=quaternion))
+                                       quaternion=np.asarray(self._tip_rotation)))
             self._tip_times.clear()
             self._tip_translation.clear()
-            self._tip_rotation_deg.clear()
+            self._tip_rotation.clear()
+        for path, frames in self._shapes.items():
+            if frames:
+                self._send_shapes(path, frames)
+                frames.clear()
         if not self._geometry_times:
             return
         times = [_time_column(self._geometry_times)]
@@ -498,6 +509,46 @@ class RerunSink:
             radii=_MUSCLE_RADIUS_MM), static=True)
         log(f"arm/{name}/vertices", rr.Points3D.from_fields(
             colors=[_VERTEX_COLOR], radii=_VERTEX_RADIUS_MM), static=True)
+
+
+    def _send_shapes(self, path: str, frames: list) -> None:
+        """A task's shapes of one entity, one frame per row (styling from the first)."""
+        times = [_time_column([t for t, _ in frames])]
+        first = frames[0][1]
+        entity = "/".join(_part(k) for k in path.split("/"))
+        if isinstance(first, Lines):
+            if entity not in self._styled:
+                self._rec.log(entity, rr.LineStrips3D.from_fields(colors=[first.color],
+                                                                   radii=first.radius_mm), static=True)
+            strips = [np.asarray(s.strips, float) for _, s in frames]
+            columns = rr.LineStrips3D.columns(strips=np.concatenate(strips))
+            self._rec.send_columns(entity, times, columns.partition([len(s) for s in strips]))
+        else:
+            if entity not in self._styled:
+                self._rec.log(entity, rr.Points3D.from_fields(colors=[first.color],
+                                                              radii=first.radius_mm), static=True)
+            points = [np.asarray(s.positions, float) for _, s in frames]
+            self._rec.send_columns(entity, times, rr.Points3D.columns(
+                positions=np.concatenate(points)).partition([len(p) for p in points]))
+        self._styled.add(entity)
+
+
+def _quaternion(state: Telemetry) -> np.ndarray:
+    """The tip's orientation as a quaternion (x, y, z, w): from its rotation matrix, or
+    a rotation about the arm axis by the tip rotation."""
+    R = state.tip_orientation
+    if R is None:
+        half = np.radians(float(state.tip_rotation_deg or 0.0)) / 2.0
+        return np.array([0.0, 0.0, np.sin(half), np.cos(half)])
+    R = np.asarray(R, float)
+    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    x = np.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0
+    y = np.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0
+    z = np.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0
+    x = np.copysign(x, R[2, 1] - R[1, 2])
+    y = np.copysign(y, R[0, 2] - R[2, 0])
+    z = np.copysign(z, R[1, 0] - R[0, 1])
+    return np.array([x, y, z, w])
 
 
 def _part(name: str) -> str:

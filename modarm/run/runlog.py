@@ -6,8 +6,10 @@ Keys of the written document (see ``docs/sequences.md``)::
     valves      [{t_s, valve, state (true = energised), pressure_mpa}]
     io          [{t_s, dir ("tx"/"rx"), hex, note}]
     messages    [{t_s, text}]
-    cap         {removed, removed_at_s, rotation_deg} or null (no task)
-    cycles      [{cycle, tip_rotation_deg, cap_rotation_deg}]   per repeat cycle
+    <log_key>   the task's summary (the bottle cap: ``cap`` {removed, removed_at_s,
+                rotation_deg, held}); ``cap`` is null when the run has no task
+    cycles      [{cycle, tip_rotation_deg, <task progress keys>}]   per repeat cycle
+                (bottle cap: cap_rotation_deg gained in the cycle, cap_angle_deg at its end)
     tip_rotation_deg_per_cycle  [deg]: range of the tip rotation within each cycle
     mode, wall_s, run_s, aborted (null or the reason)
     jitter      {n, mean_ms, max_abs_ms, p95_abs_ms, std_ms}: start_s - planned_s
@@ -23,7 +25,11 @@ import time
 from pathlib import Path
 from typing import Mapping
 
-from modarm.run.backend import ValveCommand
+from modarm.plan import ValveCommand
+from modarm.telemetry import Telemetry
+
+#: progress keys of the cycles when the run has no task (kept for a stable format)
+_NO_TASK_KEYS = ("cap_rotation_deg", "cap_angle_deg")
 
 
 class RunLog:
@@ -44,7 +50,9 @@ class RunLog:
         self.valve_events: list[dict] = []
         self.io_events: list[dict] = []
         self.messages: list[dict] = []
-        self.cap: dict | None = None
+        self.task_key = "cap"
+        self.task_summary: dict | None = None
+        self._progress_keys = _NO_TASK_KEYS
         self.aborted: str | None = None
         self._cycle_tip: dict[int, list[float]] = {}
         self._cycle_cap: dict[int, list[float]] = {}
@@ -74,16 +82,28 @@ class RunLog:
                                "note": note})
         self._seen(t_s)
 
-    def state(self, t_s: float, state: Mapping[str, object]) -> None:
-        tip = state.get("tip_rotation_deg")
+    def state(self, t_s: float, state: Telemetry) -> None:
+        tip = state.tip_rotation_deg
         if tip is not None and self._cycle > 0:
-            self._cycle_tip.setdefault(self._cycle, []).append(float(tip))  # type: ignore[arg-type]
-        cap = state.get("cap")
-        if cap is not None:
-            self.cap = dict(cap)  # type: ignore[call-overload]
-            if self._cycle > 0:
-                self._cycle_cap.setdefault(self._cycle, []).append(float(cap["rotation_deg"]))
+            self._cycle_tip.setdefault(self._cycle, []).append(float(tip))
+        task = state.task
+        if task is not None:
+            if task.summary is not None:
+                self.task_summary = dict(task.summary)
+            if task.progress is not None and self._cycle > 0:
+                self._cycle_cap.setdefault(self._cycle, []).append(float(task.progress))
         self._seen(t_s)
+
+    def describe_task(self, log_key: str, progress_keys: tuple[str, str] | None) -> None:
+        """Name the task's run-log key and per-cycle keys (before the run)."""
+        self.task_key = log_key
+        if progress_keys is not None:
+            self._progress_keys = tuple(progress_keys)
+
+    @property
+    def cap(self) -> dict | None:
+        """The task's summary (named for the bottle cap, the built-in task)."""
+        return self.task_summary
 
     def message(self, t_s: float, text: str) -> None:
         self.messages.append({"t_s": t_s, "text": text})
@@ -123,9 +143,9 @@ class RunLog:
             if caps:
                 gained = caps[-1] - last_cap
                 last_cap = caps[-1]
+            gain_key, end_key = self._progress_keys
             out.append({"cycle": c, "tip_rotation_deg": max(tips) - min(tips),
-                        "cap_rotation_deg": gained,
-                        "cap_angle_deg": caps[-1] if caps else None})
+                        gain_key: gained, end_key: caps[-1] if caps else None})
         return out
 
     def jitter(self) -> dict:
@@ -144,8 +164,11 @@ class RunLog:
     def as_dict(self) -> dict:
         cycles = self.cycles()
         wall = self.wall_s if self.wall_s is not None else time.perf_counter() - self._wall0
-        return {"steps": self.steps, "valves": self.valve_events, "io": self.io_events,
-                "messages": self.messages, "cap": self.cap, "cycles": cycles,
+        doc = {"steps": self.steps, "valves": self.valve_events, "io": self.io_events,
+               "messages": self.messages}
+        doc["cap"] = None           # documented: null when there is no bottle cap
+        doc[self.task_key] = self.task_summary
+        return {**doc, "cycles": cycles,
                 "tip_rotation_deg_per_cycle": [c["tip_rotation_deg"] for c in cycles],
                 "mode": self.mode, "wall_s": wall, "run_s": self._last_t,
                 "aborted": self.aborted, "jitter": self.jitter()}

@@ -20,9 +20,9 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
 
-from modarm.config.sequence import PlanStep, check_plan
 from modarm.errors import AbortedRun, ConfigError
-from modarm.run.backend import Backend, RunSink, ValveCommand, ValveSpec
+from modarm.plan import VENT, PlanStep, ValveSpec, check_plan
+from modarm.run.backend import Backend, NullSink, RunSink
 
 _SPIN_S = 0.002   # busy-wait the last ~2 ms before a deadline (sleep overshoots ~0.1-1 ms)
 _EPS_S = 1e-9
@@ -195,7 +195,7 @@ class Sequencer:
             pass
         # the log says vented only when the vent was delivered; otherwise the state of
         # the valves is unknown and the log says that instead
-        commands = {vid: ValveCommand(False, 0.0) for vid, on in self._energised.items() if on}
+        commands = {vid: VENT for vid, on in self._energised.items() if on}
         if confirmed:
             self._energised = {vid: False for vid in self._energised}
         for sink in self.sinks:
@@ -206,9 +206,7 @@ class Sequencer:
                     reason = _reason(failure)
                     sink.message(t, f"ABORTED{self._where()}: {reason}; "
                                     f"{_vent_text(confirmed, self._ever_energised)}")
-                    abort = getattr(sink, "abort", None)
-                    if callable(abort):
-                        abort(t, reason)
+                    sink.abort(t, reason)
                 else:
                     sink.message(t, f"run complete; {_vent_text(confirmed)}")
             except BaseException:  # noqa: BLE001 - one broken sink must not stop the others
@@ -266,8 +264,8 @@ class Sequencer:
             signal.signal(signal.SIGINT, previous)
 
 
-class _Fanout:
-    """What the backend logs to: every sink's io/message (and the rest, unused)."""
+class _Fanout(NullSink):
+    """What the backend logs to: every sink's io and messages (nothing else)."""
 
     def __init__(self, sinks: list[RunSink], seq: Sequencer):
         self._sinks, self._seq = sinks, seq
@@ -279,18 +277,6 @@ class _Fanout:
     def message(self, t_s: float, text: str) -> None:
         for s in self._sinks:
             s.message(t_s, text)
-
-    def step(self, *a) -> None:
-        pass
-
-    def valves(self, *a) -> None:
-        pass
-
-    def state(self, *a) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 def _vent_text(confirmed: bool, ever_energised: bool = True) -> str:

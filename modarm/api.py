@@ -1,0 +1,173 @@
+"""modarm as a library: what the command line does, as Python calls.
+
+Everything here is re-exported by ``import modarm`` (see ``modarm.__all__`` and
+docs/api.md).  The CLI (:mod:`modarm.cli`) is a thin layer over these functions.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+from .errors import ConfigError
+from .plan import check_plan
+
+
+def load_arm(path: str | Path, model: str = "c3"):
+    """Read an arm YAML file and assemble it in ``model`` (``"c3"``).
+
+    Returns
+    -------
+    Arm
+        ``arm.solve(pressures={...}, torque_nmm=..., force_n=...)`` gives an ArmState.
+
+    Raises
+    ------
+    ConfigError
+        ``file:line: field: message`` for anything wrong in the file.
+    """
+    from .config.arm import load_arm as _load
+    return _load(str(path)).build(model)
+
+
+def load_sequence(path: str | Path, arm: str | Path | None = None):
+    """Read a sequence YAML file, its arm (``arm`` overrides the file's ``arm:``) and
+    its task, flattened to a checked plan (a :class:`~modarm.config.sequence.LoadedSequence`)."""
+    from .config.sequence import load_sequence as _load
+    return _load(str(path), None if arm is None else str(arm))
+
+
+def make_sim_backend(seq, arm=None, tick_hz: float = 100.0, geometry: bool = True):
+    """The simulated arm of a loaded sequence, with its task (a fresh task state)."""
+    from .run.sim import SimBackend
+    arm = arm if arm is not None else seq.arm.build()
+    task = None
+    if seq.task is not None:
+        task = type(seq.task)(seq.task.params)   # every run starts from the task's rest
+    return SimBackend(arm, seq.arm.group_valve, task, tick_hz=tick_hz, geometry=geometry)
+
+
+def make_serial_backend(seq, port: str | None = None, protocol: str | None = None,
+                        baud: int | None = None):
+    """Real valves over a serial port for a loaded sequence (``port``, ``protocol`` and
+    ``baud`` override the arm file's ``hardware:`` section)."""
+    from .hw.serial_backend import SerialBackend
+    hw = seq.arm.spec.hardware
+    url = port or (hw.port if hw else None)
+    if url is None:
+        raise ConfigError("no serial port: give --port or hardware.port in the arm file",
+                          field="--port")
+    return SerialBackend(url, baud or (hw.baud if hw and not protocol else None),
+                         protocol or (hw.protocol if hw else "firmata"))
+
+
+def check_tick(seq, tick_hz: float, backend=None) -> None:
+    """Ticks must be finer than the shortest step, or steps would fall between them, and
+    (with ``backend``) as fine as the backend's link needs (a heartbeat)."""
+    import math
+    if not (math.isfinite(tick_hz) and tick_hz > 0):
+        raise ConfigError(f"must be a positive number of Hz, got {tick_hz}", field="--tick-hz")
+    shortest = min(step.duration_s for step in seq.plan)
+    if 1.0 / tick_hz > shortest + 1e-12:
+        raise ConfigError(f"{tick_hz:g} Hz ticks are longer than the shortest step "
+                          f"({shortest:g} s); use at least {1.0 / shortest:g} Hz", field="--tick-hz")
+    if backend is None:
+        return
+    requirement = getattr(backend, "tick_requirement", None)
+    need = requirement() if callable(requirement) else None
+    if need is not None:
+        period, reason = need
+        if 1.0 / tick_hz >= period:
+            raise ConfigError(f"{reason}, got {tick_hz:g} Hz", field="--tick-hz")
+
+
+def run(seq, *, backend: str = "sim", mode: str | None = None, rrd: str | None = None,
+        spawn: bool = False, connect: str | None = None, json_path: str | None = None,
+        port: str | None = None, protocol: str | None = None, baud: int | None = None,
+        tick_hz: float = 100.0, arm=None, sinks=()):
+    """Run a loaded sequence; return its :class:`~modarm.run.runlog.RunLog`.
+
+    Parameters
+    ----------
+    seq : LoadedSequence
+        From :func:`load_sequence`.
+    backend : {"sim", "serial"}
+    mode : {"fast", "realtime"}, optional
+        Default fast in simulation, real time on hardware (which refuses fast).
+    rrd, spawn, connect
+        A rerun recording file, a viewer to start, a viewer to stream to.
+    json_path : str, optional
+        Where the run log is written (also on abort).
+    sinks : sequence
+        More observers (:class:`~modarm.run.backend.RunSink`).
+
+    Raises
+    ------
+    AbortedRun
+        The run stopped early (after venting every valve; the log is complete up to
+        the abort).
+    ConfigError
+        Bad input, found before anything is energised.
+    """
+    from .run.runlog import RunLog
+    from .run.sequencer import Sequencer
+    mode = mode or ("fast" if backend == "sim" else "realtime")
+    if backend == "serial" and mode == "fast":
+        raise ConfigError("real valves run in real time only", field="--fast")
+    check_plan(seq.plan, seq.valves)
+    check_tick(seq, tick_hz)
+    # Build the backend first: a bad port or arm fails before any file is opened, and
+    # compiling the arm's energies (first run on a machine) is not counted as run time.
+    if backend == "sim":
+        be = make_sim_backend(seq, arm=arm, tick_hz=tick_hz)
+    elif backend == "serial":
+        be = make_serial_backend(seq, port, protocol, baud)
+    else:
+        raise ConfigError(f"unknown backend {backend!r} (known: sim, serial)", field="--backend")
+    check_tick(seq, tick_hz, be)
+    all_sinks: list = list(sinks)
+    if rrd or spawn or connect:
+        from .run.rerun_sink import RerunSink
+        all_sinks.append(RerunSink(rrd, spawn=spawn, connect_url=connect,
+                                   recording_name=Path(seq.path).stem,
+                                   pmax_mpa=seq.arm.spec.supply_mpa or 0.4))
+    log = RunLog(json_path, mode)   # its wall clock starts here: set-up is not run time
+    if seq.task is not None:
+        log.describe_task(seq.task.log_key, seq.task.progress_keys)
+    all_sinks.insert(0, log)
+    try:
+        Sequencer(seq.plan, be, all_sinks, mode, valves=seq.valves,
+                  supply_mpa=seq.arm.spec.supply_mpa, tick_hz=tick_hz).run()
+    finally:
+        log.close()  # also on abort; the sequencer has closed it already (idempotent)
+    return log
+
+
+def study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: float = 9.0,
+          pmax_mpa: float = 0.4, dp_mpa: float = 0.05, progress=None):
+    """The paper's study of the 27 arrangements (:func:`modarm.study.run_study`).
+
+    ``materials`` is a path to a materials YAML file, a Materials, or None (the packaged
+    defaults)."""
+    from .config.materials import default_materials, load_materials
+    from .physics.materials import Materials
+    from .study import StudyConfig, run_study
+    if materials is None:
+        mats = default_materials()
+    elif isinstance(materials, Materials):
+        mats = materials
+    else:
+        mats = load_materials(materials)
+    return run_study(StudyConfig(mats, strut_length_mm, contact_mm, pmax_mpa, dp_mpa),
+                     progress=progress)
+
+
+def predict(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: float = 0.0,
+            force_n: float = 0.0, gravity: bool = True):
+    """The resting pose and the loaded state of ``arm`` (the two states ``modarm arm``
+    reports): ``(rest, loaded)`` ArmStates."""
+    from .arm.statics import predict as _predict
+    return _predict(arm, pressures, torque_nmm, force_n, gravity)
+
+
+__all__ = ["load_arm", "load_sequence", "run", "study", "predict", "make_sim_backend",
+           "make_serial_backend", "check_tick"]

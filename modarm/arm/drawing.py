@@ -1,0 +1,56 @@
+"""The arm's drawing: what never changes (topology) and the shape of one state.
+
+Produces the typed :class:`~modarm.telemetry.ArmTopology` / ``ArmDrawing`` that the
+rerun sink draws; no drawing library is imported here.
+"""
+from __future__ import annotations
+
+import functools
+import weakref
+from typing import Mapping
+
+import numpy as np
+
+from ..physics.topology import STRUT_INDEX, THREAD_INDEX, VERTEX_INDEX, strut_partner
+from ..telemetry import ArmDrawing, ArmTopology
+from .arm import Arm
+
+_TOPOLOGIES: "weakref.WeakKeyDictionary[Arm, ArmTopology]" = weakref.WeakKeyDictionary()
+
+
+def topology(arm: Arm) -> ArmTopology:
+    """Struts and threads as vertex-index pairs into the stacked vertices (12 per
+    module), each muscle as the 4-vertex polyline it is routed along (far end of strut
+    a, a, b, far end of strut b) with its ``module.group``, and the module of each
+    vertex.  Computed once per arm."""
+    cached = _TOPOLOGIES.get(arm)
+    if cached is not None:
+        return cached
+    struts, threads, muscles, groups, owner = [], [], [], [], []
+    for i, (m, model) in enumerate(zip(arm.modules, arm.model.modules)):
+        off = 12 * i
+        struts.append(STRUT_INDEX + off)
+        threads.append(THREAD_INDEX + off)
+        for k, orbit in enumerate(model.orbits):
+            if orbit.degenerate:
+                continue
+            for a, b in orbit.muscles:
+                muscles.append([off + VERTEX_INDEX[v] for v in (strut_partner(a), a, b, strut_partner(b))])
+                groups.append(f"{m.name}.{m.groups[model.groups[k]]}")
+        owner += [i] * 12
+    topo = ArmTopology(tuple(m.name for m in arm.modules), np.vstack(struts), np.vstack(threads),
+                       np.array(muscles, dtype=int).reshape(-1, 4), tuple(groups), np.array(owner))
+    _TOPOLOGIES[arm] = topo
+    return topo
+
+
+def drawing(arm: Arm, state, pressures: Mapping[str, float] | None = None) -> ArmDrawing:
+    """The arm's shape in the base frame (mm) with each muscle's pressure (MPa, from
+    ``pressures`` by ``module.group``)."""
+    topo = topology(arm)
+    pressures = pressures or {}
+    return ArmDrawing(topo, np.vstack(arm.model.kinematics.world_vertices(state.x)),
+                      np.array([float(pressures.get(g, 0.0)) for g in topo.muscle_groups]))
+
+
+__all__ = ["topology", "drawing"]

@@ -1,0 +1,200 @@
+"""Statics of an arm: stateless functions from a start state and loads to a new state.
+
+* :func:`solve_from` solves directly from a given start (escaping saddles);
+* :func:`follow` moves the loads quasi-statically from a solved state to the target
+  ones, as the real arm does while its valves fill (the continuation of
+  :mod:`modarm.physics.continuation` with its ``QUASI_STATIC`` policy): a branch that
+  ends on the way (a snap-through) is left for the nearest stable state and counted;
+* :func:`resting` is the arm at zero pressure under gravity (where a motion-capture
+  session is zeroed); :func:`predict` is the resting pose and the loaded state.
+
+Every state returned is a verified minimum (scaled gradient below tolerance, Hessian
+positive definite) or the call raises :class:`~modarm.errors.SolverError`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+from ..errors import SolverError
+from ..physics.continuation import QUASI_STATIC, drive, trace
+from ..physics.newton import Equilibrium, solve
+from .arm import Arm
+
+
+@dataclass(frozen=True, eq=False)
+class ArmState:
+    """A solved arm.
+
+    Attributes
+    ----------
+    x : ndarray (n,)
+        The arm's coordinates (:attr:`ArmModel.coord_names`).
+    params : ndarray
+        The parameter vector it was solved for (:meth:`Arm.params`).
+    q : list of ndarray
+        Each module's coordinates in its own model (C3: 8 reduced coordinates, mm, rad).
+    psi_deg, height_mm : list of float
+        Per module: twist ψ (C3 coordinate, from the analytic rest shape) and height.
+    tip_rotation_abs_deg : float
+        Σψ: the tip's rotation about the arm axis from the *analytic* rest shape (the
+        CLI reports rotations from the *resting pose* under gravity instead:
+        ``modarm arm``'s ``tip.rotation_deg`` is the difference of two of these).
+    tip_position_mm : (3,) ndarray
+        Centroid of the last module's top triangle, base frame (base centroid at 0, z
+        along the arm from the base).
+    tip_orientation : (3, 3) ndarray
+        Rotation of the tip frame in the base frame.
+    outputs : list of dict
+        Each module type's own outputs (aperture, grip force, ...).
+    eq : Equilibrium
+        The verified solver result.
+    snaps : int
+        Snap-throughs on the way here (quasi-static loading).
+    """
+
+    x: np.ndarray
+    params: np.ndarray
+    q: list
+    psi_deg: list
+    height_mm: list
+    tip_rotation_abs_deg: float
+    tip_position_mm: np.ndarray
+    tip_orientation: np.ndarray
+    outputs: list
+    eq: Equilibrium | None
+    snaps: int = 0
+    previous: "ArmState | None" = field(default=None, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.eq is not None and self.eq.ok
+
+
+def state_of(arm: Arm, x: np.ndarray, params: np.ndarray, eq: Equilibrium | None = None,
+             snaps: int = 0, previous: ArmState | None = None) -> ArmState:
+    """Package a solved (or given) arm vector with everything read off it."""
+    model = arm.model
+    kin = model.kinematics
+    Q = kin.module_coords(x)
+    psi, h = kin.psi_height(x)
+    rot, pos, R = kin.tip(x)
+    outs = []
+    for k, (m, q) in enumerate(zip(arm.modules, Q)):
+        pm = model.module_params(k, params)
+        out = model.modules[k].outputs(q, pm)
+        if m.has_numeric_outputs:
+            ex = model.modules[k].layout.slices["extra"]
+            out.update(m.outputs(q, dict(zip(m.extra_parameters, pm[ex]))))
+        outs.append(out)
+    return ArmState(np.asarray(x, float), np.array(params, float), Q, np.degrees(psi).tolist(),
+                    [float(v) for v in h], math.degrees(rot), pos, R, outs, eq, snaps, previous)
+
+
+def solve_from(arm: Arm, x0: np.ndarray, params: np.ndarray) -> ArmState:
+    """The equilibrium nearest ``x0`` (a saddle is left along its unstable direction).
+
+    Raises
+    ------
+    SolverError
+        No stable equilibrium verified, or an inadmissible one (a collapsed module).
+    """
+    model = arm.model
+    eq = solve(model.problem, x0, params, escape_saddle=True)
+    if not eq.ok:
+        raise SolverError(f"no stable arm equilibrium from the given start: {eq.message}")
+    if not model.kinematics.admissible(eq.x):
+        raise SolverError(model.kinematics.inadmissible_message(eq.x, "at 1.000 of the way to the requested loads"))
+    return state_of(arm, eq.x, params, eq)
+
+
+def secant_guess(start: ArmState, target: np.ndarray) -> np.ndarray | None:
+    """A start for a load change continuing the one that led to ``start`` (simulator
+    ticks): the last state change scaled to this step; None when the loads turned."""
+    prev = start.previous
+    if prev is None:
+        return None
+    d0 = start.params - prev.params
+    n0 = float(d0 @ d0)
+    if n0 == 0.0:
+        return None
+    delta = target - start.params
+    ratio = float(delta @ d0) / n0
+    cos = float(delta @ d0) / (np.sqrt(n0 * float(delta @ delta)) or 1.0)
+    if cos < 0.99 or not 0.0 < ratio < 2.0:
+        return None
+    return start.x + ratio * (start.x - prev.x)
+
+
+def follow(arm: Arm, start: ArmState, target: np.ndarray, guess: np.ndarray | None = None,
+           *, keep_previous: bool = True) -> ArmState:
+    """Move the loads from ``start``'s to ``target`` quasi-statically.
+
+    In steps whose answers stay within the continuation's ``NEAR`` of the state before
+    them: the whole way at once when that holds (every simulator tick), smaller steps
+    where the arm moves a lot; a branch that ends on the way is left for the nearest
+    stable state (a snap-through, counted in ``snaps``).
+
+    Parameters
+    ----------
+    guess : ndarray, optional
+        Start of the first, whole-way attempt (default: :func:`secant_guess`).
+    keep_previous : bool
+        Link the new state to ``start`` (for the next call's secant guess).
+
+    Raises
+    ------
+    SolverError
+        When no stable equilibrium is verified on the way, or the arm collapses.
+    """
+    model = arm.model
+    target = np.asarray(target, float)
+    p0, delta = start.params, target - start.params
+    if guess is None:
+        guess = secant_guess(start, target)
+    kin = model.kinematics
+    branch = drive(model.problem, trace(model.problem, start.x, lambda s: p0 + s * delta, [1.0],
+                                        QUASI_STATIC, first_guess=guess, admissible=kin.admissible))
+    end = branch.end
+    if branch.end_reason == "failed":
+        raise SolverError(f"no stable arm equilibrium at {end.s:.4f} of the way to the requested "
+                          f"loads: {end.eq.message}")
+    if branch.end_reason == "inadmissible":
+        raise SolverError(kin.inadmissible_message(end.eq.x, f"at {end.s:.3f} of the way to the "
+                                                              f"requested loads"))
+    return state_of(arm, end.eq.x, target, end.eq, start.snaps + branch.snaps,
+                    without_history(start) if keep_previous else None)
+
+
+def without_history(state: ArmState) -> ArmState:
+    """The state without its own link back (only one step of history is kept)."""
+    if state.previous is None:
+        return state
+    return ArmState(state.x, state.params, state.q, state.psi_deg, state.height_mm,
+                    state.tip_rotation_abs_deg, state.tip_position_mm, state.tip_orientation,
+                    state.outputs, state.eq, state.snaps, None)
+
+
+def resting(arm: Arm, gravity: bool = True, extra: Mapping[str, float] | None = None) -> ArmState:
+    """The arm at zero pressure and no tip load, under gravity (or not), reached from the
+    unloaded rest shape."""
+    rest = arm.rest_state()
+    return follow(arm, rest, arm.params(gravity=gravity, extra=extra), keep_previous=False)
+
+
+def predict(arm: Arm, pressures: Mapping[str, float] | None = None, torque_nmm: float = 0.0,
+            force_n: float = 0.0, gravity: bool = True,
+            extra: Mapping[str, float] | None = None) -> tuple[ArmState, ArmState]:
+    """The resting pose and the state under the given pressures and tip load, applied
+    quasi-statically from it.  Returns (rest, loaded)."""
+    rest = resting(arm, gravity, extra)
+    loaded = follow(arm, rest, arm.params(pressures, torque_nmm, force_n, gravity, extra),
+                    keep_previous=False)
+    return rest, loaded
+
+
+__all__ = ["ArmState", "state_of", "solve_from", "follow", "secant_guess", "without_history",
+           "resting", "predict"]

@@ -1,0 +1,72 @@
+"""``modarm arm``: what an arm does under pressures and a tip load."""
+from __future__ import annotations
+
+from ..errors import ConfigError
+from .common import finite, pressure_arg, write_json, writable
+
+
+def cmd_arm(args) -> int:
+    from ..arm.report import arm_report, summary_lines
+    from ..arm.statics import predict
+    from ..config.arm import load_arm
+    loaded = load_arm(args.arm)
+    groups = [f"{m.name}.{g}" for m in loaded.modules for g in m.groups]
+    limits = loaded.limits_mpa
+    pressures = {}
+    for text in args.pressure or []:
+        name, value = pressure_arg(text)
+        if name not in groups:
+            raise ConfigError(f"unknown group '{name}' (groups: {', '.join(groups)})", field="--pressure")
+        vid = loaded.group_valve.get(name)
+        limit = limits[name]
+        if not 0 <= value <= limit:
+            raise ConfigError(f"{name}={value} MPa is outside 0 .. {limit} MPa (the limit of "
+                              f"{'valve ' + vid if vid else 'the supply'})", field="--pressure")
+        pressures[name] = value
+    torque = finite("--torque")(args.torque)
+    force = finite("--force")(args.force)
+    for option, path in (("--json", args.json), ("--rrd", args.rrd)):
+        if path:
+            writable(path, option)
+    arm = loaded.build()
+    gravity = not args.no_gravity
+    rest, state = predict(arm, pressures, torque, force, gravity)
+    report = arm_report(arm, rest, state, pressures=pressures, torque_nmm=torque, force_n=force,
+                        gravity=gravity)
+    report["arm"] = loaded.spec.name
+    print("\n".join(summary_lines(arm, report, gravity=gravity)))
+    if args.json:
+        write_json(args.json, report)
+        print(f"wrote {args.json}")
+    if args.rrd:
+        _write_rrd(args.rrd, arm, rest, state, pressures, loaded.spec.name)
+        print(f"wrote {args.rrd} (t = 0 s: resting pose, t = 1 s: loaded)")
+    return 0
+
+
+def _write_rrd(path, arm, rest, state, pressures, name) -> None:
+    from ..arm.drawing import drawing
+    from ..run.rerun_sink import RerunSink
+    from ..telemetry import ModuleTelemetry, Telemetry
+    sink = RerunSink(path, recording_name=f"modarm arm {name}")
+    for t, st in ((0.0, rest), (1.0, state)):
+        sink.state(t, Telemetry(
+            modules=tuple(ModuleTelemetry(m.name, p, h)
+                          for m, p, h in zip(arm.modules, st.psi_deg, st.height_mm)),
+            tip_rotation_deg=st.tip_rotation_abs_deg - rest.tip_rotation_abs_deg,
+            tip_position_mm=st.tip_position_mm, tip_orientation=st.tip_orientation,
+            drawing=drawing(arm, st, pressures if st is state else {})))
+    sink.close()
+
+
+def add(sub) -> None:
+    p = sub.add_parser("arm", help="predict what an arm (YAML) does under pressures and a tip load")
+    p.add_argument("arm", metavar="ARM.yaml")
+    p.add_argument("--pressure", metavar="MODULE.GROUP=MPA", action="append")
+    p.add_argument("--torque", metavar="NMM", default="0",
+                   help="tip torque about the arm axis, N·mm, positive in the sense of positive twist")
+    p.add_argument("--force", metavar="N", default="0", help="axial tip force, N, positive pulling away from the base")
+    p.add_argument("--no-gravity", action="store_true")
+    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--rrd", metavar="PATH")
+    p.set_defaults(func=cmd_arm)

@@ -1,0 +1,99 @@
+"""``modarm run`` and the cap-opening demo (``make demo``)."""
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from .. import plugins
+from ..errors import ConfigError
+from ..shipped import shipped
+
+DEFAULT_SEQUENCE = shipped("sequences", "cap_opening.yaml")
+
+
+def add(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``run`` to the main parser's subparsers."""
+    p = subparsers.add_parser(
+        "run", help="run a valve sequence on the simulated arm or real valves",
+        description="modarm run [ARM.yaml] SEQ.yaml: the arm defaults to the sequence's `arm:`")
+    p.add_argument("files", nargs="+", metavar="[ARM.yaml] SEQ.yaml")
+    p.add_argument("--backend", choices=("sim", "serial"), default="sim")
+    timing = p.add_mutually_exclusive_group()
+    timing.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
+                        help="wall-clock timing (default for --backend serial)")
+    timing.add_argument("--fast", dest="mode", action="store_const", const="fast",
+                        help="simulated time, as fast as possible (default for sim)")
+    p.add_argument("--rrd", metavar="PATH", help="write a rerun recording")
+    p.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream to it")
+    p.add_argument("--connect", metavar="URL", help="stream to a running rerun viewer")
+    p.add_argument("--json", metavar="PATH", help="write the run log (JSON)")
+    p.add_argument("--port", metavar="URL", help="serial port or pyserial URL (serial backend)")
+    p.add_argument("--protocol", choices=plugins.names(plugins.LINKS))
+    p.add_argument("--baud", type=int)
+    p.add_argument("--tick-hz", type=float, default=100.0)
+    p.set_defaults(func=cmd_run, mode=None)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """``modarm run``: load, check, run; print a one-line summary."""
+    from ..api import load_sequence, run
+    if len(args.files) > 2:
+        raise ConfigError(f"expected [ARM.yaml] SEQ.yaml, got {len(args.files)} files",
+                          field="run")
+    arm_path, seq_path = (args.files if len(args.files) == 2 else (None, args.files[0]))
+    seq = load_sequence(seq_path, arm_path)
+    for option, path in (("--json", args.json), ("--rrd", args.rrd)):
+        if path and not Path(path).parent.is_dir():
+            raise ConfigError(f"folder '{Path(path).parent}' does not exist (for {path})", field=option)
+    mode = args.mode or ("fast" if args.backend == "sim" else "realtime")
+    log = run(seq, backend=args.backend, mode=mode, rrd=args.rrd, spawn=args.spawn,
+              connect=args.connect, json_path=args.json, port=args.port,
+              protocol=args.protocol, baud=args.baud, tick_hz=args.tick_hz)
+    print(summary(log, seq.duration_s))
+    return 0
+
+
+def summary(log, run_s: float) -> str:
+    d = log.as_dict()
+    wall = d["wall_s"] or 1e-9
+    text = f"{len(d['steps'])} steps, {run_s:.2f} s of run in {wall:.2f} s wall ({run_s / wall:.1f}× real time)"
+    if d["mode"] == "realtime" and d["jitter"]["n"]:
+        text += f"; step start error max {d['jitter']['max_abs_ms']:.2f} ms"
+    if d["cap"] is not None:
+        cap = d["cap"]
+        text += (f"; cap removed at {cap['removed_at_s']:.2f} s" if cap["removed"]
+                 else f"; cap NOT removed ({cap['rotation_deg']:.0f} deg turned)")
+    return text
+
+
+def run_demo(out_dir: str | os.PathLike = "out") -> int:
+    """``make demo``: the cap opening on the simulated arm, fast; files in ``out_dir``."""
+    from ..api import load_sequence, run
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rrd, js = out / "cap_opening.rrd", out / "cap_opening.json"
+    seq = load_sequence(DEFAULT_SEQUENCE)
+    print(f"cap opening on the simulated arm ({seq.arm.spec.name}), "
+          f"{len(seq.plan)} steps, {seq.duration_s:.1f} s of run time, fast mode ...")
+    log = run(seq, rrd=str(rrd), json_path=str(js))
+    d = log.as_dict()
+    print(seq.task.describe())
+    print(" cycle  tip rotation  cap turned  cap angle")
+    for c in d["cycles"]:
+        turned = c["cap_rotation_deg"] or 0.0
+        angle = c["cap_angle_deg"] or 0.0
+        print(f" {c['cycle']:5d}  {c['tip_rotation_deg']:8.1f} deg  {turned:6.1f} deg  "
+              f"{angle:6.1f} deg")
+    cap = d["cap"]
+    if cap["removed"]:
+        step = next((s for s in reversed(d["steps"]) if s["start_s"] <= cap["removed_at_s"]), None)
+        print(f"cap removed at t = {cap['removed_at_s']:.2f} s"
+              + (f" (step '{step['name']}')" if step else "")
+              + f" after {cap['rotation_deg']:.0f} deg")
+    else:
+        print(f"cap NOT removed ({cap['rotation_deg']:.0f} deg turned)")
+    wall = d["wall_s"]
+    print(f"{seq.duration_s:.1f} s of run in {wall:.2f} s wall: {seq.duration_s / wall:.1f}× real time")
+    print(f"wrote {rrd} (rerun {rrd}) and {js}")
+    return 0 if cap["removed"] else 1

@@ -1,0 +1,292 @@
+"""An arm as one energy: compiled pieces joined by affine maps, frozen once.
+
+A *piece* is a compiled Function (q, p) -> (U, ∇U, ∇²U) of its own coordinates and
+parameters: a module's energy, or an arm-level term (gravity along the chain, the
+payload, the tip wrench, contact between neighbouring modules).  Its coordinates are
+an affine function of the arm's coordinate vector x (shared triangles, clamped ones,
+coordinates eliminated by a constraint) and its parameters an affine function of the
+arm's parameter vector.  The arm's energy is the sum of its pieces, so
+
+* the numeric evaluator (Newton's) gathers every piece's inputs with one indexed
+  operation, calls the compiled pieces, and scatters gradients and Hessians with one
+  ``bincount`` each (no term is coded twice: the pieces *are* the terms);
+* the symbolic energy (IPOPT's fallback, tests) composes the same pieces' Functions.
+
+Which pieces and maps an arm has is decided by its model family (``c3/arm.py``,
+``full3d/arm.py``); :class:`ArmModel` is what both return and what the statics use.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .compiled import Buffered
+from .newton import GRAD_TOL, Problem
+from .protocol import ParamLayout
+
+
+@dataclass(frozen=True, eq=False)
+class AffineMap:
+    """y = A x + c, with A stored as (row, col, coef) triples.
+
+    Attributes
+    ----------
+    size : int
+        len(y).
+    rows, cols : (k,) int
+        Entries of A.
+    coef : (k,) float
+    const : (size,) float
+    """
+
+    size: int
+    rows: np.ndarray
+    cols: np.ndarray
+    coef: np.ndarray
+    const: np.ndarray
+
+    @classmethod
+    def build(cls, size: int, terms: Sequence[tuple[int, int, float]], const=None) -> "AffineMap":
+        t = list(terms)
+        return cls(size, np.array([r for r, _, _ in t], int), np.array([c for _, c, _ in t], int),
+                   np.array([w for _, _, w in t], float),
+                   np.zeros(size) if const is None else np.asarray(const, float).copy())
+
+    def dense(self, n: int) -> np.ndarray:
+        A = np.zeros((self.size, n))
+        np.add.at(A, (self.rows, self.cols), self.coef)
+        return A
+
+    def __call__(self, x):
+        """Numeric (ndarray) or symbolic (SX/MX column) application."""
+        if isinstance(x, (ca.SX, ca.MX)):
+            out = [float(c) for c in self.const]
+            out = [ca.SX(c) if isinstance(x, ca.SX) else ca.MX(c) for c in out]
+            for r, c, w in zip(self.rows, self.cols, self.coef):
+                out[r] = out[r] + float(w) * x[int(c)]
+            return ca.vertcat(*out) if out else (ca.SX(0, 1) if isinstance(x, ca.SX) else ca.MX(0, 1))
+        y = self.const.copy()
+        np.add.at(y, self.rows, self.coef * np.asarray(x, float)[self.cols])
+        return y
+
+
+@dataclass(frozen=True, eq=False)
+class Piece:
+    """One compiled term of the arm's energy.
+
+    Attributes
+    ----------
+    name : str
+    fgh : casadi.Function
+        (q, p) -> (U, ∇U, ∇²U), dense outputs.
+    energy : callable
+        () -> casadi.Function (q, p) -> U, symbolic (built on first use).
+    coords : AffineMap
+        Arm coordinates -> the piece's q.
+    params : AffineMap
+        Arm parameters -> the piece's p.
+    """
+
+    name: str
+    fgh: ca.Function
+    energy: Callable[[], ca.Function]
+    coords: AffineMap
+    params: AffineMap
+
+
+class Assembly:
+    """(x, p) -> (U, ∇U, ∇²U) of a sum of pieces; see the module docstring."""
+
+    def __init__(self, pieces: Sequence[Piece], n: int, n_params: int):
+        self.pieces, self.n, self.n_params = tuple(pieces), n, n_params
+        sizes = [pc.coords.size for pc in self.pieces]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.Q = np.zeros(int(offsets[-1]))            # every piece's q, concatenated
+        self._const = np.concatenate([pc.coords.const for pc in self.pieces]) if self.pieces else np.zeros(0)
+        self.U = np.zeros(len(self.pieces))
+        self.G = np.zeros(int(offsets[-1]))
+        self.Hs = [np.zeros(s * s) for s in sizes]
+        self._calls, self._bufs, self._p_bufs = [], [], []
+        rows, cols, coef = [], [], []
+        h_sel, h_to, h_w = [], [], []
+        h_base = 0
+        self._H_all = np.zeros(int(sum(s * s for s in sizes)))
+        self._p_dense = []
+        for k, pc in enumerate(self.pieces):
+            o, s = int(offsets[k]), sizes[k]
+            buf, call = pc.fgh.buffer()
+            p_arr = np.zeros(pc.params.size)
+            buf.set_arg(0, memoryview(self.Q[o:o + s]))
+            buf.set_arg(1, memoryview(p_arr))
+            buf.set_res(0, memoryview(self.U[k:k + 1]))
+            buf.set_res(1, memoryview(self.G[o:o + s]))
+            buf.set_res(2, memoryview(self._H_all[h_base:h_base + s * s]))
+            self._calls.append(call)
+            self._bufs.append(buf)                    # they hold the memoryviews alive
+            self._p_bufs.append(p_arr)
+            self._p_dense.append((pc.params.dense(n_params), pc.params.const))
+            m = pc.coords
+            rows.append(m.rows + o)
+            cols.append(m.cols)
+            coef.append(m.coef)
+            # Hessian: every pair of entries of the map within this piece
+            r, c, w = m.rows, m.cols, m.coef
+            if len(r):
+                ri, rj = np.meshgrid(np.arange(len(r)), np.arange(len(r)), indexing="ij")
+                ri, rj = ri.ravel(), rj.ravel()
+                # the piece's Hessian is stored column-major; it is symmetric
+                h_sel.append(h_base + r[ri] * s + r[rj])
+                h_to.append(c[ri] * n + c[rj])
+                h_w.append(w[ri] * w[rj])
+            h_base += s * s
+        cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))
+        self._rows, self._cols, self._coef = cat(rows, int), cat(cols, int), cat(coef, float)
+        self._h_sel, self._h_to, self._h_w = cat(h_sel, int), cat(h_to, int), cat(h_w, float)
+        self._selection = bool(np.all(self._coef == 1.0)) and len(np.unique(self._rows)) == len(self._rows)
+        self._p_key: bytes | None = None
+        self.calls = 0
+
+    def set_params(self, p: np.ndarray) -> None:
+        key = p.tobytes()
+        if key == self._p_key:
+            return
+        self._p_key = key
+        for buf, (M, c) in zip(self._p_bufs, self._p_dense):
+            buf[:] = M @ p + c
+
+    def __call__(self, x, p):
+        self.set_params(p)
+        n = self.n
+        if self._selection:
+            self.Q[:] = self._const
+            self.Q[self._rows] = x[self._cols]
+        else:
+            self.Q[:] = self._const + np.bincount(self._rows, self._coef * x[self._cols],
+                                                   minlength=len(self.Q))
+        for call in self._calls:
+            call()
+        self.calls += 1
+        U = float(self.U.sum())
+        G = np.bincount(self._cols, weights=self._coef * self.G[self._rows], minlength=n)
+        H = np.bincount(self._h_to, weights=self._H_all[self._h_sel] * self._h_w,
+                        minlength=n * n).reshape(n, n)
+        return U, G, H
+
+    def piece_coords(self, k: int, x) -> np.ndarray:
+        return self.pieces[k].coords(x)
+
+    def energy_function(self) -> ca.Function:
+        """(x, p) -> U: the same pieces, composed symbolically."""
+        x, p = ca.SX.sym("x", self.n), ca.SX.sym("p", self.n_params)
+        U = 0
+        for pc in self.pieces:
+            q = pc.coords(x)
+            pp = ca.mtimes(ca.DM(pc.params.dense(self.n_params)), p) + ca.DM(pc.params.const)
+            U += pc.energy()(q, pp)
+        return ca.Function("arm_U", [x, p], [U], ["x", "p"], ["U"])
+
+
+class ArmKinematics:
+    """What a model family tells about an arm state x (see ``c3/arm.py``)."""
+
+    def module_coords(self, x: np.ndarray) -> list[np.ndarray]:
+        raise NotImplementedError
+
+    def psi_height(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per module ψ (rad, relative to the module's rest twist) and height (mm)."""
+        raise NotImplementedError
+
+    def tip(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """Tip rotation about the arm axis (rad), position (3,) mm and orientation (3, 3),
+        in the base frame."""
+        raise NotImplementedError
+
+    def world_vertices(self, x: np.ndarray) -> list[np.ndarray]:
+        """Each module's (12, 3) vertices in the base frame, mm."""
+        raise NotImplementedError
+
+    def admissible(self, x: np.ndarray) -> bool:
+        return True
+
+    def inadmissible_message(self, x: np.ndarray, where: str) -> str:
+        return f"the arm reaches an inadmissible state {where}"
+
+
+@dataclass(frozen=True, eq=False)
+class ArmModel:
+    """A frozen arm: coordinates, the energy's pieces, parameters, kinematics.
+
+    Built once by a model family's ``assemble`` from module models; the statics
+    (:mod:`modarm.arm.statics`) take it and keep their own state.
+
+    Attributes
+    ----------
+    family : str
+    module_names : tuple of str
+    coord_names : tuple of str
+        ``module.coordinate`` for every arm coordinate.
+    scale : (n,) ndarray
+    x_rest : (n,) ndarray
+        The unloaded rest shape.
+    layout : ParamLayout
+        ``pressure`` (every ``module.group``), ``extra`` (every ``module.parameter``),
+        ``gravity`` (3, m/s², base frame), ``force`` (3, N, at the tip), ``torque``
+        (3, N·mm, on the tip), ``hold_stiffness`` (N·mm/rad), ``hold_angle`` (rad).
+    group_names, extra_names : tuple of str
+    extra_defaults : (k,) ndarray
+    assembly : Assembly
+    kinematics : ArmKinematics
+    problem : Problem
+    modules : tuple of ModuleModel
+    gauge : callable or None
+    """
+
+    family: str
+    module_names: tuple[str, ...]
+    coord_names: tuple[str, ...]
+    scale: np.ndarray
+    x_rest: np.ndarray
+    layout: ParamLayout
+    group_names: tuple[str, ...]
+    extra_names: tuple[str, ...]
+    extra_defaults: np.ndarray
+    assembly: Assembly
+    kinematics: ArmKinematics
+    modules: tuple
+    module_pieces: tuple[int, ...]
+    length_ref: float
+    lateral_loads: bool
+    gauge: Callable[[np.ndarray], np.ndarray] | None = None
+    info: Mapping[str, object] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.x_rest)
+
+    @functools.cached_property
+    def problem(self) -> Problem:
+        # stopping at half the verification bound leaves the arm within ~1e-9 rad and
+        # ~1e-6 mm of the exact equilibrium and saves an evaluation on most ticks
+        return Problem(self.assembly, self.scale, self.length_ref, self.assembly.energy_function,
+                       stop_tol=0.5 * GRAD_TOL, gauge=self.gauge)
+
+    def module_params(self, k: int, p: np.ndarray) -> np.ndarray:
+        """Module k's own parameter vector for arm parameters ``p``."""
+        return self.assembly.pieces[self.module_pieces[k]].params(p)
+
+    def module_coords(self, x: np.ndarray) -> list[np.ndarray]:
+        return self.kinematics.module_coords(x)
+
+
+def vector(value, what: str) -> np.ndarray:
+    v = np.asarray(value, float).reshape(-1)
+    if v.shape != (3,):
+        raise ValueError(f"{what} must have 3 components, got {v.shape[0]}")
+    return v
+
+
+__all__ = ["AffineMap", "Piece", "Assembly", "ArmKinematics", "ArmModel", "vector"]

@@ -1,0 +1,210 @@
+"""The C3 arm: modules stacked along one axis, each in its 8 reduced coordinates.
+
+Module i+1's frame sits on module i's top triangle, turned by π + ψ_i (the top
+triangle of a six-bar module is the bottom one turned half a turn) and raised by h_i.
+The arm axis is the z axis of every module: the modelled arm twists and stretches but
+cannot bend.  Interfaces:
+
+* ``vertex``: the top triangle of module i *is* the bottom triangle of module i+1:
+  r2_i = r1_(i+1) (one shared coordinate), so a triangle that grows under one module's
+  twist pulls on its neighbour;
+* ``plate``: both triangles are bolted to a rigid plate: r2_i and r1_(i+1) stay at
+  their rest value.
+
+The base holds the first module's bottom triangle in position and orientation
+(``free``: its size is free; ``plate``: clamped at rest size).
+
+Pieces: one per module (its compiled energy, with its struts' weight along the axis)
+and one *chain* piece for what depends on where a module sits in the stack: the weight
+of every module at the height of its base, the payload and the tip force at the tip's
+height, the tip torque and the hold spring on the tip's rotation Σψ.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from ..arm import AffineMap, ArmKinematics, ArmModel, Assembly, Piece
+from ..protocol import ParamLayout
+from .geometry import COORD_NAMES, N_COORDS, bottom_centroid, vertices
+from .model import C3Model, H, PSI, R1, R2
+
+
+@dataclass(frozen=True)
+class ModuleSlot:
+    """One module of the stack as the assembler sees it."""
+
+    name: str
+    model: C3Model
+    mass_kg: float
+    groups: tuple[str, ...]          # this module's valve-group names
+    extra_names: tuple[str, ...]     # its extra-term parameter names
+
+
+def arm_layout(group_names: Sequence[str], extra_names: Sequence[str]) -> ParamLayout:
+    """The arm parameter vector, the same for every model family."""
+    return ParamLayout([("pressure", len(group_names)), ("extra", len(extra_names)),
+                        ("gravity", 3), ("force", 3), ("torque", 3),
+                        ("hold_stiffness", 1), ("hold_angle", 1)])
+
+
+class C3Kinematics(ArmKinematics):
+    def __init__(self, slots: Sequence[ModuleSlot], maps: Sequence[AffineMap]):
+        self.slots, self.maps = tuple(slots), tuple(maps)
+        k = len(slots)
+        # every module's coordinates as one selection: Q (k, 8) = const + x[src] at dst
+        self._Q0 = np.array([m.const for m in maps])
+        self._dst = np.concatenate([m.rows + N_COORDS * i for i, m in enumerate(maps)])
+        self._src = np.concatenate([m.cols for m in maps])
+        self.h_idx = np.array([self._index(i, H) for i in range(k)])
+        self.psi_idx = np.array([self._index(i, PSI) for i in range(k)])
+
+    def _index(self, module: int, coord: int) -> int:
+        m = self.maps[module]
+        hit = np.flatnonzero(m.rows == coord)
+        if len(hit) != 1:
+            raise ValueError(f"module {module}: coordinate {COORD_NAMES[coord]} is not free")
+        return int(m.cols[hit[0]])
+
+    def coords(self, x: np.ndarray) -> np.ndarray:
+        Q = self._Q0.copy()
+        Q.ravel()[self._dst] = x[self._src]
+        return Q
+
+    def module_coords(self, x):
+        return list(self.coords(x))
+
+    def psi_height(self, x):
+        return x[self.psi_idx], x[self.h_idx]
+
+    def tip(self, x):
+        rot = float(x[self.psi_idx].sum())
+        c, s = math.cos(rot), math.sin(rot)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return rot, np.array([0.0, 0.0, float(x[self.h_idx].sum())]), R
+
+    def world_vertices(self, x):
+        out, theta, z = [], 0.0, 0.0
+        for slot, q in zip(self.slots, self.coords(x)):
+            V = vertices(q, slot.model.L)
+            c = bottom_centroid(q)
+            R = np.array([[math.cos(theta), -math.sin(theta), 0], [math.sin(theta), math.cos(theta), 0],
+                          [0, 0, 1]])
+            out.append((V - c) @ R.T + [0, 0, z])
+            theta += math.pi + q[PSI]
+            z += q[H]
+        return out
+
+    def admissible(self, x):
+        """Every module's top triangle above its bottom one.  Pushed hard enough, a
+        module's struts pass through each other and it turns inside out; the contact
+        penalty acts on the distance between strut axes, which grows again once they
+        have crossed, so such a state can look like an equilibrium: it is a collapse."""
+        return bool(np.all(x[self.h_idx] > 0.0))
+
+    def inadmissible_message(self, x, where):
+        hs = x[self.h_idx]
+        worst = int(np.argmin(hs))
+        return (f"the arm collapses {where}: module '{self.slots[worst].name}' would turn inside "
+                f"out (height {hs[worst]:.1f} mm); its strut contact cannot carry this load")
+
+
+def _chain_piece(masses: Sequence[float], payload_kg: float) -> tuple[ca.Function, ca.Function]:
+    """The arm-level terms of a C3 stack as a Function of (h_1..h_k, ψ_1..ψ_k)."""
+    k = len(masses)
+    q = ca.SX.sym("q", 2 * k)
+    p = ca.SX.sym("p", 5)      # gravity_z, force_z, torque_z, hold_stiffness, hold_angle
+    g_z, force_z, torque_z, k_hold, th_hold = (p[i] for i in range(5))
+    h, psi = q[:k], q[k:]
+    U, z_base = 0, 0
+    for i in range(k):
+        # module i's struts sit z_base higher in the world than in its own frame
+        U += -masses[i] * g_z * z_base
+        z_base = z_base + h[i]
+    rot = ca.sum1(psi)
+    U += -payload_kg * g_z * z_base - force_z * z_base - torque_z * rot
+    # an object held at the tip (a cap that sticks): a torsional spring to its angle
+    U += 0.5 * k_hold * (rot - th_hold) ** 2
+    f = ca.Function("c3_chain_U", [q, p], [U])
+    fgh = ca.Function("c3_chain_fgh", [q, p], [U, ca.densify(ca.gradient(U, q)),
+                                              ca.densify(ca.hessian(U, q)[0])])
+    return f, fgh
+
+
+def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: str = "free",
+             payload_kg: float = 0.0, contact_mm: float = 9.0,
+             contact_stiffness: float = 20.0) -> ArmModel:
+    """The C3 arm of ``slots`` (base to tip); see the module docstring."""
+    if len(interfaces) != len(slots) - 1:
+        raise ValueError("one interface between each pair of modules")
+    group_names = tuple(f"{s.name}.{g}" for s in slots for g in s.groups)
+    extra_names = tuple(f"{s.name}.{e}" for s in slots for e in s.extra_names)
+    layout = arm_layout(group_names, extra_names)
+    names, scale, x_rest = [], [], []
+    maps: list[AffineMap] = []
+    prev_top = None           # arm index of the previous module's r2 (vertex interface)
+    for i, slot in enumerate(slots):
+        rest_q = slot.model.rest_coords
+        terms, const = [], np.zeros(N_COORDS)
+        for c in range(N_COORDS):
+            fixed = ((c == R1 and i == 0 and base == "plate")
+                     or (c == R1 and i > 0 and interfaces[i - 1] == "plate")
+                     or (c == R2 and i < len(slots) - 1 and interfaces[i] == "plate"))
+            if fixed:
+                const[c] = rest_q[c]                       # clamped to a plate
+            elif c == R1 and i > 0:
+                terms.append((c, prev_top, 1.0))           # vertex: the shared triangle
+            else:
+                terms.append((c, len(names), 1.0))
+                names.append(f"{slot.name}.{COORD_NAMES[c]}")
+                scale.append(slot.model.scale[c])
+                x_rest.append(rest_q[c])
+        m = AffineMap.build(N_COORDS, terms, const)
+        maps.append(m)
+        top = [col for r, col, _ in terms if r == R2]
+        prev_top = top[0] if top else None
+    n = len(names)
+    pieces = []
+    g_off = e_off = 0
+    P = layout.slices
+    for i, (slot, m) in enumerate(zip(slots, maps)):
+        E = slot.model
+        lay = E.layout
+        base_p = E.params(0.0, contact_mm=contact_mm, contact_stiffness=contact_stiffness)
+        terms = []
+        for j in range(len(slot.groups)):
+            terms.append((lay.slices["pressure"].start + j, P["pressure"].start + g_off + j, 1.0))
+        for j in range(len(slot.extra_names)):
+            terms.append((lay.slices["extra"].start + j, P["extra"].start + e_off + j, 1.0))
+            base_p[lay.slices["extra"].start + j] = 0.0
+        # w, N per strut along +z, from gravity's axial component
+        terms.append((lay.slices["weight"].start, P["gravity"].start + 2, slot.mass_kg / 6))
+        const = base_p.copy()
+        const[lay.slices["pressure"]] = 0.0
+        const[lay.slices["weight"]] = 0.0
+        pmap = AffineMap.build(lay.size, terms, const)
+        pieces.append(Piece(slot.name, E.fgh, (lambda E=E: E.f), m, pmap))
+        g_off += len(slot.groups)
+        e_off += len(slot.extra_names)
+    kin = C3Kinematics(slots, maps)
+    k = len(slots)
+    chain_f, chain_fgh = _chain_piece([s.mass_kg for s in slots], payload_kg)
+    cmap = AffineMap.build(2 * k, [(i, int(kin.h_idx[i]), 1.0) for i in range(k)]
+                           + [(k + i, int(kin.psi_idx[i]), 1.0) for i in range(k)])
+    pmap = AffineMap.build(5, [(0, P["gravity"].start + 2, 1.0), (1, P["force"].start + 2, 1.0),
+                               (2, P["torque"].start + 2, 1.0), (3, P["hold_stiffness"].start, 1.0),
+                               (4, P["hold_angle"].start, 1.0)])
+    pieces.append(Piece("chain", chain_fgh, lambda: chain_f, cmap, pmap))
+    assembly = Assembly(pieces, n, layout.size)
+    extra_defaults = np.array([d for s in slots for d in s.model.extra.defaults], float)
+    return ArmModel("c3", tuple(s.name for s in slots), tuple(names), np.array(scale),
+                    np.array(x_rest), layout, group_names, extra_names, extra_defaults, assembly,
+                    kin, tuple(s.model for s in slots), tuple(range(k)),
+                    float(np.mean([s.model.L for s in slots])), lateral_loads=False)
+
+
+__all__ = ["ModuleSlot", "assemble", "arm_layout", "C3Kinematics"]

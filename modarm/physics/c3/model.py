@@ -1,0 +1,259 @@
+"""The C3 module's energy U(q; pressures, loads, gravity) as one compiled CasADi graph.
+
+U = Σ threads F(l) + Σ muscles G(l; P) − τ ψ + W h − w Σ_struts z_mid + contact
+(+ the module type's own terms)    (paper eq. 7, physics.md §6).
+
+Muscles are C3 orbits (three muscles each); in a C3 shape the three threads, muscles
+and strut pairs of an orbit have equal lengths, so each orbit is evaluated once and
+counted three times.  Pressures, loads, gravity and which orbits are installed are
+parameters: one graph over the 18 possible orbits serves all 27 arrangements of the
+study.
+"""
+from __future__ import annotations
+
+import functools
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .. import contact
+from ..arrangements import Orbit
+from ..compiled import Buffered, cache_key, compiled, source_digest
+from ..materials import Materials
+from ..newton import Problem
+from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout
+from ..topology import (STRUT_INDEX, STRUT_PAIR_ORBITS, THREAD_ORBITS, VERTEX_INDEX, RestShape)
+from .geometry import COORD_NAMES, LENGTH_COORDS, bottom_centroid, vertices
+
+PSI, H, R1, R2 = COORD_NAMES.index("psi"), COORD_NAMES.index("h"), 0, 3
+
+
+def _ident(text: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in text)
+
+
+class C3Model:
+    """Energy of one six-bar module whose muscles are C3 orbits.
+
+    Parameters
+    ----------
+    strut_length : float
+        L, mm.
+    materials : Materials
+        Thread and muscle laws.
+    orbits : sequence of Orbit
+        The muscle orbits that may be installed (fixed topology of the graph).
+    groups : sequence of int, optional
+        Pressure group (valve group) of each orbit; ``n_groups = max + 1``.  Default:
+        one group per orbit.
+    extra : ExtraTerms, optional
+        The module type's own terms and outputs.
+    on_compile : callable, optional
+        Told the name of a Function before it is compiled to C (first run only).
+
+    Notes
+    -----
+    Parameter vector (:attr:`layout`): ``pressure`` (n_groups, MPa), ``installed`` (per
+    orbit, 0/1: an orbit that is not installed contributes nothing, not even its passive
+    tube), ``torque`` (τ on the top triangle, N·mm), ``axial`` (W, N, pushing the top
+    down), ``weight`` (w, N per strut along +z: positive when the module hangs from its
+    bottom triangle), ``contact_mm`` and ``contact_stiffness`` (N/mm; 0 = no contact
+    model), then the extra terms' parameters in declaration order.
+    """
+
+    family = "c3"
+    coord_names = COORD_NAMES
+    #: coordinates shared with the neighbour below / above (a ``vertex`` interface)
+    interface = {"bottom": (R1,), "top": (R2,)}
+
+    def __init__(self, strut_length: float, materials: Materials, orbits: Sequence[Orbit],
+                 groups: Sequence[int] | None = None, extra: ExtraTerms = NO_EXTRA,
+                 on_compile=None):
+        if not strut_length > 0:
+            raise ValueError(f"strut length must be > 0 mm, got {strut_length}")
+        self.L = self.strut_length = float(strut_length)
+        self.materials = materials
+        self.orbits = tuple(orbits)
+        self.groups = tuple(range(len(self.orbits))) if groups is None else tuple(groups)
+        if len(self.groups) != len(self.orbits):
+            raise ValueError("one group index per orbit")
+        self.n_groups = max(self.groups) + 1 if self.groups else 0
+        self.extra = extra
+        self.on_compile = on_compile
+        self.rest = RestShape(self.L)
+        self.rest_coords = self.rest.q
+        rest_v = vertices(self.rest.q, self.L)
+        self.rest_lengths = np.array([
+            2 * self.L + float(np.linalg.norm(rest_v[VERTEX_INDEX[o.muscles[0][0]]]
+                                              - rest_v[VERTEX_INDEX[o.muscles[0][1]]]))
+            for o in self.orbits])
+        self.layout = ParamLayout([
+            ("pressure", self.n_groups), ("installed", len(self.orbits)),
+            ("torque", 1), ("axial", 1), ("weight", 1), ("contact_mm", 1), ("contact_stiffness", 1),
+            ("extra", len(extra.names))])
+        self.scale = np.where(LENGTH_COORDS, self.L, 1.0)
+        self.default_params = self.params()
+        self.n = len(COORD_NAMES)
+        self.n_params = self.layout.size
+
+    # ------------------------------------------------------------------ identity
+    @functools.cached_property
+    def _key(self) -> str:
+        return cache_key("c3", self.L, self.materials, self.orbits, self.groups, self.extra.key,
+                         self.extra.names, source_digest(self.extra.sources))
+
+    @property
+    def label(self) -> str:
+        return _ident(self.extra.label)
+
+    # ------------------------------------------------------------------ graph
+    def muscle_lengths(self, V):
+        """Length (mm) of the A-muscle of each orbit, routed over both struts
+        (physics.md §4): 2L + |αβ|.  ``V`` numeric or symbolic 12×3."""
+        out = []
+        for o in self.orbits:
+            a, b = (VERTEX_INDEX[v] for v in o.muscles[0])
+            d = V[a, :] - V[b, :]
+            out.append(2 * self.L + (ca.sqrt(ca.sumsqr(d)) if isinstance(V, ca.SX)
+                                     else float(np.linalg.norm(d))))
+        return out
+
+    def expression(self, q, p, V=None):
+        """U as a CasADi expression of symbols ``q`` (8) and ``p`` (layout.size)."""
+        lay = self.layout
+        V = vertices(q, self.L) if V is None else V
+        th = self.materials.thread
+        U = 0
+        for a, b in THREAD_ORBITS:
+            d = V[a, :] - V[b, :]
+            U += 3 * th.energy(ca.sqrt(ca.sumsqr(d)))
+        pres = p[lay.slices["pressure"]]
+        inst = p[lay.slices["installed"]]
+        muscle = self.materials.muscle
+        for k, (o, l_m) in enumerate(zip(self.orbits, self.muscle_lengths(V))):
+            if o.degenerate:
+                continue  # length is 3L whatever q is: constant energy, no force
+            U += 3 * inst[k] * muscle.energy(l_m, self.rest_lengths[k], pres[self.groups[k]])
+        U += -p[lay.slices["torque"]][0] * q[PSI] + p[lay.slices["axial"]][0] * q[H]
+        z_mid = [0.5 * (V[i, 2] + V[j, 2]) for i, j in STRUT_INDEX]
+        U += -p[lay.slices["weight"]][0] * sum(z_mid)
+        d_c, k_c = p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0]
+        pairs = [STRUT_PAIR_ORBITS[k] for k in range(len(STRUT_PAIR_ORBITS))]
+        for d in contact.strut_distances_sx(V, pairs):
+            U += 3 * contact.penalty(d, d_c, k_c)
+        if self.extra.energy is not None:
+            U += self.extra.energy(q, self._frame(V), self._extra_syms(p))
+        return U
+
+    def _extra_syms(self, p) -> dict:
+        sl = self.layout.slices["extra"]
+        return {name: p[sl.start + j] for j, name in enumerate(self.extra.names)}
+
+    @staticmethod
+    def _frame(V):
+        """Vertices in the module frame.  The C3 coordinates already are that frame up to
+        a shift in the plane of the bottom triangle, which the module types' terms are
+        written to be independent of (they use the bottom centroid explicitly)."""
+        return V
+
+    @functools.cached_property
+    def _symbols(self):
+        q = ca.SX.sym("q", 8)
+        p = ca.SX.sym("p", self.layout.size)
+        return q, p, self.expression(q, p)
+
+    def energy_function(self) -> ca.Function:
+        """(q, p) -> U, symbolic."""
+        return self.f
+
+    @functools.cached_property
+    def f(self) -> ca.Function:
+        q, p, U = self._symbols
+        return ca.Function(f"{self.label}_U", [q, p], [U], ["q", "p"], ["U"])
+
+    @functools.cached_property
+    def fgh(self) -> ca.Function:
+        """(q, p) -> (U, ∇U, ∇²U) in one compiled call (C when a compiler is there)."""
+        name = f"c3_{self.label}_fgh"
+
+        def build():
+            q, p, U = self._symbols
+            # dense outputs: the solvers read them through raw buffers
+            g = ca.densify(ca.gradient(U, q))
+            Hm = ca.densify(ca.hessian(U, q)[0])
+            return ca.Function(name, [q, p], [U, g, Hm], ["q", "p"], ["U", "grad", "hess"])
+        return compiled(name, self._key, build, self.on_compile)
+
+    @functools.cached_property
+    def problem(self) -> Problem:
+        """The module alone (A11 fixed, as in the paper's statics) as a solver Problem."""
+        return Problem.of(self.fgh, self.scale, self.L, lambda: self.f)
+
+    # ------------------------------------------------------------------ parameters
+    def params(self, pressure: Sequence[float] | float = 0.0, *, installed=None, torque: float = 0.0,
+               axial: float = 0.0, weight: float = 0.0, contact_mm: float = 9.0,
+               contact_stiffness: float = 0.0, extra=None) -> np.ndarray:
+        """Parameter vector (pressure MPa per group, τ N·mm, W N, w N per strut,
+        contact distance mm and penalty stiffness N/mm; 0 = no contact model; extra
+        parameters by name, default as declared)."""
+        pr = np.broadcast_to(np.asarray(pressure, float), (self.n_groups,))
+        inst = np.ones(len(self.orbits)) if installed is None else installed
+        ex = np.array(self.extra.defaults, float)
+        for name, value in (extra or {}).items():
+            ex[self.extra.names.index(name)] = value
+        return self.layout.pack(pressure=pr, installed=inst, torque=torque, axial=axial,
+                                weight=weight, contact_mm=contact_mm,
+                                contact_stiffness=contact_stiffness, extra=ex)
+
+    # ------------------------------------------------------------------ numbers
+    def vertices(self, q: np.ndarray) -> np.ndarray:
+        """(12, 3) vertices in the module frame (A11 at the origin), mm."""
+        return vertices(q, self.L)
+
+    def frame_origin(self, q: np.ndarray) -> np.ndarray:
+        """Where the module frame's bottom centroid is, in the frame of :meth:`vertices`."""
+        return bottom_centroid(q)
+
+    @functools.cached_property
+    def _distances(self) -> Buffered:
+        q = ca.SX.sym("q", 8)
+        d = ca.vertcat(*contact.strut_distances_sx(vertices(q, self.L)))
+        return Buffered(ca.Function("c3_strut_distances", [q], [d]))
+
+    def strut_distances(self, q: np.ndarray) -> np.ndarray:
+        """Axis distances of the 15 strut pairs, mm (one compiled call)."""
+        self._distances.inputs[0][:] = q
+        return self._distances()[0].copy()
+
+    def min_strut_distance(self, q: np.ndarray) -> float:
+        self._distances.inputs[0][:] = q
+        return float(self._distances()[0].min())
+
+    @functools.cached_property
+    def output_names(self) -> tuple[str, ...]:
+        if self.extra.outputs is None:
+            return ()
+        return tuple(self._output_fn[1])
+
+    @functools.cached_property
+    def _output_fn(self):
+        q = ca.SX.sym("q", 8)
+        p = ca.SX.sym("p", self.layout.size)
+        exprs = self.extra.outputs(q, self._frame(vertices(q, self.L)), self._extra_syms(p))
+        names = list(exprs)
+        fn = ca.Function(f"{self.label}_outputs", [q, p], [ca.vertcat(*[exprs[k] for k in names])])
+        return Buffered(fn), names
+
+    def outputs(self, q: np.ndarray, p: np.ndarray) -> dict[str, float]:
+        """The module type's symbolic outputs at ``q`` (one compiled call)."""
+        if self.extra.outputs is None:
+            return {}
+        fn, names = self._output_fn
+        fn.inputs[0][:] = q
+        fn.inputs[1][:] = p
+        values = fn()[0]
+        return {k: float(v) for k, v in zip(names, values)}
+
+
+__all__ = ["C3Model", "PSI", "H"]

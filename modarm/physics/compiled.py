@@ -1,0 +1,204 @@
+"""Compiled CasADi Functions: built once, compiled to C once per machine, called cheaply.
+
+Two helpers used by every model:
+
+* :func:`compiled` returns a Function compiled by gcc and cached on disk.  The cache
+  key is computed from what *defines* the graph (the caller's key parts, the source of
+  the physics package and of the plugin that contributes terms, the CasADi version,
+  the compiler flags), not from the generated C: a cache hit loads the shared object
+  in a few milliseconds without building the graph at all (building and generating
+  C costs ~0.1 s per module type).  Without a compiler, or with ``MODARM_JIT=0``, the
+  interpreted Function is returned (same numbers, ~10x slower).
+* :class:`Buffered` calls a Function through CasADi's buffer interface: numpy arrays
+  bound once to its inputs and outputs, a few µs of overhead per call instead of tens
+  (the DM conversions would dominate an 8-coordinate energy otherwise).
+
+Cache folder: ``$MODARM_CACHE`` or ``~/.cache/modarm``.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import inspect
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Callable, Iterable
+
+import casadi as ca
+import numpy as np
+
+CFLAGS = ("-O1", "-shared", "-fPIC")
+_PHYSICS = Path(__file__).resolve().parent
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("MODARM_CACHE") or Path.home() / ".cache" / "modarm") / "jit"
+
+
+@functools.lru_cache(maxsize=1)
+def physics_digest() -> str:
+    """SHA-256 of every source file of ``modarm.physics``: any change to a law or a
+    geometry invalidates every cached shared object."""
+    h = hashlib.sha256()
+    for path in sorted(_PHYSICS.rglob("*.py")):
+        h.update(path.relative_to(_PHYSICS).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=64)
+def _source_of(module_name: str) -> str:
+    module = sys.modules.get(module_name)
+    if module is None:
+        return module_name
+    try:
+        return inspect.getsource(module)
+    except (OSError, TypeError):
+        return module_name
+
+
+def source_digest(classes: Iterable[type]) -> str:
+    """Digest of the source files that define ``classes`` and their bases (a plugin's
+    energy terms are code: editing them must change the key)."""
+    h = hashlib.sha256()
+    seen: set[str] = set()
+    for cls in classes:
+        for klass in inspect.getmro(cls):
+            name = klass.__module__
+            if name in seen or name == "builtins":
+                continue
+            seen.add(name)
+            h.update(name.encode())
+            h.update(_source_of(name).encode())
+    return h.hexdigest()
+
+
+def cache_key(*parts: object) -> str:
+    """Key of a compiled Function: the parts' repr, the physics sources, CasADi, flags."""
+    text = "\n".join(repr(p) for p in parts)
+    blob = f"{text}\n{physics_digest()}\n{ca.__version__}\n{' '.join(CFLAGS)}"
+    return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+
+_NOTIFY: list[Callable[[str], None]] = []
+
+
+def notify_compilation(callback: Callable[[str], None] | None) -> None:
+    """Have ``callback(name)`` told before any Function is compiled to C (the CLI prints
+    what it is doing on the first run on a machine); None to stop."""
+    _NOTIFY.clear()
+    if callback is not None:
+        _NOTIFY.append(callback)
+
+
+def _jit_enabled() -> str | None:
+    if os.environ.get("MODARM_JIT", "1") == "0":
+        return None
+    return shutil.which(os.environ.get("CC", "gcc"))
+
+
+def compiled(name: str, key: str, build: Callable[[], ca.Function],
+             on_compile: Callable[[str], None] | None = None) -> ca.Function:
+    """The Function ``build()`` returns, compiled to C and cached under ``key``.
+
+    Parameters
+    ----------
+    name : str
+        Function name (letters, digits, ``_``); also the shared object's stem.
+    key : str
+        From :func:`cache_key`: everything that defines the graph.
+    build : callable
+        Builds the Function (called only on a cache miss, or without a compiler).
+    on_compile : callable, optional
+        Told ``name`` before a compilation starts (the first run on a machine takes a
+        few seconds per Function: the CLI says so).
+
+    Returns
+    -------
+    casadi.Function
+        With the same inputs, outputs and numbers as ``build()``'s.
+    """
+    cc = _jit_enabled()
+    if cc is None:
+        return build()
+    folder = cache_dir()
+    lib = folder / f"{name}_{key}.so"
+    if lib.exists():
+        try:
+            return ca.external(name, str(lib))
+        except RuntimeError:
+            pass  # a damaged file: rebuild it
+    fn = build()
+    if fn.name() != name:
+        raise ValueError(f"compiled(): the built Function is named {fn.name()!r}, expected {name!r}")
+    for tell in ([on_compile] if on_compile is not None else _NOTIFY):
+        tell(name)
+    gen = ca.CodeGenerator(name, {"with_header": False})
+    gen.add(fn)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            c_file = Path(tmp) / f"{name}.c"
+            c_file.write_text(gen.dump())
+            out = Path(tmp) / lib.name
+            subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"], check=True,
+                           capture_output=True, timeout=600)
+            os.replace(out, lib)  # atomic: concurrent processes never see half a file
+    except (OSError, subprocess.SubprocessError):
+        return fn
+    try:
+        return ca.external(name, str(lib))
+    except RuntimeError:
+        return fn
+
+
+class Buffered:
+    """Repeated numeric calls of a Function through bound numpy buffers.
+
+    Every input and output is dense; ``inputs[k]`` and ``outputs[k]`` are flat arrays in
+    CasADi's column-major order (an (n, m) matrix output is ``outputs[k].reshape(m, n).T``).
+
+    Examples
+    --------
+    >>> f = Buffered(fn)          # doctest: +SKIP
+    >>> f.inputs[0][:] = x; f()   # doctest: +SKIP
+    >>> f.outputs[1]              # doctest: +SKIP
+    """
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        for k in range(fn.n_out()):
+            if fn.sparsity_out(k).nnz() != fn.numel_out(k):
+                raise ValueError(f"{fn.name()}: output {k} is sparse; densify it for Buffered")
+        self.inputs = [np.zeros(fn.numel_in(k)) for k in range(fn.n_in())]
+        self.outputs = [np.zeros(fn.numel_out(k)) for k in range(fn.n_out())]
+        self._buf, self._call = fn.buffer()
+        for k, arr in enumerate(self.inputs):
+            self._buf.set_arg(k, memoryview(arr))
+        for k, arr in enumerate(self.outputs):
+            self._buf.set_res(k, memoryview(arr))
+
+    def __call__(self) -> list[np.ndarray]:
+        """Evaluate at the current inputs; returns the output arrays (reused next call)."""
+        self._call()
+        return self.outputs
+
+    def at(self, *args) -> list[np.ndarray]:
+        """Set every input from ``args`` (array-likes, column-major) and evaluate."""
+        for buf, arg in zip(self.inputs, args):
+            buf[:] = np.ravel(arg, order="F")
+        self._call()
+        return self.outputs
+
+
+def matrix(flat: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """A column-major flat output as a (rows, cols) array (a copy)."""
+    return flat.reshape(cols, rows).T.copy()
+
+
+__all__ = ["compiled", "notify_compilation", "cache_key", "source_digest", "physics_digest", "Buffered", "matrix",
+           "cache_dir", "CFLAGS"]

@@ -1,0 +1,379 @@
+"""Equilibrium solver: fast warm-started Newton on ∇U, safe fallback, verified answer.
+
+Every result is checked before it is called an equilibrium: the scaled gradient norm
+must be small and the Hessian positive definite (on the complement of the model's
+gauge directions, if it has any).  A saddle (Newton converges to those happily, see
+shared/notes.md) is reported as ``status='saddle'``, never as ``'ok'``.
+
+:func:`newton` solves one problem; :func:`newton_batch` advances many problems of the
+same energy in lock-step, one mapped compiled call per iteration for all of them (the
+study's 26 continuations), with exactly the iteration of :func:`newton` for each.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from .compiled import Buffered, matrix
+
+GRAD_TOL = 1e-8       # scaled gradient norm (N) accepted as stationary
+PD_TOL = 1e-9         # smallest eigenvalue of the scaled Hessian (N·mm) for "positive definite"
+STEP_LIMIT = 0.3      # largest Newton step, strut lengths / rad: a poor start cannot fly off
+
+Evaluate = Callable[[np.ndarray, np.ndarray], tuple[float, np.ndarray, np.ndarray]]
+
+
+class FGH:
+    """(x, p) -> (U, ∇U, ∇²U) of one compiled Function with outputs U, grad, hess."""
+
+    def __init__(self, fgh: ca.Function):
+        self.fn = fgh
+        self.n = fgh.size1_in(0)
+        self._b = Buffered(fgh)
+        self._x, self._p = self._b.inputs
+        self._U, self._g, self._H = self._b.outputs
+
+    def __call__(self, x, p):
+        self._x[:] = x
+        self._p[:] = p
+        self._b()
+        n = self.n
+        return float(self._U[0]), self._g.copy(), self._H.reshape(n, n).copy()  # H symmetric
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A smooth energy to minimise.
+
+    Attributes
+    ----------
+    evaluate : callable
+        (x, p) -> (U, ∇U, ∇²U) as numpy (:class:`FGH` of a compiled Function, or an
+        arm's assembled evaluator).
+    scale : ndarray (n,)
+        Characteristic size of each coordinate (mm for lengths, 1 for radians and unit
+        vectors); the scaled gradient ``scale * ∇U / L_ref`` is in N for every component.
+    length_ref : float
+        Reference length (mm), e.g. the strut length.
+    energy : casadi.Function, callable or None
+        (x, p) -> U for the IPOPT fallback, or a zero-argument callable building it
+        (built on first use only: most runs never need it).
+    stop_tol : float
+        Newton stops once the scaled gradient norm (N) is below this; the answer is
+        then verified against :data:`GRAD_TOL`.  The default, 100× tighter, is for
+        symmetry checks to 1e-6°; a simulator can stop nearer the verification bound.
+    gauge : callable or None
+        x -> (k, n) orthonormal directions (in scaled coordinates) along which the
+        energy is constant by construction (a redundant parametrisation): they are left
+        out of the stability test.
+    fgh : casadi.Function or None
+        The compiled Function behind ``evaluate`` when there is one (benchmarks).
+    """
+
+    evaluate: Evaluate
+    scale: np.ndarray
+    length_ref: float
+    energy: object = None
+    stop_tol: float = GRAD_TOL * 0.01
+    gauge: Callable[[np.ndarray], np.ndarray] | None = None
+    fgh: ca.Function | None = None
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @classmethod
+    def of(cls, fgh: ca.Function, scale, length_ref: float, energy=None, **kw) -> "Problem":
+        """A problem from one compiled (U, grad, hess) Function."""
+        return cls(FGH(fgh), np.asarray(scale, float), float(length_ref), energy, fgh=fgh, **kw)
+
+    def energy_function(self) -> ca.Function | None:
+        f = self._cache.get("energy")
+        if f is None:
+            f = self.energy() if callable(self.energy) and not isinstance(self.energy, ca.Function) \
+                else self.energy
+            self._cache["energy"] = f
+        return f
+
+    @functools.cached_property
+    def _scaling(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        s = self.scale
+        ss = np.outer(s, s)
+        return s, ss, ss / self.length_ref ** 2, np.eye(len(s))
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """A verified solver answer.
+
+    Attributes
+    ----------
+    x : ndarray
+        Coordinates (mm and rad).
+    energy : float
+        U at ``x``, N·mm.
+    grad_norm : float
+        ‖scale ⊙ ∇U‖∞ / L_ref, N.
+    hessian_scaled : ndarray
+        diag(s) H diag(s) / L_ref², N/mm (gauge directions removed).
+    iterations : int
+        Newton iterations (plus fallback iterations).
+    status : str
+        'ok' (stable equilibrium), 'saddle' (stationary, not a minimum) or 'failed'.
+    method : str
+        'newton' or 'ipopt'.
+    message : str
+        Why it stopped.
+    """
+
+    x: np.ndarray
+    energy: float
+    grad_norm: float
+    hessian_scaled: np.ndarray = field(repr=False, compare=False)
+    iterations: int
+    status: str
+    method: str
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @functools.cached_property
+    def min_eig(self) -> float:
+        """Smallest eigenvalue of the scaled Hessian, N/mm (computed on first use; the
+        status was decided by a Cholesky test)."""
+        return float(np.linalg.eigvalsh(self.hessian_scaled)[0])
+
+
+def _positive_definite(Hs: np.ndarray) -> bool:
+    """Cholesky of Hs − ε·I succeeds iff every eigenvalue exceeds ε (5 µs, not 30 for
+    an eigendecomposition)."""
+    eps = PD_TOL * max(1.0, float(np.abs(Hs.diagonal()).max()))
+    try:
+        np.linalg.cholesky(Hs - eps * np.eye(len(Hs)))
+        return True
+    except np.linalg.LinAlgError:
+        return False
+
+
+def reduce_gauge(Hs: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """The scaled Hessian on the orthogonal complement of the gauge directions ``G``
+    (k, n), expressed in an orthonormal basis of that complement."""
+    q, _ = np.linalg.qr(G.T, mode="complete")
+    Z = q[:, G.shape[0]:]
+    return Z.T @ Hs @ Z
+
+
+def verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilibrium:
+    """Decide the status of a candidate (x, U, ∇U, ∇²U) and package it."""
+    s, _, ss_l2, _ = problem._scaling
+    gn = float(np.abs(s * g).max()) / problem.length_ref
+    Hs = H * ss_l2
+    if problem.gauge is not None and np.isfinite(Hs).all():
+        Hs = reduce_gauge(Hs, problem.gauge(x))
+    if not (np.isfinite(gn) and np.isfinite(U) and np.isfinite(Hs).all()):
+        status, message = "failed", message or "non-finite energy"
+    elif gn > GRAD_TOL:
+        status = "failed"
+        message = message or f"gradient norm {gn:.2e} N above {GRAD_TOL:g}"
+    elif not _positive_definite(Hs):
+        status = "saddle"
+        message = (f"stationary but not a minimum: smallest Hessian eigenvalue "
+                   f"{float(np.linalg.eigvalsh(Hs)[0]):.3e}")
+    else:
+        status, message = "ok", ""
+    return Equilibrium(x, U, gn, Hs, iterations, status, method, message)
+
+
+def _direction(Hs: np.ndarray, gs: np.ndarray) -> np.ndarray:
+    """Newton direction in scaled coordinates, shifted downhill where H is indefinite
+    and limited to :data:`STEP_LIMIT`."""
+    # near a minimum H is positive definite and a plain solve is the cheapest;
+    # otherwise shift the spectrum so that the step still goes downhill
+    try:
+        dz = -np.linalg.solve(Hs, gs)
+    except np.linalg.LinAlgError:
+        dz = gs * 0.0
+    if not gs @ dz < 0:
+        w, v = np.linalg.eigh(Hs)
+        shift = max(0.0, -w[0]) + 1e-6 * max(1.0, abs(w).max())
+        dz = -(v @ ((v.T @ gs) / (w + shift)))
+    big = np.abs(dz).max()
+    if big > STEP_LIMIT:
+        dz *= STEP_LIMIT / big
+    return dz
+
+
+def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
+    """Damped Newton with Hessian modification and Armijo backtracking on U.
+
+    One compiled call per iteration: the trial point's (U, ∇U, ∇²U) is reused as the
+    next iterate's when accepted.  Steps are taken in scaled coordinates (lengths in
+    units of L, angles in radians) so that one step limit fits all of them.
+    """
+    s, ss, _, _ = problem._scaling
+    evaluate = problem.evaluate
+    stop = problem.stop_tol * problem.length_ref
+    x = np.array(x0, float)
+    U, g, H = evaluate(x, p)
+    for it in range(1, max_iter + 1):
+        gs = g * s
+        if np.abs(gs).max() < stop:
+            return verify(problem, x, U, g, H, it - 1, "newton", "")
+        dx = _direction(H * ss, gs) * s
+        slope = g @ dx
+        slack = 1e-12 * max(1.0, abs(U))
+        t = 1.0
+        for _ in range(30):
+            xt = x + t * dx
+            Ut, gt, Ht = evaluate(xt, p)
+            if Ut <= U + 1e-4 * t * slope + slack:   # False for NaN too
+                break
+            t *= 0.5
+        else:
+            return verify(problem, x, U, g, H, it, "newton", "line search failed")
+        x, U, g, H = xt, Ut, gt, Ht
+    return verify(problem, x, U, g, H, max_iter, "newton", f"no convergence in {max_iter} iterations")
+
+
+def ipopt(problem: Problem, x0, p) -> Equilibrium:
+    """Minimise U with IPOPT (exact Hessian), then polish with Newton and verify."""
+    f = problem.energy_function()
+    if f is None:
+        raise ValueError("this problem has no energy Function for the IPOPT fallback")
+    solver = problem._cache.get("ipopt")
+    if solver is None:
+        x = ca.MX.sym("x", f.size1_in(0))
+        pp = ca.MX.sym("p", f.size1_in(1))
+        solver = ca.nlpsol("eq_ipopt", "ipopt", {"x": x, "p": pp, "f": f(x, pp)}, {
+            "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+            "ipopt.tol": 1e-12, "ipopt.max_iter": 500})
+        problem._cache["ipopt"] = solver
+    sol = solver(x0=x0, p=p)
+    stats = solver.stats()
+    polished = newton(problem, np.asarray(sol["x"]).ravel(), p)
+    return Equilibrium(polished.x, polished.energy, polished.grad_norm, polished.hessian_scaled,
+                       polished.iterations + int(stats.get("iter_count", 0)), polished.status,
+                       "ipopt", polished.message or str(stats.get("return_status", "")))
+
+
+def solve(problem: Problem, x0, p, *, fallback: bool = True, escape_saddle: bool = False) -> Equilibrium:
+    """Warm-started equilibrium: Newton, then IPOPT when Newton fails.
+
+    Parameters
+    ----------
+    escape_saddle : bool
+        When Newton lands on a saddle, restart the minimiser from a point pushed along
+        the direction of negative curvature (finds the stable branch nearby).  Off by
+        default: continuation wants to *know* it reached a saddle.
+    """
+    res = newton(problem, x0, p)
+    return _after_newton(problem, res, x0, p, fallback, escape_saddle)
+
+
+def _after_newton(problem: Problem, res: Equilibrium, x0, p, fallback: bool,
+                  escape_saddle: bool) -> Equilibrium:
+    if res.ok or not fallback:
+        return res
+    if res.status == "saddle" and not escape_saddle:
+        return res
+    start = np.asarray(x0, float)
+    if res.status == "saddle":
+        _, _, H = problem.evaluate(res.x, p)
+        s = problem.scale
+        w, v = np.linalg.eigh(H * s[:, None] * s[None, :])
+        start = res.x + 0.05 * v[:, 0] * s
+        pushed = newton(problem, start, p)
+        if pushed.ok:
+            return pushed
+    return ipopt(problem, start, p)
+
+
+# ----------------------------------------------------------------- lock-step (batched)
+class MappedFGH:
+    """(X, P) -> (U, ∇U, ∇²U) for ``width`` problems of one energy in one mapped call.
+
+    ``X`` is (width, n), ``P`` (width, m); rows beyond the problems in use are padding.
+    """
+
+    def __init__(self, fgh: ca.Function, width: int):
+        self.width, self.n = width, fgh.size1_in(0)
+        self.m = fgh.size1_in(1)
+        self._b = Buffered(fgh.map(width))
+        self._X, self._P = self._b.inputs
+        self._U, self._G, self._H = self._b.outputs
+
+    def __call__(self, X: np.ndarray, P: np.ndarray):
+        w, n = self.width, self.n
+        self._X.reshape(w, n)[:] = X   # mapped inputs are n × width, column-major
+        self._P.reshape(w, self.m)[:] = P
+        self._b()
+        return (self._U.copy(), self._G.reshape(w, n).copy(),
+                self._H.reshape(w, n, n).copy())
+
+
+def newton_batch(problem: Problem, mapped: MappedFGH, X0: np.ndarray, P: np.ndarray,
+                 max_iter: int = 60) -> list[Equilibrium]:
+    """:func:`newton` for each row of ``X0`` (with the parameters of the same row of
+    ``P``), all rows advanced together: one mapped call evaluates every row's current
+    point or line-search trial.  Each row takes exactly the steps it would take alone."""
+    k = len(X0)
+    if k > mapped.width:
+        raise ValueError(f"{k} problems for a mapped width of {mapped.width}")
+    s, ss, _, _ = problem._scaling
+    stop = problem.stop_tol * problem.length_ref
+    w = mapped.width
+    Xb = np.repeat(np.asarray(X0, float)[:1], w, axis=0)
+    Pb = np.repeat(np.asarray(P, float)[:1], w, axis=0)
+    Xb[:k], Pb[:k] = X0, P
+    Ub, Gb, Hb = mapped(Xb, Pb)
+    X, U, G, H = Xb[:k].copy(), Ub[:k].copy(), Gb[:k].copy(), Hb[:k].copy()
+    out: list[Equilibrium | None] = [None] * k
+    it = np.zeros(k, int)
+    active = list(range(k))
+    while active:
+        # rows that stop now, the others take one Newton step with a line search
+        stepping = []
+        for i in active:
+            gs = G[i] * s
+            if np.abs(gs).max() < stop:
+                out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton", "")
+            elif it[i] >= max_iter:
+                out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], max_iter, "newton",
+                                f"no convergence in {max_iter} iterations")
+            else:
+                stepping.append(i)
+        if not stepping:
+            break
+        it[stepping] += 1
+        dX = {i: _direction(H[i] * ss, G[i] * s) * s for i in stepping}
+        t = {i: 1.0 for i in stepping}
+        searching = list(stepping)
+        for _ in range(30):
+            for j, i in enumerate(searching):
+                Xb[j] = X[i] + t[i] * dX[i]
+                Pb[j] = P[i]
+            Ub, Gb, Hb = mapped(Xb, Pb)
+            still = []
+            for j, i in enumerate(searching):
+                slope = G[i] @ dX[i]
+                slack = 1e-12 * max(1.0, abs(U[i]))
+                if Ub[j] <= U[i] + 1e-4 * t[i] * slope + slack:   # False for NaN too
+                    X[i], U[i], G[i], H[i] = Xb[j], Ub[j], Gb[j], Hb[j]
+                else:
+                    t[i] *= 0.5
+                    still.append(i)
+            searching = still
+            if not searching:
+                break
+        for i in searching:   # line search failed
+            out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton",
+                            "line search failed")
+        active = [i for i in stepping if out[i] is None]
+    return out  # type: ignore[return-value]
+
+
+__all__ = ["GRAD_TOL", "PD_TOL", "Problem", "Equilibrium", "FGH", "MappedFGH", "newton",
+           "newton_batch", "ipopt", "solve", "verify", "reduce_gauge", "matrix"]

@@ -1,0 +1,1 @@
+"""modarm's built-in tasks, installed as the package ``modarm_tasks`` (entry points ``modarm.tasks``)."""
