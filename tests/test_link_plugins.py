@@ -386,16 +386,22 @@ def test_a_lost_third_party_link_is_one_hardware_error_and_an_undelivered_vent(a
 def test_tick_requirement_comes_from_the_link_in_the_run_layers_words(acme):
     backend = SerialBackend("loop://", protocol="acme", keepalive_s=0.5)
     assert backend.max_tick_period_s == 0.5
-    assert backend.tick_requirement() == TickRequirement(
+    assert backend.link.tick_requirement() == TickRequirement(
         0.5, "its relays drop out when a line is late")
+    # what the run layer reads: the period and its refusal, protocol named, rate left out
+    assert backend.tick_requirement() == (
+        0.5, "the acme protocol needs a tick at least every 0.5 s (its relays drop out when "
+             "a line is late)")
     assert backend.tick_refusal(2.0) == ("the acme protocol needs a tick at least every 0.5 s "
                                          "(its relays drop out when a line is late), got 2 Hz")
     assert backend.tick_refusal(2.5) is None
     assert SerialBackend("loop://", protocol="acme").tick_refusal(0.01) is None
+    assert SerialBackend("loop://", protocol="acme").tick_requirement() is None
 
 
 def test_built_in_tick_requirements():
-    assert SerialBackend("loop://", protocol="firmata").tick_refusal(0.1) is None
+    firmata = SerialBackend("loop://", protocol="firmata")
+    assert firmata.tick_requirement() is None and firmata.tick_refusal(0.1) is None
     modarm = SerialBackend("loop://", protocol="modarm", watchdog_ms=1000)
     assert modarm.max_tick_period_s == 0.2 and modarm.heartbeat_s == 0.2
     assert modarm.tick_refusal(5.0) == (

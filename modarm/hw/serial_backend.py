@@ -102,8 +102,9 @@ class SerialBackend:
     link : Link
         The protocol's link (configured, not yet open).
     max_tick_period_s : float or None, s
-        Ticks must come more often than this for the link to keep its device alive
-        (see :meth:`tick_requirement`); None when the link does not care.
+        Ticks (:meth:`advance` calls) must come more often than this for the link to
+        keep its device alive (see :meth:`tick_requirement`); None when the link does
+        not care.
     """
 
     def __init__(self, port_url: str, baud: int | None = None, protocol: str = "firmata", *,
@@ -141,22 +142,32 @@ class SerialBackend:
     def max_tick_period_s(self) -> float | None:
         return self.link.max_tick_period_s
 
-    def tick_requirement(self) -> TickRequirement | None:
-        """The link's ``(max_period_s, reason)`` or None (see :class:`TickRequirement`)."""
-        return self.link.tick_requirement()
+    def tick_requirement(self) -> tuple[float, str] | None:
+        """``(max_period_s, message)`` when the link needs regular ticks, else None.
+
+        Ticks must come more often than every ``max_period_s`` (s); ``message`` is the
+        run layer's refusal of a slower rate, without the rate, e.g. "the modarm
+        protocol needs a tick at least every 0.1 s (its heartbeat keeps the
+        controller's watchdog from venting)": the run layer adds ", got 5 Hz" and
+        names no protocol.  The link's own :meth:`Link.tick_requirement` gives the
+        period and the reason in brackets.
+        """
+        req: TickRequirement | None = self.link.tick_requirement()
+        if req is None:
+            return None
+        return req.max_period_s, (f"the {self.protocol} protocol needs a tick at least every "
+                                  f"{req.max_period_s:g} s ({req.reason})")
 
     def tick_refusal(self, tick_hz: float) -> str | None:
         """Why ticks at ``tick_hz`` (Hz) are too slow for this link, or None if they are not.
 
-        The sentence the run layer raises (as a ConfigError on ``--tick-hz``), e.g.
-        "the modarm protocol needs a tick at least every 0.1 s (its heartbeat keeps the
-        controller's watchdog from venting), got 5 Hz".
+        The whole sentence, e.g. "the modarm protocol needs a tick at least every 0.1 s
+        (its heartbeat keeps the controller's watchdog from venting), got 5 Hz".
         """
-        req = self.link.tick_requirement()
-        if req is None or 1.0 / tick_hz < req.max_period_s:
+        need = self.tick_requirement()
+        if need is None or 1.0 / tick_hz < need[0]:
             return None
-        return (f"the {self.protocol} protocol needs a tick at least every "
-                f"{req.max_period_s:g} s ({req.reason}), got {tick_hz:g} Hz")
+        return f"{need[1]}, got {tick_hz:g} Hz"
 
     def check_config(self, valves: tuple[ValveSpec, ...], supply_mpa: float) -> None:
         """Refuse a valve map or supply this backend cannot drive; opens nothing.
