@@ -132,7 +132,8 @@ class SerialBackend:
 
     def __getattr__(self, name: str) -> object:
         # Only reached for names the backend itself lacks: a link option, read from
-        # the link (callers read backend.heartbeat_s from before links were plugins).
+        # the link, so that backend.heartbeat_s and friends read as they did before the
+        # protocols were plugins; any other name is still an AttributeError.
         if name != "_option_names" and name in self.__dict__.get("_option_names", ()):
             return getattr(self.link, name)
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
