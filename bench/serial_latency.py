@@ -51,18 +51,20 @@ def _sequence(folder: Path, steps: int, period_s: float) -> Path:
 
 
 def _emulator(protocol: str, record: Path) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "modarm.cli", "emulate", "--protocol", protocol,
+    # `modarm emulate` in a process of its own, started through the CLI's main() so
+    # that neither the console script nor `python -m` has to be on hand.
+    code = "import sys; from modarm.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", code, "emulate", "--protocol", protocol,
                              "--record", str(record)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             text=True)
     return proc, proc.stdout.readline().strip()
 
 
 def measure(protocol: str, steps: int, period_s: float) -> dict:
-    from modarm.config.sequence import load_sequence
-    from modarm.run.cli import run_sequence
+    from modarm.api import load_sequence, run_sequence
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
-        seq = load_sequence(str(_sequence(folder, steps, period_s)))
+        seq = load_sequence(_sequence(folder, steps, period_s))
         record = folder / "device.json"
         proc, port = _emulator(protocol, record)
         try:
