@@ -80,7 +80,7 @@ def check_tick(seq, tick_hz: float, backend=None) -> None:
             raise ConfigError(f"{reason}, got {tick_hz:g} Hz", field="--tick-hz")
 
 
-def run(seq, *, backend: str = "sim", mode: str | None = None, rrd: str | None = None,
+def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str | None = None,
         spawn: bool = False, connect: str | None = None, json_path: str | None = None,
         port: str | None = None, protocol: str | None = None, baud: int | None = None,
         tick_hz: float = 100.0, arm=None, sinks=()):
@@ -142,7 +142,7 @@ def run(seq, *, backend: str = "sim", mode: str | None = None, rrd: str | None =
     return log
 
 
-def study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: float = 9.0,
+def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: float = 9.0,
           pmax_mpa: float = 0.4, dp_mpa: float = 0.05, progress=None):
     """The paper's study of the 27 arrangements (:func:`modarm.study.run_study`).
 
@@ -169,5 +169,5 @@ def predict(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: fl
     return _predict(arm, pressures, torque_nmm, force_n, gravity)
 
 
-__all__ = ["load_arm", "load_sequence", "run", "study", "predict", "make_sim_backend",
+__all__ = ["load_arm", "load_sequence", "run_sequence", "run_study", "predict", "make_sim_backend",
            "make_serial_backend", "check_tick"]

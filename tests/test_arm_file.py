@@ -20,7 +20,6 @@ import yaml
 from hypothesis import given, settings
 
 from modarm.cli import main
-from modarm.composer import Arm
 from modarm.config.arm import ArmFile, load_arm
 from modarm.errors import ConfigError
 from modarm_modules.gripper import GripperParams
@@ -274,7 +273,7 @@ def test_mutated_arm_file_loads_or_names_file(text):
             assert exc.file == path
             assert "\n" not in str(exc)
         else:
-            Arm.from_loaded(loaded)
+            loaded.build()
 
 
 @settings(max_examples=30, deadline=None)

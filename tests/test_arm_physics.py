@@ -3,7 +3,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from modarm.composer import Arm, predict
+from modarm.arm import Arm
+from modarm.arm.report import arm_report
+from modarm.arm.statics import predict
 from modarm.config.arm import load_arm
 
 PAPER_ARM = "arms/cap_opener.yaml"
@@ -24,25 +26,27 @@ def arm_from(tmp_path, modules: list[tuple[str, str]], valves: dict[str, list[st
         lines.append(f"  {vid}: {{groups: [{', '.join(groups)}]}}")
     path = tmp_path / f"arm_{len(list(tmp_path.iterdir()))}.yaml"
     path.write_text("\n".join(lines) + "\n")
-    return Arm.from_loaded(load_arm(str(path)))
+    return load_arm(str(path)).build()
 
 
 @pytest.fixture(scope="module")
 def paper_arm():
-    return Arm.from_loaded(load_arm(PAPER_ARM))
+    return load_arm(PAPER_ARM).build()
 
 
 def tip(arm, pressures=None, torque=0.0, gravity=True, force=0.0):
-    rest, state, report = predict(arm, pressures or {}, torque, force, gravity)
+    rest, state = predict(arm, pressures or {}, torque, force, gravity)
+    report = arm_report(arm, rest, state, pressures=pressures or {}, torque_nmm=torque,
+                        force_n=force, gravity=gravity)
     assert state.eq.ok and state.eq.grad_norm < 1e-8 and state.eq.min_eig > 0
     return rest, state, report
 
 
 def test_zero_pressure_gives_zero_tip_rotation(paper_arm):
     rest, state, report = tip(paper_arm, gravity=False)
-    assert abs(state.tip_rotation_deg) < 1e-9
+    assert abs(state.tip_rotation_abs_deg) < 1e-9
     assert all(abs(p) < 1e-9 for p in state.psi_deg)
-    np.testing.assert_allclose(state.height_mm, paper_arm.modules[0].energy.rest.height, rtol=1e-9)
+    np.testing.assert_allclose(state.height_mm, paper_arm.modules[0].rest.height, rtol=1e-9)
     # hanging, the chiral thread pattern twists under self-weight: reported, and zero
     # relative to the resting pose by construction
     rest, state, report = tip(paper_arm, gravity=True)
@@ -55,10 +59,10 @@ def test_one_module_mirror_symmetry_without_gravity(tmp_path):
     _, plus, _ = tip(arm, {"t.twist+": 0.4}, gravity=False)
     _, minus, _ = tip(arm, {"t.twist-": 0.4}, gravity=False)
     _, both, _ = tip(arm, {"t.twist+": 0.3, "t.twist-": 0.3}, gravity=False)
-    assert plus.tip_rotation_deg > 40
-    assert abs(plus.tip_rotation_deg + minus.tip_rotation_deg) < 1e-6
+    assert plus.tip_rotation_abs_deg > 40
+    assert abs(plus.tip_rotation_abs_deg + minus.tip_rotation_abs_deg) < 1e-6
     assert abs(plus.height_mm[0] - minus.height_mm[0]) < 1e-6
-    assert abs(both.tip_rotation_deg) < 1e-6
+    assert abs(both.tip_rotation_abs_deg) < 1e-6
 
 
 def test_arm_twist_plus_and_minus_are_opposite_but_not_equal(paper_arm):
@@ -104,7 +108,7 @@ def test_standing_arm_is_shorter(tmp_path):
 def test_contraction_module_shortens_without_twist(tmp_path):
     arm = arm_from(tmp_path, [("c", "contraction")])
     _, state, _ = tip(arm, {"c.contract": 0.4}, gravity=False)
-    ratio = state.height_mm[0] / arm.modules[0].energy.rest.height
+    ratio = state.height_mm[0] / arm.modules[0].rest.height
     assert ratio < 0.7, ratio               # tens of percent
     assert abs(state.psi_deg[0]) < 1e-6
 
@@ -125,8 +129,7 @@ def test_gripper_aperture_falls_as_pressure_rises(tmp_path):
 def test_grip_force_on_a_cylinder(tmp_path):
     arm = arm_from(tmp_path, [("g", "gripper")])
     free = tip(arm, {"g.grip": 0.4})[1].outputs[0]["free_aperture_mm"]
-    arm.reset()
-    state = arm.solve(arm.params({"g.grip": 0.4}, extra={"g.object_diameter_mm": free + 20}))
+    state = arm.solve({"g.grip": 0.4}, extra={"g.object_diameter_mm": free + 20})
     out = state.outputs[0]
     assert out["grip_force_n"] > 0 and out["aperture_mm"] == free + 20
     assert out["free_aperture_mm"] > free      # the object holds the fingers open a little
@@ -135,10 +138,10 @@ def test_grip_force_on_a_cylinder(tmp_path):
 def test_assembled_derivatives_equal_casadi(paper_arm):
     p = paper_arm.params({"torsion_1.twist+": 0.3, "hand.grip": 0.2}, torque_nmm=-50, force_n=1,
                          extra={"hand.object_diameter_mm": 100}, hold_stiffness=100, hold_angle_deg=10)
-    x = paper_arm.x_rest + np.random.default_rng(0).normal(size=paper_arm.n) * 0.01
-    U, G, H = paper_arm.problem.evaluator(x, p)
-    xs, ps = ca.SX.sym("x", paper_arm.n), ca.SX.sym("p", paper_arm.layout.size)
-    Us = paper_arm._energy(xs, ps)
+    x = paper_arm.model.x_rest + np.random.default_rng(0).normal(size=paper_arm.n) * 0.01
+    U, G, H = paper_arm.model.assembly(x, p)
+    xs, ps = ca.SX.sym("x", paper_arm.n), ca.SX.sym("p", paper_arm.model.layout.size)
+    Us = paper_arm.model.assembly.energy_function()(xs, ps)
     F = ca.Function("F", [xs, ps], [Us, ca.gradient(Us, xs), ca.hessian(Us, xs)[0]])
     U2, G2, H2 = F(x, p)
     assert abs(U - float(U2)) < 1e-9 * abs(U)

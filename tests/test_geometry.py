@@ -6,8 +6,19 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from modarm.physics import geometry as g
+from modarm.physics import c3, contact, measure, topology
 from modarm.physics.arrangements import mirror_vertex
+
+
+class g:  # the names these tests use, from the modules that hold them now
+    RestShape, THREAD_INDEX, STRUT_INDEX = topology.RestShape, topology.THREAD_INDEX, topology.STRUT_INDEX
+    VERTEX_INDEX, VERTEX_NAMES, THREADS, STRUTS = (topology.VERTEX_INDEX, topology.VERTEX_NAMES,
+                                                   topology.THREADS, topology.STRUTS)
+    thread_graph, shift = staticmethod(topology.thread_graph), staticmethod(topology.shift)
+    vertices = staticmethod(c3.vertices)
+    min_strut_distance = staticmethod(contact.min_strut_distance)
+    segment_distance = staticmethod(contact.segment_distance)
+    psi_height_measured = staticmethod(measure.psi_height_measured)
 
 
 def test_rest_shape_is_the_equal_tension_octahedron():

@@ -7,7 +7,8 @@ import pytest
 
 from modarm.cli import main
 from modarm.config.arm import load_arm
-from modarm.config.sequence import PlanStep, load_sequence
+from modarm.config.sequence import load_sequence
+from modarm.plan import PlanStep
 from modarm.errors import AbortedRun, ConfigError, HardwareError
 from modarm.run.backend import ValveCommand, ValveSpec
 from modarm.run.runlog import RunLog
@@ -106,7 +107,7 @@ class HalfwayBackend:
             raise HardwareError("PSET refused after SET went through")
 
     def advance(self, t_s):
-        return {}
+        return None
 
     def vent_all(self):
         self.calls.append(("vent_all",))

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from modarm.config.sequence import load_sequence
-from modarm.run.cli import run_sequence
+from modarm.api import run_sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,6 +1,6 @@
 """A whole `modarm run --backend serial` against the emulator: aborts end vented, logged.
 
-These go through the CLI entry points (run_sequence / a `modarm run` subprocess), the
+These go through the API and CLI entry points (modarm.api.run / a `modarm run` subprocess), the
 real sequencer, the real SerialBackend over pyserial and a pseudo-terminal.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from modarm.cli import main
 from modarm.config.sequence import load_sequence
 from modarm.errors import AbortedRun
 from modarm.hw.emulator import DeviceEmulator, Faults
-from modarm.run.cli import run_sequence
+from modarm.api import run_sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,17 +1,95 @@
-"""The layers import downward only: the physics knows nothing of YAML, serial or rerun."""
+"""The layers import downward only, and no two modules import each other.
+
+Every allowed dependency between modarm's parts is listed in ``ALLOWED`` (function-local
+imports count: a local import is how a cycle hides).  Bottom to top: errors, physics
+(casadi and numpy only), module types, the arm, plans and telemetry, tasks, config, the
+run layer, hardware, the API, the CLI.  The plugin packages (``modarm_modules``,
+``modarm_tasks``) may use anything but the CLI.
+"""
+from __future__ import annotations
+
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
+from layering import cycles, imports, violations
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BASE = {"errors"}
+ALLOWED: dict[str, set[str]] = {
+    "errors": set(),
+    "plan": BASE,
+    "telemetry": set(),
+    "plugins": BASE,
+    "shipped": set(),
+    "__main__": {"cli"},
+    "data": set(),
+    "physics": BASE,
+    "module": BASE | {"physics", "plugins"},
+    "arm": BASE | {"physics", "module", "telemetry"},
+    "study": BASE | {"physics", "plots"},
+    "plots": BASE,
+    "tasks": BASE | {"plugins", "telemetry"},
+    "config": BASE | {"physics", "module", "arm", "plan", "tasks", "plugins"},
+    "run": BASE | {"plan", "telemetry", "arm", "tasks"},
+    "hw": BASE | {"plan", "telemetry", "run", "plugins"},
+    "api": BASE | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
+                   "plugins", "telemetry"},
+    "cli": BASE | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
+                   "plugins", "telemetry", "api", "shipped", "plots"},
+}
+PLUGINS = {"modarm_modules", "modarm_tasks"}
+ALL_BUT_CLI = set(ALLOWED) - {"cli"}
+for name in PLUGINS:
+    ALLOWED[name] = ALL_BUT_CLI | PLUGINS
+
+
+def test_every_import_is_allowed_and_there_are_no_cycles():
+    graph = imports(ROOT)
+    assert "modarm.physics.c3.model" in graph and "modarm_tasks.bottle_cap" in graph
+    assert violations(graph, ALLOWED) == []
+    assert cycles(graph) == []
+
+
+def _tree_copy(tmp_path: Path) -> Path:
+    copy = tmp_path / "tree"
+    for folder in ("modarm", "modules", "tasks"):
+        shutil.copytree(ROOT / folder, copy / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    return copy
+
+
+def test_a_planted_upward_import_is_caught(tmp_path):
+    copy = _tree_copy(tmp_path)
+    newton = copy / "modarm" / "physics" / "newton.py"
+    # hidden inside a function, as a lazy import would be
+    newton.write_text(newton.read_text() + "\n\ndef _sneaky():\n    from ..config import loader\n")
+    found = violations(imports(copy), ALLOWED)
+    assert found == ["modarm.physics.newton imports modarm.config.loader "
+                     "('physics' may not depend on 'config')"]
+
+
+def test_a_planted_cycle_is_caught(tmp_path):
+    copy = _tree_copy(tmp_path)
+    sim = copy / "modarm" / "run" / "sim.py"
+    sim.write_text(sim.read_text() + "\n\ndef _calibrate():\n    from modarm.run.sequencer import Sequencer\n")
+    seq = copy / "modarm" / "run" / "sequencer.py"
+    seq.write_text(seq.read_text() + "\n\ndef _default():\n    from modarm.run import sim\n")
+    assert violations(imports(copy), ALLOWED) == []       # both in 'run': allowed parts ...
+    assert cycles(imports(copy)) == [["modarm.run.sequencer", "modarm.run.sim"]]   # ... a cycle
+
 
 @pytest.mark.parametrize("module,forbidden", [
-    ("modarm.physics.solver, modarm.physics.energy, modarm.physics.continuation, modarm.study",
-     ("yaml", "serial", "rerun", "modarm.config", "modarm.run", "modarm.hw")),
-    ("modarm.composer", ("serial", "rerun", "modarm.run", "modarm.hw")),
-    ("modarm.run.sequencer, modarm.run.sim", ("serial", "rerun", "modarm.hw")),
+    ("modarm.physics.newton, modarm.physics.continuation, modarm.physics.c3, modarm.study",
+     ("yaml", "serial", "rerun", "networkx", "modarm.config", "modarm.run", "modarm.hw")),
+    ("modarm.arm", ("serial", "rerun", "yaml", "modarm.run", "modarm.hw", "modarm.config")),
+    ("modarm.run.sequencer, modarm.run.sim", ("serial", "rerun", "modarm.hw", "modarm.config")),
 ])
-def test_imports_point_downward(module, forbidden):
+def test_imports_point_downward_at_run_time(module, forbidden):
+    """What a layer pulls in when imported (third-party libraries included)."""
     code = (f"import sys; import {module}; "
             f"bad = sorted(m for m in sys.modules if m.split('.')[0] in {forbidden!r} "
             f"or any(m == f or m.startswith(f + '.') for f in {forbidden!r})); print(bad)")

@@ -16,7 +16,6 @@ from pathlib import Path
 import pytest
 
 from modarm.cli import main
-from modarm.composer import Arm
 from modarm.config.arm import load_arm
 from modarm.errors import ConfigError
 from modarm.module import ModuleType, available_types, load_type
@@ -147,17 +146,16 @@ def test_arm_with_plugin_loads_with_its_params(labmods):
 
 
 def test_arm_with_plugin_solves_positive_twist(labmods):
-    arm = Arm.from_loaded(load_arm(str(write_arm(labmods))))
-    assert arm.group_names == ["wrist.twist+", "wrist.twist-", "hand.grip"]
-    plus = arm.solve(arm.params({"wrist.twist+": 0.3}, gravity=False))
+    arm = load_arm(str(write_arm(labmods))).build()
+    assert list(arm.group_names) == ["wrist.twist+", "wrist.twist-", "hand.grip"]
+    plus = arm.solve({"wrist.twist+": 0.3}, gravity=False)
     assert plus.eq.ok
-    assert plus.tip_rotation_deg > 10
-    arm.reset()
-    minus = arm.solve(arm.params({"wrist.twist-": 0.3}, gravity=False))
+    assert plus.tip_rotation_abs_deg > 10
+    minus = arm.solve({"wrist.twist-": 0.3}, gravity=False)
     # twist- is the mirror arrangement: about the same twist the other way (the triangle
     # shared with the gripper breaks the mirror symmetry a little)
-    assert minus.tip_rotation_deg < -10
-    assert abs(plus.tip_rotation_deg + minus.tip_rotation_deg) < 0.1 * plus.tip_rotation_deg
+    assert minus.tip_rotation_abs_deg < -10
+    assert abs(plus.tip_rotation_abs_deg + minus.tip_rotation_abs_deg) < 0.1 * plus.tip_rotation_abs_deg
 
 
 def test_plugin_params_are_strict(labmods):
@@ -281,27 +279,26 @@ def test_docs_example_plugin_works(install):
     text = _docs_block("yaml", "# my_arm.yaml")
     loaded = load_arm(str(write_arm(folder, text)))
     assert [m.type_name for m in loaded.modules] == ["banded_torsion", "gripper"]
-    arm = Arm.from_loaded(loaded)
+    arm = loaded.build()
     assert "wrist.band_angle_deg" in arm.extra_names
 
-    rest = arm.solve(arm.params(gravity=False)).tip_rotation_deg
-    free = arm.solve(arm.params({"wrist.twist+": 0.3}, gravity=False))
-    assert free.tip_rotation_deg - rest > 5
+    rest = arm.solve(gravity=False).tip_rotation_abs_deg
+    free = arm.solve({"wrist.twist+": 0.3}, gravity=False)
+    assert free.tip_rotation_abs_deg - rest > 5
     band = free.outputs[0]["band_torque_nmm"]
     assert band < 0  # the band resists the positive twist
     k = loaded.modules[0].params.band_stiffness_nmm_per_rad
-    rest_psi = loaded.modules[0].energy.rest.q[7]
+    rest_psi = loaded.modules[0].rest.q[7]
     assert band == pytest.approx(-k * (free.q[0][7] - rest_psi), rel=1e-9)
 
     # moving the band's slack angle at run time turns the unpressurised module towards it
-    arm.reset()
-    turned = arm.solve(arm.params(gravity=False, extra={"wrist.band_angle_deg": 10}))
-    assert 0 < turned.tip_rotation_deg - rest < 10
+    turned = arm.solve(gravity=False, extra={"wrist.band_angle_deg": 10})
+    assert 0 < turned.tip_rotation_abs_deg - rest < 10
 
     # the same pressure on a plain torsion module twists further (no band)
     banded = "type: banded_torsion\n    params: {band_stiffness_nmm_per_rad: 150}"
     assert banded in text
-    plain = Arm.from_loaded(load_arm(str(write_arm(folder, text.replace(banded, "type: torsion")))))
-    plain_rest = plain.solve(plain.params(gravity=False)).tip_rotation_deg
-    plain_twist = plain.solve(plain.params({"wrist.twist+": 0.3}, gravity=False)).tip_rotation_deg
-    assert plain_twist - plain_rest > free.tip_rotation_deg - rest
+    plain = load_arm(str(write_arm(folder, text.replace(banded, "type: torsion")))).build()
+    plain_rest = plain.solve(gravity=False).tip_rotation_abs_deg
+    plain_twist = plain.solve({"wrist.twist+": 0.3}, gravity=False).tip_rotation_abs_deg
+    assert plain_twist - plain_rest > free.tip_rotation_abs_deg - rest

@@ -24,8 +24,10 @@ os.environ.setdefault("RERUN_ANALYTICS", "false")  # what the Makefile sets; har
 rr = pytest.importorskip("rerun")
 
 from modarm.errors import ConfigError  # noqa: E402
-from modarm.run.backend import ValveCommand  # noqa: E402
+from modarm.plan import ValveCommand  # noqa: E402
 from modarm.run.rerun_sink import RerunSink, pressure_colors  # noqa: E402
+from modarm.telemetry import (ArmDrawing, ArmTopology, ModuleTelemetry, Scalar,  # noqa: E402
+                              TaskTelemetry, Telemetry)
 
 MODULES = ("torsion_1", "contraction_2")
 VALVES = ("V1", "V2", "V3")
@@ -46,31 +48,29 @@ def synthetic_geometry(n_modules: int, rng: np.random.Generator) -> dict[str, np
         # far end of strut a, a, b, far end of strut b
         muscles.append(np.column_stack([s[a, 1], s[a, 0], s[b, 0], s[b, 1]]))
         owner.append(np.full(12, m))
-    return {"struts": np.concatenate(struts), "threads": np.concatenate(threads),
-            "muscles": np.concatenate(muscles), "module_of_vertex": np.concatenate(owner),
-            "base_vertices": rng.normal(scale=40.0, size=(12 * n_modules, 3))
-            + np.repeat(np.arange(n_modules) * 110.0, 12)[:, None] * [0, 0, 1]}
+    out = {"struts": np.concatenate(struts), "threads": np.concatenate(threads),
+           "muscles": np.concatenate(muscles), "module_of_vertex": np.concatenate(owner),
+           "base_vertices": rng.normal(scale=40.0, size=(12 * n_modules, 3))
+           + np.repeat(np.arange(n_modules) * 110.0, 12)[:, None] * [0, 0, 1]}
+    out["topology"] = ArmTopology(MODULES[:n_modules], out["struts"], out["threads"], out["muscles"],
+                                  ("g",) * len(out["muscles"]), out["module_of_vertex"])
+    return out
 
 
 def synthetic_state(t_s: float, names: tuple[str, ...], valves: tuple[str, ...],
-                    topo: dict[str, np.ndarray]) -> dict[str, object]:
-    """One tick of the mapping the simulated backend hands to ``RunSink.state``."""
+                    topo: dict[str, np.ndarray]) -> Telemetry:
+    """One tick of what the simulated backend hands to ``RunSink.state``."""
     w = 2 * np.pi * 0.5 * t_s
     twist = np.array([[np.cos(w), -np.sin(w), 0], [np.sin(w), np.cos(w), 0], [0, 0, 1]]) * 0.1
     vertices = topo["base_vertices"] @ (np.eye(3) + twist).T
-    return {
-        "pressures_mpa": {v: 0.2 + 0.15 * np.sin(w + i) for i, v in enumerate(valves)},
-        "modules": [{"name": n, "psi_deg": 40 + 5 * np.sin(w), "height_mm": 110 - i}
-                    for i, n in enumerate(names)],
-        "tip_rotation_deg": 80 * np.sin(w),
-        "tip_position_mm": [5 * np.sin(w), 0.0, 220.0],
-        "cap_angle_deg": 60 * t_s,
-        "grip_force_n": 2.0,
-        "geometry": {"vertices": vertices, "struts": topo["struts"],
-                     "threads": topo["threads"], "muscles": topo["muscles"],
-                     "muscle_pressure_mpa": np.full(len(topo["muscles"]), 0.3),
-                     "module_of_vertex": topo["module_of_vertex"]},
-    }
+    return Telemetry(
+        pressures_mpa={v: 0.2 + 0.15 * np.sin(w + i) for i, v in enumerate(valves)},
+        modules=tuple(ModuleTelemetry(n, 40 + 5 * np.sin(w), 110 - i) for i, n in enumerate(names)),
+        tip_rotation_deg=80 * np.sin(w),
+        tip_position_mm=np.array([5 * np.sin(w), 0.0, 220.0]),
+        task=TaskTelemetry("cap", scalars=(Scalar("cap_angle", "cap angle (deg)", 60 * t_s),
+                                           Scalar("grip_force", "grip force (N)", 2.0))),
+        drawing=ArmDrawing(topo["topology"], vertices, np.full(len(topo["muscles"]), 0.3)))
 
 
 def run_synthetic(sink: RerunSink) -> None:

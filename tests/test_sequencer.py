@@ -7,11 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from modarm.config.sequence import PlanStep, load_sequence, valve_specs
+from modarm.config.sequence import load_sequence, valve_specs
+from modarm.plan import PlanStep
 from modarm.errors import AbortedRun, ConfigError, HardwareError
 from modarm.run.backend import ValveCommand, ValveSpec
 from modarm.run.runlog import RunLog
 from modarm.run.sequencer import Sequencer
+from modarm.telemetry import Telemetry
 
 ON, OFF = ValveCommand(True, 0.4), ValveCommand(False, 0.0)
 VALVES = (ValveSpec("V1", ("a.x",), 2, 0.4), ValveSpec("V2", ("a.y",), 3, 0.4))
@@ -37,7 +39,7 @@ class FakeBackend:
         if self.fail_at_s is not None and t_s >= self.fail_at_s - 1e-9:
             raise self.fail_with("valve bank stopped answering")
         self.calls.append(("advance", t_s))
-        return {"tip_rotation_deg": 10 * t_s}
+        return Telemetry(tip_rotation_deg=10 * t_s)
 
     def vent_all(self):
         self.calls.append(("vent_all",))
@@ -154,7 +156,7 @@ def test_serial_emulator_matches_sim(tmp_path: Path) -> None:
     """Same sequence, firmata over a pty in real time vs the simulated arm in fast mode."""
     from modarm.hw.emulator import DeviceEmulator
     from modarm.hw.serial_backend import SerialBackend
-    from modarm.run.cli import make_sim_backend
+    from modarm.api import make_sim_backend
     seq = load_sequence(short_sequence(tmp_path))
     logs = {}
     sim_log = RunLog()
@@ -164,7 +166,7 @@ def test_serial_emulator_matches_sim(tmp_path: Path) -> None:
         hw_log = RunLog(mode="realtime")
         Sequencer(seq.plan, SerialBackend(emu.path, protocol="firmata"), [hw_log], "realtime",
                   valves=valve_specs(seq.arm), supply_mpa=0.4).run()
-        assert emu.vented
+        assert emu.wait_until(emu.vented, 1.0)
     logs = sim_log.valve_events, hw_log.valve_events
     assert [(e["valve"], e["state"]) for e in logs[0]] == [(e["valve"], e["state"]) for e in logs[1]]
     # the end-of-run vent is stamped at the (measured) end in real time

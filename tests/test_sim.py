@@ -10,7 +10,7 @@ import pytest
 
 os.environ.setdefault("CI", "1")
 
-from modarm.run.backend import ValveCommand, ValveSpec  # noqa: E402
+from modarm.plan import ValveCommand, ValveSpec  # noqa: E402
 from modarm.run.sim import FILL_TAU_S, VENT_TAU_S, _Valve  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,10 +32,9 @@ def test_valve_is_an_exact_first_order_lag() -> None:
 
 
 def test_cap_torque_calibration() -> None:
-    from modarm.composer import Arm
     from modarm.config.arm import load_arm
-    from modarm.run.sim import calibrate_cap_torque
-    arm = Arm.from_loaded(load_arm(str(ROOT / "arms" / "cap_opener.yaml")))
+    from modarm_tasks.bottle_cap import calibrate_cap_torque
+    arm = load_arm(str(ROOT / "arms" / "cap_opener.yaml")).build()
     torque, losses = calibrate_cap_torque(arm, loss_deg=20)
     print(f"cap torque {torque:.1f} N·mm, losses {losses}")
     assert sum(losses) / len(losses) == pytest.approx(20, abs=0.1)
@@ -46,7 +45,7 @@ def test_cap_torque_calibration() -> None:
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    from modarm.run.cli import run_demo
+    from modarm.cli.run import run_demo
     out = tmp_path_factory.mktemp("demo")
     assert run_demo(out) == 0
     return out
@@ -86,12 +85,11 @@ def test_rrd_holds_the_arm_and_the_run(demo: Path) -> None:
 
 
 def test_sim_refuses_a_pressure_above_the_limit() -> None:
-    from modarm.composer import Arm
     from modarm.config.arm import load_arm
     from modarm.errors import ConfigError
     from modarm.run.sim import SimBackend
     loaded = load_arm(str(ROOT / "arms" / "cap_opener.yaml"))
-    sim = SimBackend(Arm.from_loaded(loaded), loaded, geometry=False)
+    sim = SimBackend(loaded.build(), loaded.group_valve, geometry=False)
 
     class Quiet:
         def message(self, t, text):

@@ -5,16 +5,17 @@ import numpy as np
 import pytest
 
 from modarm.physics.arrangements import parse
-from modarm.physics.energy import ModuleEnergy
-from modarm.physics.geometry import RestShape, min_strut_distance, vertices
-from modarm.physics.solver import Problem, solve
+from modarm.physics.c3 import C3Model, vertices
+from modarm.physics.contact import min_strut_distance
+from modarm.physics.newton import solve
+from modarm.physics.topology import RestShape
 from modarm.study import study_energy, StudyConfig
 
 
 def module(materials, names, groups=None):
     orbits = [o for n in names for o in parse(n).orbits]
-    E = ModuleEnergy(130.0, materials, orbits, groups)
-    return E, Problem(E.fgh, E.scale, E.L, E.f)
+    E = C3Model(130.0, materials, orbits, groups)
+    return E, E.problem
 
 
 def test_rest_shape_is_the_solved_equilibrium(materials):
@@ -97,7 +98,7 @@ def test_contact_pressure_resolution(materials, study_result):
     r = study_result.by_name("(A11 C21, A12 C22)")
     assert r.end_reason == "contact"
     E, orbits = study_energy(StudyConfig(materials))
-    prob = Problem(E.fgh, E.scale, E.L, E.f)
+    prob = E.problem
     inst = np.array([1.0 if o in r.arrangement.orbits else 0.0 for o in orbits])
     before = solve(prob, r.branch.end.eq.x, E.params((r.end_pressure - 1e-4) * inst, installed=inst))
     assert before.ok
@@ -111,16 +112,16 @@ def test_degenerate_arrangement_says_so(study_result):
 
 
 def test_strut_length_scales_the_rest_shape(materials):
-    E = ModuleEnergy(100.0, materials, list(parse("(A11 A21, A12 C22)").orbits))
+    E = C3Model(100.0, materials, list(parse("(A11 A21, A12 C22)").orbits))
     with pytest.raises(ValueError, match="strut length must be > 0 mm"):
-        ModuleEnergy(-1.0, materials, [])
-    eq = solve(Problem(E.fgh, E.scale, E.L, E.f), E.rest.q, E.params(0.0))
+        C3Model(-1.0, materials, [])
+    eq = solve(E.problem, E.rest.q, E.params(0.0))
     # threads are 60 mm: with L = 100 the rest threads (61.2 mm) are barely stretched
     assert eq.ok
 
 
 def test_solve_falls_back_to_ipopt_when_newton_fails(monkeypatch, materials):
-    from modarm.physics import solver
+    from modarm.physics import newton as solver
     E, prob = module(materials, ["(A11 A21, A12 C22)"])
     p = E.params(0.3)
     reference = solve(prob, E.rest.q, p)
@@ -142,7 +143,7 @@ def test_a_fold_ends_the_branch_as_snap(materials, study_result):
     r = study_result.by_name("(A11 B22, A21 B12)")
     assert r.end_reason == "snap" and r.end_pressure < 0.4
     E, orbits = study_energy(StudyConfig(materials))
-    prob = Problem(E.fgh, E.scale, E.L, E.f)
+    prob = E.problem
     inst = np.array([1.0 if o in r.arrangement.orbits else 0.0 for o in orbits])
     end = r.branch.end.eq.x
 

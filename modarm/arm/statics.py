@@ -15,14 +15,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
 from ..errors import SolverError
 from ..physics.continuation import QUASI_STATIC, drive, trace
 from ..physics.newton import Equilibrium, solve
-from .arm import Arm
+
+if TYPE_CHECKING:
+    from .arm import Arm
 
 
 @dataclass(frozen=True, eq=False)

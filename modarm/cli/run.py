@@ -37,7 +37,7 @@ def add(subparsers: argparse._SubParsersAction) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``modarm run``: load, check, run; print a one-line summary."""
-    from ..api import load_sequence, run
+    from ..api import load_sequence, run_sequence
     if len(args.files) > 2:
         raise ConfigError(f"expected [ARM.yaml] SEQ.yaml, got {len(args.files)} files",
                           field="run")
@@ -47,7 +47,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if path and not Path(path).parent.is_dir():
             raise ConfigError(f"folder '{Path(path).parent}' does not exist (for {path})", field=option)
     mode = args.mode or ("fast" if args.backend == "sim" else "realtime")
-    log = run(seq, backend=args.backend, mode=mode, rrd=args.rrd, spawn=args.spawn,
+    log = run_sequence(seq, backend=args.backend, mode=mode, rrd=args.rrd, spawn=args.spawn,
               connect=args.connect, json_path=args.json, port=args.port,
               protocol=args.protocol, baud=args.baud, tick_hz=args.tick_hz)
     print(summary(log, seq.duration_s))
@@ -69,14 +69,14 @@ def summary(log, run_s: float) -> str:
 
 def run_demo(out_dir: str | os.PathLike = "out") -> int:
     """``make demo``: the cap opening on the simulated arm, fast; files in ``out_dir``."""
-    from ..api import load_sequence, run
+    from ..api import load_sequence, run_sequence
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rrd, js = out / "cap_opening.rrd", out / "cap_opening.json"
     seq = load_sequence(DEFAULT_SEQUENCE)
     print(f"cap opening on the simulated arm ({seq.arm.spec.name}), "
           f"{len(seq.plan)} steps, {seq.duration_s:.1f} s of run time, fast mode ...")
-    log = run(seq, rrd=str(rrd), json_path=str(js))
+    log = run_sequence(seq, rrd=str(rrd), json_path=str(js))
     d = log.as_dict()
     print(seq.task.describe())
     print(" cycle  tip rotation  cap turned  cap angle")
