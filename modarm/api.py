@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Mapping
 
 from .errors import ConfigError
+from .physics.blas import single_threaded
 from .plan import check_plan
 
 
@@ -135,8 +136,9 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
         log.describe_task(seq.task.log_key, seq.task.progress_keys)
     all_sinks.insert(0, log)
     try:
-        Sequencer(seq.plan, be, all_sinks, mode, valves=seq.valves,
-                  supply_mpa=seq.arm.spec.supply_mpa, tick_hz=tick_hz).run()
+        with single_threaded():
+            Sequencer(seq.plan, be, all_sinks, mode, valves=seq.valves,
+                      supply_mpa=seq.arm.spec.supply_mpa, tick_hz=tick_hz).run()
     finally:
         log.close()  # also on abort; the sequencer has closed it already (idempotent)
     return log
@@ -157,8 +159,9 @@ def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: flo
         mats = materials
     else:
         mats = load_materials(materials)
-    return run_study(StudyConfig(mats, strut_length_mm, contact_mm, pmax_mpa, dp_mpa),
-                     progress=progress)
+    with single_threaded():
+        return run_study(StudyConfig(mats, strut_length_mm, contact_mm, pmax_mpa, dp_mpa),
+                         progress=progress)
 
 
 def predict(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: float = 0.0,

@@ -121,12 +121,15 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
 
     def trace_of(arr):
         inst = np.array([1.0 if o in arr.orbits else 0.0 for o in orbits])
-        return study_trace(problem, rest.x, lambda p, inst=inst: E.params(p * inst, installed=inst),
-                           distance, pmax=config.pmax_mpa, dp=config.dp_mpa,
-                           contact_mm=config.contact_mm)
+        # the parameters are affine in the pressure (the installed orbits at p, the rest 0):
+        # base + p·slope is E.params(p · inst, installed=inst) exactly, without repacking
+        base = E.params(0.0, installed=inst)
+        slope = E.params(inst, installed=inst) - base
+        return study_trace(problem, rest.x, lambda p: base + p * slope, distance,
+                           pmax=config.pmax_mpa, dp=config.dp_mpa, contact_mm=config.contact_mm)
 
     if lockstep:
-        branches = drive_many(problem, _mapped(E, len(active)), [trace_of(a) for a in active])
+        branches = drive_many(problem, _mapped(E), [trace_of(a) for a in active])
     else:
         branches = [drive(problem, trace_of(a)) for a in active]
     by_name = dict(zip((a.name for a in active), branches))
@@ -142,12 +145,11 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
                        solves, classes)
 
 
-def _mapped(E: C3Model, width: int) -> MappedFGH:
-    """The study graph mapped over ``width`` problems (cached on the model)."""
-    cache = E.__dict__.setdefault("_mapped", {})
-    if width not in cache:
-        cache[width] = MappedFGH(E.fgh, width)
-    return cache[width]
+def _mapped(E: C3Model) -> MappedFGH:
+    """The study graph mapped over many problems (cached on the model)."""
+    if "_mapped" not in E.__dict__:
+        E.__dict__["_mapped"] = MappedFGH(E.fgh, 32)
+    return E.__dict__["_mapped"]
 
 
 def _mirror_classes(results) -> tuple:

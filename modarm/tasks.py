@@ -76,8 +76,14 @@ class Task:
         raise NotImplementedError
 
     def telemetry(self, t_s: float, state: Any) -> TaskTelemetry:
-        """What the task reports at this tick."""
+        """What the task reports at this tick (its ``shapes`` are left empty: the
+        backend asks :meth:`shapes` only on the ticks it draws)."""
         raise NotImplementedError
+
+    def shapes(self, state: Any) -> tuple:
+        """What to draw beside the arm (:class:`~modarm.telemetry.Lines`, ``Points``),
+        base frame, mm.  Default: nothing."""
+        return ()
 
     def describe(self) -> str:
         """One line saying what the task is (printed by the demo)."""

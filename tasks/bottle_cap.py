@@ -184,19 +184,24 @@ class BottleCapTask(Task):
             self.task_name,
             scalars=(Scalar("cap_angle", "cap angle (deg)", self.rotation_deg),
                      Scalar("grip_force", "grip force (N)", grip)),
-            summary=self.summary(), progress=self.rotation_deg,
-            shapes=(self._ring(state),))
+            summary=self.summary(), progress=self.rotation_deg)
+
+    def shapes(self, state) -> tuple[Lines]:
+        return (self._ring(state),)
+
+    _CIRCLE = np.column_stack([np.cos(np.linspace(0.0, 2 * np.pi, 33)),
+                               np.sin(np.linspace(0.0, 2 * np.pi, 33)), np.zeros(33)])
 
     def _ring(self, state) -> Lines:
-        """The cap as a ring at the tip with a tick mark at its angle, base frame."""
+        """The cap as a ring at the tip with a radius marking its angle, base frame."""
         r = self.diameter_mm / 2
-        a = np.linspace(0.0, 2 * np.pi, 33)
         c = np.asarray(state.tip_position_mm, float)
-        ring = np.column_stack([r * np.cos(a), r * np.sin(a), np.zeros_like(a)]) + c
         th = math.radians(self.rotation_deg)
-        mark = np.array([c, c + [r * math.cos(th), r * math.sin(th), 0.0]])
-        mark = np.vstack([mark] + [mark[-1:]] * (len(ring) - 2))   # one (K, 3) strip shape
-        return Lines("task/cap", np.stack([ring, mark]), color=(60, 160, 60), radius_mm=1.0)
+        strips = np.empty((2, 33, 3))
+        strips[0] = r * self._CIRCLE + c
+        strips[1] = c + [r * math.cos(th), r * math.sin(th), 0.0]   # one (K, 3) shape for both
+        strips[1, 0] = c
+        return Lines("task/cap", strips, color=(60, 160, 60), radius_mm=1.0)
 
     def describe(self) -> str:
         return (f"cap: {self.diameter_mm:g} mm, thread torque {self.torque_nmm:g} N·mm, "

@@ -114,34 +114,56 @@ class Arm:
             An unknown group or extra parameter (the message lists the known ones), a
             pressure that is not a finite number in 0 .. its limit, a non-finite load.
         """
-        lay = self.model.layout
-        pr = np.zeros(len(self.group_names))
-        for name, value in (pressures or {}).items():
-            if name not in self.group_names:
-                raise ConfigError(f"unknown group '{name}' (groups: {', '.join(self.group_names)})")
-            value = float(value)
-            limit = self.limits_mpa.get(name)
-            if not math.isfinite(value) or value < 0:
-                raise ConfigError(f"{name}: pressure must be a finite number >= 0 MPa, got {value}")
-            if limit is not None and value > limit + 1e-9:
-                raise ConfigError(f"{name}: {value} MPa is above its limit {limit} MPa")
-            pr[self.group_names.index(name)] = value
-        ex = self.model.extra_defaults.copy()
-        for name, value in (extra or {}).items():
-            if name not in self.extra_names:
-                known = ", ".join(self.extra_names) or "none"
-                raise ConfigError(f"unknown extra parameter '{name}' (known: {known})")
-            ex[self.extra_names.index(name)] = float(value)
+        idx = self._indices
+        p = idx["base"].copy()
+        if pressures:
+            groups, limits = idx["group"], self.limits_mpa
+            for name, value in pressures.items():
+                k = groups.get(name)
+                if k is None:
+                    raise ConfigError(f"unknown group '{name}' (groups: {', '.join(self.group_names)})")
+                value = float(value)
+                if not (value >= 0 and math.isfinite(value)):
+                    raise ConfigError(f"{name}: pressure must be a finite number >= 0 MPa, got {value}")
+                limit = limits.get(name)
+                if limit is not None and value > limit + 1e-9:
+                    raise ConfigError(f"{name}: {value} MPa is above its limit {limit} MPa")
+                p[k] = value
+        if extra:
+            extras = idx["extra"]
+            for name, value in extra.items():
+                k = extras.get(name)
+                if k is None:
+                    known = ", ".join(self.extra_names) or "none"
+                    raise ConfigError(f"unknown extra parameter '{name}' (known: {known})")
+                value = float(value)
+                if not math.isfinite(value):
+                    raise ConfigError(f"{name} must be a finite number, got {value}")
+                p[k] = value
         for what, value in (("torque_nmm", torque_nmm), ("force_n", force_n),
                             ("hold_stiffness", hold_stiffness), ("hold_angle_deg", hold_angle_deg)):
-            if not math.isfinite(float(value)):
+            if not math.isfinite(value):
                 raise ConfigError(f"{what} must be a finite number, got {value}")
-        if not np.all(np.isfinite(ex)):
-            raise ConfigError("extra parameters must be finite numbers")
-        g = self.gravity_direction * (GRAVITY if gravity else 0.0)
-        return lay.pack(pressure=pr, extra=ex, gravity=g, force=[0.0, 0.0, force_n],
-                        torque=[0.0, 0.0, torque_nmm], hold_stiffness=hold_stiffness,
-                        hold_angle=math.radians(hold_angle_deg))
+        if gravity:
+            p[idx["gravity"]] = idx["g"]
+        p[idx["force_z"]] = force_n
+        p[idx["torque_z"]] = torque_nmm
+        p[idx["hold_stiffness"]] = hold_stiffness
+        p[idx["hold_angle"]] = math.radians(hold_angle_deg)
+        return p
+
+    @functools.cached_property
+    def _indices(self) -> dict:
+        """Where each named parameter sits in the vector (computed once per arm)."""
+        lay = self.model.layout
+        sl = lay.slices
+        base = lay.pack(extra=self.model.extra_defaults)
+        return {"base": base,
+                "group": {g: sl["pressure"].start + k for k, g in enumerate(self.group_names)},
+                "extra": {e: sl["extra"].start + k for k, e in enumerate(self.extra_names)},
+                "gravity": sl["gravity"], "g": self.gravity_direction * GRAVITY,
+                "force_z": sl["force"].start + 2, "torque_z": sl["torque"].start + 2,
+                "hold_stiffness": sl["hold_stiffness"].start, "hold_angle": sl["hold_angle"].start}
 
     def pressures_of(self, p: np.ndarray) -> dict[str, float]:
         return dict(zip(self.group_names, p[self.model.layout.slices["pressure"]]))

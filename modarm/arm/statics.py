@@ -14,29 +14,32 @@ positive definite) or the call raises :class:`~modarm.errors.SolverError`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
 from ..errors import SolverError
 from ..physics.continuation import QUASI_STATIC, drive, trace
-from ..physics.newton import Equilibrium, solve
+from ..physics.newton import Equilibrium, newton, solve
 
 if TYPE_CHECKING:
     from .arm import Arm
 
 
-@dataclass(frozen=True, eq=False)
 class ArmState:
-    """A solved arm.
+    """A solved arm.  Everything but ``x`` and ``params`` is read off on first use.
 
     Attributes
     ----------
+    arm : Arm
     x : ndarray (n,)
         The arm's coordinates (:attr:`ArmModel.coord_names`).
     params : ndarray
         The parameter vector it was solved for (:meth:`Arm.params`).
+    eq : Equilibrium or None
+        The verified solver result (None for a state given, not solved).
+    snaps : int
+        Snap-throughs on the way here (quasi-static loading).
     q : list of ndarray
         Each module's coordinates in its own model (C3: 8 reduced coordinates, mm, rad).
     psi_deg, height_mm : list of float
@@ -52,48 +55,110 @@ class ArmState:
         Rotation of the tip frame in the base frame.
     outputs : list of dict
         Each module type's own outputs (aperture, grip force, ...).
-    eq : Equilibrium
-        The verified solver result.
-    snaps : int
-        Snap-throughs on the way here (quasi-static loading).
     """
 
-    x: np.ndarray
-    params: np.ndarray
-    q: list
-    psi_deg: list
-    height_mm: list
-    tip_rotation_abs_deg: float
-    tip_position_mm: np.ndarray
-    tip_orientation: np.ndarray
-    outputs: list
-    eq: Equilibrium | None
-    snaps: int = 0
-    previous: "ArmState | None" = field(default=None, repr=False)
+    __slots__ = ("arm", "x", "params", "eq", "snaps", "previous", "_cache")
+
+    def __init__(self, arm: "Arm", x: np.ndarray, params: np.ndarray, eq: Equilibrium | None = None,
+                 snaps: int = 0, previous: "ArmState | None" = None):
+        self.arm, self.x, self.params = arm, x, params
+        self.eq, self.snaps, self.previous = eq, snaps, previous
+        self._cache: dict = {}
+
+    def __repr__(self) -> str:
+        return (f"ArmState(tip_rotation_abs_deg={self.tip_rotation_abs_deg:.4f}, "
+                f"psi_deg={[round(v, 4) for v in self.psi_deg]}, status={self.eq.status if self.eq else 'given'})")
 
     @property
     def ok(self) -> bool:
         return self.eq is not None and self.eq.ok
 
+    def _get(self, key, compute):
+        c = self._cache
+        if key not in c:
+            c[key] = compute()
+        return c[key]
 
-def state_of(arm: Arm, x: np.ndarray, params: np.ndarray, eq: Equilibrium | None = None,
+    @property
+    def q(self) -> list:
+        return self._get("q", lambda: self.arm.model.kinematics.module_coords(self.x))
+
+    def _psi_h(self):
+        return self._get("psi_h", lambda: self.arm.model.kinematics.psi_height(self.x))
+
+    @property
+    def psi_deg(self) -> list:
+        return self._get("psi_deg", lambda: np.degrees(self._psi_h()[0]).tolist())
+
+    @property
+    def height_mm(self) -> list:
+        return self._get("height_mm", lambda: [float(v) for v in self._psi_h()[1]])
+
+    def _tip(self):
+        return self._get("tip", lambda: self.arm.model.kinematics.tip(self.x))
+
+    @property
+    def tip_rotation_abs_deg(self) -> float:
+        return self._get("rot", lambda: math.degrees(self.arm.model.kinematics.tip_rotation(self.x)))
+
+    @property
+    def tip_position_mm(self) -> np.ndarray:
+        return self._tip()[1]
+
+    @property
+    def tip_orientation(self) -> np.ndarray:
+        return self._tip()[2]
+
+    @property
+    def outputs(self) -> "_Outputs":
+        return self._get("outputs", lambda: _Outputs(self))
+
+    def without_history(self) -> "ArmState":
+        """The same state with no link to the one before (secant guesses start afresh)."""
+        out = ArmState(self.arm, self.x, self.params, self.eq, self.snaps, None)
+        out._cache = self._cache
+        return out
+
+
+class _Outputs:
+    """Each module's outputs, computed per module when first asked for (the simulator
+    asks for the gripper's at every tick, seldom for the others)."""
+
+    def __init__(self, state: ArmState):
+        self._state = state
+        self._done: dict[int, dict] = {}
+
+    def __len__(self) -> int:
+        return len(self._state.arm.modules)
+
+    def __getitem__(self, k: int) -> dict:
+        if k < 0:
+            k += len(self)
+        out = self._done.get(k)
+        if out is None:
+            out = self._done[k] = _module_outputs(self._state, k)
+        return out
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+
+def _module_outputs(state: ArmState, k: int) -> dict:
+    arm, model = state.arm, state.arm.model
+    m, mm = arm.modules[k], model.modules[k]
+    q = state.q[k]
+    pm = model.module_params(k, state.params)
+    out = mm.outputs(q, pm)
+    if m.has_numeric_outputs:
+        ex = mm.layout.slices["extra"]
+        out.update(m.outputs(q, dict(zip(m.extra_parameters, pm[ex]))))
+    return out
+
+
+def state_of(arm: "Arm", x: np.ndarray, params: np.ndarray, eq: Equilibrium | None = None,
              snaps: int = 0, previous: ArmState | None = None) -> ArmState:
-    """Package a solved (or given) arm vector with everything read off it."""
-    model = arm.model
-    kin = model.kinematics
-    Q = kin.module_coords(x)
-    psi, h = kin.psi_height(x)
-    rot, pos, R = kin.tip(x)
-    outs = []
-    for k, (m, q) in enumerate(zip(arm.modules, Q)):
-        pm = model.module_params(k, params)
-        out = model.modules[k].outputs(q, pm)
-        if m.has_numeric_outputs:
-            ex = model.modules[k].layout.slices["extra"]
-            out.update(m.outputs(q, dict(zip(m.extra_parameters, pm[ex]))))
-        outs.append(out)
-    return ArmState(np.asarray(x, float), np.array(params, float), Q, np.degrees(psi).tolist(),
-                    [float(v) for v in h], math.degrees(rot), pos, R, outs, eq, snaps, previous)
+    """Package an arm vector (solved, or given) with the parameters it holds for."""
+    return ArmState(arm, np.asarray(x, float), np.asarray(params, float), eq, snaps, previous)
 
 
 def solve_from(arm: Arm, x0: np.ndarray, params: np.ndarray) -> ArmState:
@@ -153,13 +218,24 @@ def follow(arm: Arm, start: ArmState, target: np.ndarray, guess: np.ndarray | No
         When no stable equilibrium is verified on the way, or the arm collapses.
     """
     model = arm.model
+    problem = model.problem
     target = np.asarray(target, float)
     p0, delta = start.params, target - start.params
     if guess is None:
         guess = secant_guess(start, target)
     kin = model.kinematics
-    branch = drive(model.problem, trace(model.problem, start.x, lambda s: p0 + s * delta, [1.0],
-                                        QUASI_STATIC, first_guess=guess, admissible=kin.admissible))
+    # The continuation's first attempt is the whole way at once; at almost every simulator
+    # tick it is accepted, so it is tried here first without the continuation's machinery
+    # (exactly the same solve and test), which then resumes from it only when needed.
+    p1 = p0 + 1.0 * delta
+    first = newton(problem, start.x if guess is None else guess, p1)
+    if (first.ok and float(np.max(np.abs(first.x - start.x) / problem.scale)) <= QUASI_STATIC.jump_tol
+            and kin.admissible(first.x)):
+        return ArmState(arm, first.x, target, first, start.snaps,
+                        start.without_history() if keep_previous else None)
+    branch = drive(problem, trace(problem, start.x, lambda s: p0 + s * delta, [1.0],
+                                  QUASI_STATIC, first_guess=guess, admissible=kin.admissible),
+                   first=first)
     end = branch.end
     if branch.end_reason == "failed":
         raise SolverError(f"no stable arm equilibrium at {end.s:.4f} of the way to the requested "
@@ -167,17 +243,13 @@ def follow(arm: Arm, start: ArmState, target: np.ndarray, guess: np.ndarray | No
     if branch.end_reason == "inadmissible":
         raise SolverError(kin.inadmissible_message(end.eq.x, f"at {end.s:.3f} of the way to the "
                                                               f"requested loads"))
-    return state_of(arm, end.eq.x, target, end.eq, start.snaps + branch.snaps,
-                    without_history(start) if keep_previous else None)
+    return ArmState(arm, end.eq.x, target, end.eq, start.snaps + branch.snaps,
+                    start.without_history() if keep_previous else None)
 
 
 def without_history(state: ArmState) -> ArmState:
-    """The state without its own link back (only one step of history is kept)."""
-    if state.previous is None:
-        return state
-    return ArmState(state.x, state.params, state.q, state.psi_deg, state.height_mm,
-                    state.tip_rotation_abs_deg, state.tip_position_mm, state.tip_orientation,
-                    state.outputs, state.eq, state.snaps, None)
+    """``state`` with no link to the state before it (see :meth:`ArmState.without_history`)."""
+    return state.without_history()
 
 
 def resting(arm: Arm, gravity: bool = True, extra: Mapping[str, float] | None = None) -> ArmState:

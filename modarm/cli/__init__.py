@@ -35,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ..physics import blas
+    blas.set_threads(1)   # small dense solves in a loop: threads only compete (physics/blas.py)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -63,15 +63,19 @@ class AffineMap:
 
     def __call__(self, x):
         """Numeric (ndarray) or symbolic (SX/MX column) application."""
+        if not isinstance(x, (ca.SX, ca.MX)):
+            x = np.asarray(x, float)
+            A = self.__dict__.get("_A")
+            if A is None or A.shape[1] != len(x):
+                A = self.dense(len(x))
+                object.__setattr__(self, "_A", A)   # cached: a frozen map of fixed width
+            return A @ x + self.const
         if isinstance(x, (ca.SX, ca.MX)):
             out = [float(c) for c in self.const]
             out = [ca.SX(c) if isinstance(x, ca.SX) else ca.MX(c) for c in out]
             for r, c, w in zip(self.rows, self.cols, self.coef):
                 out[r] = out[r] + float(w) * x[int(c)]
             return ca.vertcat(*out) if out else (ca.SX(0, 1) if isinstance(x, ca.SX) else ca.MX(0, 1))
-        y = self.const.copy()
-        np.add.at(y, self.rows, self.coef * np.asarray(x, float)[self.cols])
-        return y
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,6 +93,10 @@ class Piece:
         Arm coordinates -> the piece's q.
     params : AffineMap
         Arm parameters -> the piece's p.
+    gate : int or None
+        Index of an earlier piece whose Function's 4th output (a scalar) is > 0 where
+        this piece's energy is not exactly zero; elsewhere (strut contact far from any
+        contact) the piece is not evaluated.
     """
 
     name: str
@@ -96,6 +104,7 @@ class Piece:
     energy: Callable[[], ca.Function]
     coords: AffineMap
     params: AffineMap
+    gate: int | None = None
 
 
 class Assembly:
@@ -110,25 +119,40 @@ class Assembly:
         self.U = np.zeros(len(self.pieces))
         self.G = np.zeros(int(offsets[-1]))
         self.Hs = [np.zeros(s * s) for s in sizes]
-        self._calls, self._bufs, self._p_bufs = [], [], []
+        self._calls, self._bufs = [], []
+        p_sizes = [pc.params.size for pc in self.pieces]
+        p_off = np.concatenate([[0], np.cumsum(p_sizes)]).astype(int)
+        self._P = np.zeros(int(p_off[-1]))             # every piece's p, concatenated
+        # one affine map for all of them: P = M p + c (when p changes, once per solve)
+        self._M = np.vstack([pc.params.dense(n_params) for pc in self.pieces]) if self.pieces \
+            else np.zeros((0, n_params))
+        self._c = np.concatenate([pc.params.const for pc in self.pieces]) if self.pieces else np.zeros(0)
+        self._gates: list[tuple] = []
+        self._aux: dict[int, np.ndarray] = {}
         rows, cols, coef = [], [], []
         h_sel, h_to, h_w = [], [], []
         h_base = 0
         self._H_all = np.zeros(int(sum(s * s for s in sizes)))
-        self._p_dense = []
         for k, pc in enumerate(self.pieces):
             o, s = int(offsets[k]), sizes[k]
             buf, call = pc.fgh.buffer()
-            p_arr = np.zeros(pc.params.size)
             buf.set_arg(0, memoryview(self.Q[o:o + s]))
-            buf.set_arg(1, memoryview(p_arr))
+            buf.set_arg(1, memoryview(self._P[p_off[k]:p_off[k + 1]]))
             buf.set_res(0, memoryview(self.U[k:k + 1]))
             buf.set_res(1, memoryview(self.G[o:o + s]))
             buf.set_res(2, memoryview(self._H_all[h_base:h_base + s * s]))
-            self._calls.append(call)
+            if pc.fgh.n_out() > 3:
+                aux = self._aux[k] = np.zeros(pc.fgh.numel_out(3))
+                buf.set_res(3, memoryview(aux))
+            if pc.gate is None:
+                self._calls.append(call)
+            else:
+                if pc.gate not in self._aux:
+                    raise ValueError(f"piece {pc.name}: its gate piece {pc.gate} comes later or "
+                                     f"has no gate output")
+                self._gates.append([k, self._aux[pc.gate], slice(o, o + s),
+                                    slice(h_base, h_base + s * s), call, False])
             self._bufs.append(buf)                    # they hold the memoryviews alive
-            self._p_bufs.append(p_arr)
-            self._p_dense.append((pc.params.dense(n_params), pc.params.const))
             m = pc.coords
             rows.append(m.rows + o)
             cols.append(m.cols)
@@ -147,6 +171,7 @@ class Assembly:
         self._rows, self._cols, self._coef = cat(rows, int), cat(cols, int), cat(coef, float)
         self._h_sel, self._h_to, self._h_w = cat(h_sel, int), cat(h_to, int), cat(h_w, float)
         self._selection = bool(np.all(self._coef == 1.0)) and len(np.unique(self._rows)) == len(self._rows)
+        self._unit_h = bool(np.all(self._h_w == 1.0))
         self._p_key: bytes | None = None
         self.calls = 0
 
@@ -155,8 +180,7 @@ class Assembly:
         if key == self._p_key:
             return
         self._p_key = key
-        for buf, (M, c) in zip(self._p_bufs, self._p_dense):
-            buf[:] = M @ p + c
+        self._P[:] = self._M @ p + self._c
 
     def __call__(self, x, p):
         self.set_params(p)
@@ -169,11 +193,26 @@ class Assembly:
                                                    minlength=len(self.Q))
         for call in self._calls:
             call()
+        for gated in self._gates:
+            k, gate, sl_q, sl_h, call, dirty = gated
+            if gate[0] > 0:
+                call()
+                gated[5] = True
+            elif dirty:   # exactly zero here: clear what an earlier call left
+                self.U[k] = 0.0
+                self.G[sl_q] = 0.0
+                self._H_all[sl_h] = 0.0
+                gated[5] = False
         self.calls += 1
         U = float(self.U.sum())
-        G = np.bincount(self._cols, weights=self._coef * self.G[self._rows], minlength=n)
-        H = np.bincount(self._h_to, weights=self._H_all[self._h_sel] * self._h_w,
-                        minlength=n * n).reshape(n, n)
+        if self._selection:
+            G = np.bincount(self._cols, weights=self.G[self._rows], minlength=n)
+        else:
+            G = np.bincount(self._cols, weights=self._coef * self.G[self._rows], minlength=n)
+        Hw = self._H_all[self._h_sel]
+        if not self._unit_h:
+            Hw *= self._h_w
+        H = np.bincount(self._h_to, weights=Hw, minlength=n * n).reshape(n, n)
         return U, G, H
 
     def piece_coords(self, k: int, x) -> np.ndarray:
@@ -199,6 +238,10 @@ class ArmKinematics:
     def psi_height(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per module ψ (rad, relative to the module's rest twist) and height (mm)."""
         raise NotImplementedError
+
+    def tip_rotation(self, x: np.ndarray) -> float:
+        """Tip rotation about the arm axis, rad."""
+        return self.tip(x)[0]
 
     def tip(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """Tip rotation about the arm axis (rad), position (3,) mm and orientation (3, 3),

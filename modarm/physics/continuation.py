@@ -235,10 +235,13 @@ def _locate(problem, lo: BranchPoint, hi: BranchPoint, params_at, event: Event):
     return hi, n, ""   # the state at the event: the crossing end of the final bracket
 
 
-def drive(problem: Problem, gen: Trace) -> Branch:
-    """Run one continuation with the scalar solver."""
+def drive(problem: Problem, gen: Trace, first: Equilibrium | None = None) -> Branch:
+    """Run one continuation with the scalar solver (``first``: the answer to its first
+    request, already computed by the caller)."""
     try:
         request = next(gen)
+        if first is not None:
+            request = gen.send(first)
         while True:
             eq = solve(problem, request.x0, request.p, fallback=request.fallback,
                        escape_saddle=request.escape_saddle)
@@ -260,7 +263,7 @@ def drive_many(problem: Problem, mapped: MappedFGH, gens: Sequence[Trace]) -> li
             out[i] = stop.value
     while pending:
         ids = list(pending)
-        for chunk in range(0, len(ids), mapped.width):
+        for chunk in range(0, len(ids), mapped.width):   # a few dozen branches: one chunk
             part = ids[chunk:chunk + mapped.width]
             X0 = np.array([pending[i].x0 for i in part])
             P = np.array([pending[i].p for i in part])

@@ -20,6 +20,13 @@ import numpy as np
 
 from .compiled import Buffered, matrix
 
+try:   # numpy's LAPACK gufuncs without np.linalg's per-call error-state context (~2/3 of
+    # the call for the small systems solved here); errors are detected from the results
+    from numpy.linalg import _umath_linalg as _lapack
+    _solve, _cholesky = _lapack.solve1, _lapack.cholesky_lo
+except (ImportError, AttributeError):   # pragma: no cover - other numpy builds
+    _solve, _cholesky = np.linalg.solve, np.linalg.cholesky
+
 GRAD_TOL = 1e-8       # scaled gradient norm (N) accepted as stationary
 PD_TOL = 1e-9         # smallest eigenvalue of the scaled Hessian (N·mm) for "positive definite"
 STEP_LIMIT = 0.3      # largest Newton step, strut lengths / rad: a poor start cannot fly off
@@ -28,14 +35,16 @@ Evaluate = Callable[[np.ndarray, np.ndarray], tuple[float, np.ndarray, np.ndarra
 
 
 class FGH:
-    """(x, p) -> (U, ∇U, ∇²U) of one compiled Function with outputs U, grad, hess."""
+    """(x, p) -> (U, ∇U, ∇²U) of one compiled Function with outputs U, grad, hess (and
+    optionally more: :attr:`extra` holds the 4th output of the last call)."""
 
     def __init__(self, fgh: ca.Function):
         self.fn = fgh
         self.n = fgh.size1_in(0)
         self._b = Buffered(fgh)
         self._x, self._p = self._b.inputs
-        self._U, self._g, self._H = self._b.outputs
+        self._U, self._g, self._H = self._b.outputs[:3]
+        self.extra = self._b.outputs[3] if fgh.n_out() > 3 else None
 
     def __call__(self, x, p):
         self._x[:] = x
@@ -43,6 +52,23 @@ class FGH:
         self._b()
         n = self.n
         return float(self._U[0]), self._g.copy(), self._H.reshape(n, n).copy()  # H symmetric
+
+
+class GatedFGH:
+    """A compiled (U, ∇U, ∇²U, gate) plus a term evaluated only where the gate is
+    positive, i.e. where that term is not exactly zero (strut contact: most states have
+    none), summed."""
+
+    def __init__(self, fgh: ca.Function, gated: ca.Function):
+        self.core, self.gated = FGH(fgh), FGH(gated)
+        self.fn = fgh
+
+    def __call__(self, x, p):
+        U, g, H = self.core(x, p)
+        if self.core.extra[0] > 0:
+            Uc, gc, Hc = self.gated(x, p)
+            U, g, H = U + Uc, g + gc, H + Hc
+        return U, g, H
 
 
 @dataclass(frozen=True)
@@ -151,11 +177,14 @@ def _positive_definite(Hs: np.ndarray) -> bool:
     """Cholesky of Hs − ε·I succeeds iff every eigenvalue exceeds ε (5 µs, not 30 for
     an eigendecomposition)."""
     eps = PD_TOL * max(1.0, float(np.abs(Hs.diagonal()).max()))
-    try:
-        np.linalg.cholesky(Hs - eps * np.eye(len(Hs)))
-        return True
-    except np.linalg.LinAlgError:
-        return False
+    shifted = Hs.copy()
+    shifted.flat[::len(Hs) + 1] -= eps
+    with np.errstate(all="ignore"):
+        try:
+            L = _cholesky(shifted)
+        except np.linalg.LinAlgError:
+            return False
+    return bool(np.isfinite(L.diagonal()).all())
 
 
 def reduce_gauge(Hs: np.ndarray, G: np.ndarray) -> np.ndarray:
@@ -193,10 +222,10 @@ def _direction(Hs: np.ndarray, gs: np.ndarray) -> np.ndarray:
     # near a minimum H is positive definite and a plain solve is the cheapest;
     # otherwise shift the spectrum so that the step still goes downhill
     try:
-        dz = -np.linalg.solve(Hs, gs)
+        dz = -_solve(Hs, gs)
     except np.linalg.LinAlgError:
         dz = gs * 0.0
-    if not gs @ dz < 0:
+    if not gs @ dz < 0:   # False for NaN too (a singular H)
         w, v = np.linalg.eigh(Hs)
         shift = max(0.0, -w[0]) + 1e-6 * max(1.0, abs(w).max())
         dz = -(v @ ((v.T @ gs) / (w + shift)))
@@ -213,6 +242,11 @@ def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
     next iterate's when accepted.  Steps are taken in scaled coordinates (lengths in
     units of L, angles in radians) so that one step limit fits all of them.
     """
+    with np.errstate(all="ignore"):   # a non-finite step is caught, not printed
+        return _newton(problem, x0, p, max_iter)
+
+
+def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
     s, ss, _, _ = problem._scaling
     evaluate = problem.evaluate
     stop = problem.stop_tol * problem.length_ref
@@ -293,25 +327,41 @@ def _after_newton(problem: Problem, res: Equilibrium, x0, p, fallback: bool,
 
 # ----------------------------------------------------------------- lock-step (batched)
 class MappedFGH:
-    """(X, P) -> (U, ∇U, ∇²U) for ``width`` problems of one energy in one mapped call.
+    """(X, P) -> (U, ∇U, ∇²U) for k problems of one energy in one mapped call.
 
-    ``X`` is (width, n), ``P`` (width, m); rows beyond the problems in use are padding.
+    ``X`` is (k, n), ``P`` (k, m).  A mapped Function has a fixed width, and every slot
+    is evaluated: the call uses the narrowest power of two >= k (each width built once),
+    so padding never doubles the work.
     """
 
-    def __init__(self, fgh: ca.Function, width: int):
-        self.width, self.n = width, fgh.size1_in(0)
-        self.m = fgh.size1_in(1)
-        self._b = Buffered(fgh.map(width))
-        self._X, self._P = self._b.inputs
-        self._U, self._G, self._H = self._b.outputs
+    def __init__(self, fgh: ca.Function, width: int = 32):
+        self.fgh, self.width = fgh, width
+        self.n, self.m = fgh.size1_in(0), fgh.size1_in(1)
+        self._maps: dict[int, Buffered] = {}
+        self.calls = 0
+
+    def _mapped(self, k: int) -> tuple[int, Buffered]:
+        w = 1
+        while w < k:
+            w *= 2
+        b = self._maps.get(w)
+        if b is None:
+            b = self._maps[w] = Buffered(self.fgh.map(w) if w > 1 else self.fgh)
+        return w, b
 
     def __call__(self, X: np.ndarray, P: np.ndarray):
-        w, n = self.width, self.n
-        self._X.reshape(w, n)[:] = X   # mapped inputs are n × width, column-major
-        self._P.reshape(w, self.m)[:] = P
-        self._b()
-        return (self._U.copy(), self._G.reshape(w, n).copy(),
-                self._H.reshape(w, n, n).copy())
+        k, n = len(X), self.n
+        w, b = self._mapped(k)
+        Xb, Pb = b.inputs
+        Xb.reshape(w, n)[:k] = X   # mapped inputs are n × width, column-major
+        Pb.reshape(w, self.m)[:k] = P
+        if w > k:                  # padding: copies of the first problem
+            Xb.reshape(w, n)[k:] = X[0]
+            Pb.reshape(w, self.m)[k:] = P[0]
+        b()
+        self.calls += 1
+        U, G, H = b.outputs[:3]
+        return U[:k].copy(), G.reshape(w, n)[:k].copy(), H.reshape(w, n, n)[:k].copy()
 
 
 def newton_batch(problem: Problem, mapped: MappedFGH, X0: np.ndarray, P: np.ndarray,
@@ -319,61 +369,75 @@ def newton_batch(problem: Problem, mapped: MappedFGH, X0: np.ndarray, P: np.ndar
     """:func:`newton` for each row of ``X0`` (with the parameters of the same row of
     ``P``), all rows advanced together: one mapped call evaluates every row's current
     point or line-search trial.  Each row takes exactly the steps it would take alone."""
+    with np.errstate(all="ignore"):
+        return _newton_batch(problem, mapped, np.asarray(X0, float), np.asarray(P, float), max_iter)
+
+
+def _newton_batch(problem, mapped, X0, P, max_iter):
+    """The vectorised iteration: the same steps, line searches and tests as
+    :func:`_newton`, on every unfinished row at once."""
     k = len(X0)
-    if k > mapped.width:
-        raise ValueError(f"{k} problems for a mapped width of {mapped.width}")
     s, ss, _, _ = problem._scaling
     stop = problem.stop_tol * problem.length_ref
-    w = mapped.width
-    Xb = np.repeat(np.asarray(X0, float)[:1], w, axis=0)
-    Pb = np.repeat(np.asarray(P, float)[:1], w, axis=0)
-    Xb[:k], Pb[:k] = X0, P
-    Ub, Gb, Hb = mapped(Xb, Pb)
-    X, U, G, H = Xb[:k].copy(), Ub[:k].copy(), Gb[:k].copy(), Hb[:k].copy()
+    U, G, H = mapped(X0, P)
+    X = X0.copy()
     out: list[Equilibrium | None] = [None] * k
     it = np.zeros(k, int)
-    active = list(range(k))
-    while active:
-        # rows that stop now, the others take one Newton step with a line search
-        stepping = []
-        for i in active:
-            gs = G[i] * s
-            if np.abs(gs).max() < stop:
-                out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton", "")
-            elif it[i] >= max_iter:
-                out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], max_iter, "newton",
-                                f"no convergence in {max_iter} iterations")
-            else:
-                stepping.append(i)
-        if not stepping:
+    active = np.arange(k)
+    while len(active):
+        gs = G[active] * s
+        done = np.abs(gs).max(axis=1) < stop
+        for i in active[done]:
+            out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton", "")
+        over = ~done & (it[active] >= max_iter)
+        for i in active[over]:
+            out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], max_iter, "newton",
+                            f"no convergence in {max_iter} iterations")
+        keep = ~done & ~over
+        stepping, gs = active[keep], gs[keep]
+        if not len(stepping):
             break
         it[stepping] += 1
-        dX = {i: _direction(H[i] * ss, G[i] * s) * s for i in stepping}
-        t = {i: 1.0 for i in stepping}
-        searching = list(stepping)
+        dz = _directions(H[stepping] * ss, gs)
+        dX = dz * s
+        slope = np.einsum("ij,ij->i", G[stepping], dX)
+        slack = 1e-12 * np.maximum(1.0, np.abs(U[stepping]))
+        t = np.ones(len(stepping))
+        pending = np.arange(len(stepping))      # positions in `stepping` still searching
         for _ in range(30):
-            for j, i in enumerate(searching):
-                Xb[j] = X[i] + t[i] * dX[i]
-                Pb[j] = P[i]
-            Ub, Gb, Hb = mapped(Xb, Pb)
-            still = []
-            for j, i in enumerate(searching):
-                slope = G[i] @ dX[i]
-                slack = 1e-12 * max(1.0, abs(U[i]))
-                if Ub[j] <= U[i] + 1e-4 * t[i] * slope + slack:   # False for NaN too
-                    X[i], U[i], G[i], H[i] = Xb[j], Ub[j], Gb[j], Hb[j]
-                else:
-                    t[i] *= 0.5
-                    still.append(i)
-            searching = still
-            if not searching:
+            rows = stepping[pending]
+            Xt = X[rows] + t[pending, None] * dX[pending]
+            Ut, Gt, Ht = mapped(Xt, P[rows])
+            ok = Ut <= U[rows] + 1e-4 * t[pending] * slope[pending] + slack[pending]   # NaN: False
+            acc = rows[ok]
+            X[acc], U[acc], G[acc], H[acc] = Xt[ok], Ut[ok], Gt[ok], Ht[ok]
+            pending = pending[~ok]
+            t[pending] *= 0.5
+            if not len(pending):
                 break
-        for i in searching:   # line search failed
+        for i in stepping[pending]:   # line search failed
             out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton",
                             "line search failed")
-        active = [i for i in stepping if out[i] is None]
+        failed = set(stepping[pending].tolist())
+        active = np.array([i for i in stepping if i not in failed], int)
     return out  # type: ignore[return-value]
 
 
-__all__ = ["GRAD_TOL", "PD_TOL", "Problem", "Equilibrium", "FGH", "MappedFGH", "newton",
+def _directions(Hs: np.ndarray, gs: np.ndarray) -> np.ndarray:
+    """:func:`_direction` for a stack of problems (rows of ``gs``)."""
+    try:
+        dz = -np.linalg.solve(Hs, gs[..., None])[..., 0]
+    except np.linalg.LinAlgError:   # one singular matrix: solve them one by one
+        return np.array([_direction(h, g) for h, g in zip(Hs, gs)])
+    descent = np.array([g @ d < 0 for g, d in zip(gs, dz)])
+    out = dz
+    for j in np.flatnonzero(~descent):
+        out[j] = _direction(Hs[j], gs[j])
+    big = np.abs(out).max(axis=1)
+    limited = big > STEP_LIMIT
+    out[limited] *= (STEP_LIMIT / big[limited])[:, None]
+    return out
+
+
+__all__ = ["GRAD_TOL", "PD_TOL", "Problem", "Equilibrium", "FGH", "GatedFGH", "MappedFGH", "newton",
            "newton_batch", "ipopt", "solve", "verify", "reduce_gauge", "matrix"]

@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from modarm.errors import ConfigError, HardwareError
@@ -226,6 +227,10 @@ class RerunSink:
         self._last_t = 0.0
         self._closed = False
         self._styled: set[str] = set()
+        self._rows: list[list[float]] = []
+        self._row_cols: list[str] = []
+        self._row_sig: tuple | None = None
+        self._valve_version = 0
         #: Cumulative wall time (s) per activity, for bench/rerun_sink_bench.py.
         self.timings: dict[str, float] = defaultdict(float)
         self._log_static()
@@ -240,8 +245,11 @@ class RerunSink:
 
     def valves(self, t_s: float, commands: Mapping[str, ValveCommand]) -> None:
         """Record valve commands (0 vented / 1 energised) at run time ``t_s`` (s)."""
+        self._spill_rows()   # the valve plots get this sample in time order
         for valve, command in commands.items():
             state = 1.0 if command.energised else 0.0
+            if valve not in self._valve_state:
+                self._valve_version += 1   # a new column in the tick rows
             self._valve_state[valve] = state
             self._scalar(self._path("valves", valve), t_s, state, f"{valve} (0/1)")
         self._tick(t_s)
@@ -269,23 +277,25 @@ class RerunSink:
             base-frame arrays, mm), a task's scalars and shapes, other scalars.
         """
         t0 = time.perf_counter()
-        for valve, p in state.pressures_mpa.items():
-            self._scalar(self._path("pressure", valve), t_s, float(p), f"{valve} (MPa)")
-        # Valve states are commands, known only when they change; repeating them each
-        # tick makes the plot a clean step and keeps every plot on the same samples.
-        for valve, v in self._valve_state.items():
-            self._scalar(self._path("valves", valve), t_s, v, f"{valve} (0/1)")
-        for module in state.modules:
-            name = module.name
-            self._scalar(self._path("psi", name), t_s, float(module.psi_deg), f"ψ {name} (deg)")
-            self._scalar(self._path("height", name), t_s, float(module.height_mm), f"h {name} (mm)")
-            if module.bend_deg is not None:
-                self._scalar(self._path("bend", name), t_s, float(module.bend_deg), f"bend {name} (deg)")
-        if state.tip_rotation_deg is not None:
-            self._scalar("plots/tip_rotation", t_s, float(state.tip_rotation_deg), "tip rotation (deg)")
+        # One row per tick, columns fixed by the layout of the telemetry (the same at
+        # every tick of a run): ~20 scalars for the price of one append.
+        pressures, valves, modules = state.pressures_mpa, self._valve_state, state.modules
         scalars: tuple[Scalar, ...] = state.scalars + (state.task.scalars if state.task else ())
-        for sc in scalars:
-            self._scalar(self._plot(sc.key), t_s, float(sc.value), sc.label)
+        sig = (len(pressures), self._valve_version, len(modules), state.tip_rotation_deg is None,
+               len(scalars), modules[0].bend_deg is None if modules else True)
+        if sig != self._row_sig:
+            self._new_layout(sig, state, scalars)
+        row = [t_s, *pressures.values(), *valves.values()]
+        if modules and modules[0].bend_deg is not None:
+            for m in modules:
+                row += (m.psi_deg, m.height_mm, m.bend_deg)
+        else:
+            for m in modules:
+                row += (m.psi_deg, m.height_mm)
+        if state.tip_rotation_deg is not None:
+            row.append(state.tip_rotation_deg)
+        row += [sc.value for sc in scalars]
+        self._rows.append(row)
         if t_s >= self._next_geometry_t:
             # Schedule on the ideal grid, not on t_s, so 100 Hz ticks decimate
             # evenly to 25 Hz instead of drifting by float jitter.
@@ -322,6 +332,7 @@ class RerunSink:
     def flush(self) -> None:
         """Send all buffered rows now (normally automatic, every ``flush_every_s``)."""
         t0 = time.perf_counter()
+        self._spill_rows()
         # Nearly every series is sampled on the same ticks: build each distinct time
         # column once per flush instead of once per series.
         time_columns: list[tuple[list[float], rr.TimeColumn]] = []
@@ -367,6 +378,45 @@ class RerunSink:
             path = self._paths[("", key)] = "plots/" + "/".join(_part(k) for k in key.split("/"))
         return path
 
+    def _new_layout(self, sig, state: Telemetry, scalars) -> None:
+        """The columns of the tick rows from now on (paths, labels), named once."""
+        self._spill_rows()
+        cols = [(self._path("pressure", v), f"{v} (MPa)") for v in state.pressures_mpa]
+        # Valve states are commands, known only when they change; repeating them each
+        # tick makes the plot a clean step and keeps every plot on the same samples.
+        cols += [(self._path("valves", v), f"{v} (0/1)") for v in self._valve_state]
+        for m in state.modules:
+            cols += [(self._path("psi", m.name), f"ψ {m.name} (deg)"),
+                     (self._path("height", m.name), f"h {m.name} (mm)")]
+            if m.bend_deg is not None:
+                cols.append((self._path("bend", m.name), f"bend {m.name} (deg)"))
+        if state.tip_rotation_deg is not None:
+            cols.append(("plots/tip_rotation", "tip rotation (deg)"))
+        cols += [(self._plot(sc.key), sc.label) for sc in scalars]
+        for path, label in cols:
+            self._series(path, label)
+        self._row_cols, self._row_sig = [c for c, _ in cols], sig
+
+    def _spill_rows(self) -> None:
+        """Move the buffered tick rows into the per-series buffers."""
+        if not self._rows:
+            return
+        table = np.array(self._rows, dtype=float)
+        times = table[:, 0].tolist()
+        for k, path in enumerate(self._row_cols, start=1):
+            buffer = self._scalars[path]
+            buffer[0].extend(times)
+            buffer[1].extend(table[:, k].tolist())
+        self._rows.clear()
+
+    def _series(self, path: str, label: str) -> list:
+        buffer = self._scalars.get(path)
+        if buffer is None:
+            # First sample of this series: name it once, statically.
+            self._rec.log(path, rr.SeriesLines(names=label, widths=1.5), static=True)
+            buffer = self._scalars[path] = ([], [])
+        return buffer
+
     def _path(self, plot: str, name: str) -> str:
         # Cached: escaping and formatting ~40 paths per tick would cost more than
         # buffering the values.
@@ -377,11 +427,7 @@ class RerunSink:
         return path
 
     def _scalar(self, path: str, t_s: float, value: float, label: str) -> None:
-        buffer = self._scalars.get(path)
-        if buffer is None:
-            # First sample of this series: name it once, statically.
-            self._rec.log(path, rr.SeriesLines(names=label, widths=1.5), static=True)
-            buffer = self._scalars[path] = ([], [])
+        buffer = self._series(path, label)
         buffer[0].append(t_s)
         buffer[1].append(value)
 
@@ -472,7 +518,8 @@ class RerunSink:
                     continue
                 strips = np.concatenate(frames)
                 columns = rr.LineStrips3D.columns(
-                    strips=strips, colors=None if colors is None else np.concatenate(colors))
+                    strips=_strips_array(strips),
+                    colors=None if colors is None else np.concatenate(colors))
                 self._rec.send_columns(f"{base}/{kind}", times,
                                        columns.partition([per_frame] * n_frames))
                 frames.clear()
@@ -521,7 +568,7 @@ class RerunSink:
                 self._rec.log(entity, rr.LineStrips3D.from_fields(colors=[first.color],
                                                                    radii=first.radius_mm), static=True)
             strips = [np.asarray(s.strips, float) for _, s in frames]
-            columns = rr.LineStrips3D.columns(strips=np.concatenate(strips))
+            columns = rr.LineStrips3D.columns(strips=_strips_array(np.concatenate(strips)))
             self._rec.send_columns(entity, times, columns.partition([len(s) for s in strips]))
         else:
             if entity not in self._styled:
@@ -531,6 +578,20 @@ class RerunSink:
             self._rec.send_columns(entity, times, rr.Points3D.columns(
                 positions=np.concatenate(points)).partition([len(p) for p in points]))
         self._styled.add(entity)
+
+
+def _strips_array(strips: np.ndarray) -> pa.Array:
+    """(N, K, 3) polylines of equal length as rerun's LineStrip3D arrow array, built in one
+    go (rerun's own conversion computes the offsets strip by strip in Python)."""
+    n, k = strips.shape[0], strips.shape[1]
+    inner = pa.FixedSizeListArray.from_arrays(
+        pa.array(np.ascontiguousarray(strips, dtype=np.float32).reshape(-1)),
+        type=_STRIP_TYPE.value_type)
+    offsets = pa.array(np.arange(0, n * k + 1, k, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, inner, type=_STRIP_TYPE)
+
+
+_STRIP_TYPE = rr.components.LineStrip3DBatch._ARROW_DATATYPE
 
 
 def _quaternion(state: Telemetry) -> np.ndarray:

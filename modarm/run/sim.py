@@ -20,6 +20,7 @@ at every tick it decides how the arm is solved and reports its own telemetry.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import defaultdict
@@ -171,12 +172,15 @@ class SimBackend:
                    groups: Mapping[str, float]) -> Telemetry:
         modules = tuple(ModuleTelemetry(m.name, float(p), float(h))
                         for m, p, h in zip(self.arm.modules, state.psi_deg, state.height_mm))
-        shape = None
+        shape, task = None, None
+        if self.task is not None:
+            task = self.task.telemetry(t_s, state)
         # the 3D drawing only at geometry_hz: the sink would decimate it anyway
         if self.geometry and t_s >= self._next_geometry_s - 1e-9:
             shape = drawing(self.arm, state, groups)
             self._next_geometry_s = t_s + 1.0 / self.geometry_hz
-        task = self.task.telemetry(t_s, state) if self.task is not None else None
+            if task is not None:
+                task = dataclasses.replace(task, shapes=tuple(self.task.shapes(state)))
         return Telemetry(pressures_mpa=dict(valve_p), modules=modules,
                          tip_rotation_deg=float(state.tip_rotation_abs_deg),
                          tip_position_mm=state.tip_position_mm,

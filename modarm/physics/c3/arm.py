@@ -81,6 +81,9 @@ class C3Kinematics(ArmKinematics):
     def psi_height(self, x):
         return x[self.psi_idx], x[self.h_idx]
 
+    def tip_rotation(self, x):
+        return float(x[self.psi_idx].sum())
+
     def tip(self, x):
         rot = float(x[self.psi_idx].sum())
         c, s = math.cos(rot), math.sin(rot)
@@ -187,7 +190,9 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
         const[lay.slices["pressure"]] = 0.0
         const[lay.slices["weight"]] = 0.0
         pmap = AffineMap.build(lay.size, terms, const)
-        pieces.append(Piece(slot.name, E.fgh, (lambda E=E: E.f), m, pmap))
+        pieces.append(Piece(slot.name, E.fgh, (lambda E=E: E.core_f), m, pmap))
+        pieces.append(Piece(f"{slot.name}.contact", E.contact_fgh, (lambda E=E: E.contact_f), m, pmap,
+                            gate=len(pieces) - 1))
         g_off += len(slot.groups)
         e_off += len(slot.extra_names)
     kin = C3Kinematics(slots, maps)
@@ -203,7 +208,7 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
     extra_defaults = np.array([d for s in slots for d in s.model.extra.defaults], float)
     return ArmModel("c3", tuple(s.name for s in slots), tuple(names), np.array(scale),
                     np.array(x_rest), layout, group_names, extra_names, extra_defaults, assembly,
-                    kin, tuple(s.model for s in slots), tuple(range(k)),
+                    kin, tuple(s.model for s in slots), tuple(range(0, 2 * k, 2)),
                     float(np.mean([s.model.L for s in slots])), lateral_loads=False)
 
 

@@ -21,7 +21,7 @@ from .. import contact
 from ..arrangements import Orbit
 from ..compiled import Buffered, cache_key, compiled, source_digest
 from ..materials import Materials
-from ..newton import Problem
+from ..newton import GatedFGH, Problem
 from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout
 from ..topology import (STRUT_INDEX, STRUT_PAIR_ORBITS, THREAD_ORBITS, VERTEX_INDEX, RestShape)
 from .geometry import COORD_NAMES, LENGTH_COORDS, bottom_centroid, vertices
@@ -121,6 +121,12 @@ class C3Model:
 
     def expression(self, q, p, V=None):
         """U as a CasADi expression of symbols ``q`` (8) and ``p`` (layout.size)."""
+        V = vertices(q, self.L) if V is None else V
+        return self.core_expression(q, p, V) + self.contact_expression(q, p, V)
+
+    def core_expression(self, q, p, V=None):
+        """U without the strut-contact penalty (zero unless two struts are within the
+        contact distance: it is a piece of its own, evaluated only then)."""
         lay = self.layout
         V = vertices(q, self.L) if V is None else V
         th = self.materials.thread
@@ -138,12 +144,20 @@ class C3Model:
         U += -p[lay.slices["torque"]][0] * q[PSI] + p[lay.slices["axial"]][0] * q[H]
         z_mid = [0.5 * (V[i, 2] + V[j, 2]) for i, j in STRUT_INDEX]
         U += -p[lay.slices["weight"]][0] * sum(z_mid)
-        d_c, k_c = p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0]
-        pairs = [STRUT_PAIR_ORBITS[k] for k in range(len(STRUT_PAIR_ORBITS))]
-        for d in contact.strut_distances_sx(V, pairs):
-            U += 3 * contact.penalty(d, d_c, k_c)
         if self.extra.energy is not None:
             U += self.extra.energy(q, self._frame(V), self._extra_syms(p))
+        return U
+
+    def contact_expression(self, q, p, V=None):
+        """The strut-contact penalty: once two strut axes come closer than
+        ``contact_mm`` (strut Ø + muscle Ø), ½ k (d_c − d)² per pair, three pairs per
+        C3 orbit.  k = 0 in the paper's study, which stops at first contact instead."""
+        V = vertices(q, self.L) if V is None else V
+        lay = self.layout
+        d_c, k_c = p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0]
+        U = 0
+        for d in contact.strut_distances_sx(V, STRUT_PAIR_ORBITS):
+            U += 3 * contact.penalty(d, d_c, k_c)
         return U
 
     def _extra_syms(self, p) -> dict:
@@ -161,7 +175,8 @@ class C3Model:
     def _symbols(self):
         q = ca.SX.sym("q", 8)
         p = ca.SX.sym("p", self.layout.size)
-        return q, p, self.expression(q, p)
+        V = vertices(q, self.L)
+        return q, p, self.core_expression(q, p, V), self.contact_expression(q, p, V)
 
     def energy_function(self) -> ca.Function:
         """(q, p) -> U, symbolic."""
@@ -169,26 +184,60 @@ class C3Model:
 
     @functools.cached_property
     def f(self) -> ca.Function:
-        q, p, U = self._symbols
-        return ca.Function(f"{self.label}_U", [q, p], [U], ["q", "p"], ["U"])
+        """(q, p) -> U with every term (contact included), symbolic."""
+        q, p, U, Uc = self._symbols
+        return ca.Function(f"{self.label}_U", [q, p], [U + Uc], ["q", "p"], ["U"])
 
     @functools.cached_property
-    def fgh(self) -> ca.Function:
-        """(q, p) -> (U, ∇U, ∇²U) in one compiled call (C when a compiler is there)."""
-        name = f"c3_{self.label}_fgh"
+    def core_f(self) -> ca.Function:
+        q, p, U, _ = self._symbols
+        return ca.Function(f"{self.label}_core_U", [q, p], [U], ["q", "p"], ["U"])
 
+    @functools.cached_property
+    def contact_f(self) -> ca.Function:
+        q, p, _, Uc = self._symbols
+        return ca.Function(f"{self.label}_contact_U", [q, p], [Uc], ["q", "p"], ["U"])
+
+    def _fgh(self, name: str, which: int, gate: bool = False) -> ca.Function:
         def build():
-            q, p, U = self._symbols
+            q, p = self._symbols[:2]
+            U = self._symbols[which]
             # dense outputs: the solvers read them through raw buffers
             g = ca.densify(ca.gradient(U, q))
             Hm = ca.densify(ca.hessian(U, q)[0])
-            return ca.Function(name, [q, p], [U, g, Hm], ["q", "p"], ["U", "grad", "hess"])
+            outs, names = [U, g, Hm], ["U", "grad", "hess"]
+            if gate:
+                outs.append(self._gate_expression(q, p))
+                names.append("contact_gate")
+            return ca.Function(name, [q, p], outs, ["q", "p"], names)
         return compiled(name, self._key, build, self.on_compile)
+
+    def _gate_expression(self, q, p):
+        """> 0 when the contact penalty is not exactly zero: the stiffness is on and the
+        closest struts are nearer than the contact distance (mm)."""
+        lay = self.layout
+        d_c, k_c = p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0]
+        d = ca.vertcat(*contact.strut_distances_sx(vertices(q, self.L), STRUT_PAIR_ORBITS))
+        return ca.if_else(k_c > 0, d_c - ca.mmin(d), -1)
+
+    @functools.cached_property
+    def fgh(self) -> ca.Function:
+        """(q, p) -> (U, ∇U, ∇²U, contact gate) of every term but contact, one compiled
+        call (C when a compiler is there); the gate is > 0 when :attr:`contact_fgh` is not
+        exactly zero."""
+        return self._fgh(f"c3_{self.label}_fgh", 2, gate=True)
+
+    @functools.cached_property
+    def contact_fgh(self) -> ca.Function:
+        """(q, p) -> (U, ∇U, ∇²U) of the contact penalty alone (2/3 of the module's
+        instructions: it is evaluated only when :meth:`contact_active`)."""
+        return self._fgh("c3_contact_fgh", 3)
 
     @functools.cached_property
     def problem(self) -> Problem:
         """The module alone (A11 fixed, as in the paper's statics) as a solver Problem."""
-        return Problem.of(self.fgh, self.scale, self.L, lambda: self.f)
+        return Problem(GatedFGH(self.fgh, self.contact_fgh), self.scale, self.L,
+                       lambda: self.f, fgh=self.fgh)
 
     # ------------------------------------------------------------------ parameters
     def params(self, pressure: Sequence[float] | float = 0.0, *, installed=None, torque: float = 0.0,

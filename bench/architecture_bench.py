@@ -1,0 +1,115 @@
+"""The architecture issue's speed targets, against the code before it, in the same run.
+
+    .venv/bin/python bench/architecture_bench.py [--rounds 5]
+
+Measured, each in fresh processes alternating with the baseline commit
+(``bench/baseline.py``, ``ISSUE8_BASELINE``):
+
+* the study sweep after start-up (``run_study`` with the graph already built), median of
+  5 sweeps per process: target <= 60 ms;
+* ``modarm study`` wall time, the whole command: target <= 0.35 s;
+* the simulated cap opening (``sequences/cap_opening.yaml``, fast mode) without rerun
+  (a run log only) and with rerun (a recording file and the 3D drawing), median of 3
+  runs per process: targets >= 60x and >= 40x real time.
+
+Both sides run with one BLAS thread (as the CLI does).  Ratios are baseline / today.
+Never fails: it reports.
+"""
+from __future__ import annotations
+
+import argparse
+import textwrap
+
+from baseline import ISSUE8_BASELINE, alternate, baseline_tree, median
+
+PIN = textwrap.dedent("""
+    import ctypes, glob, os, numpy as np, json, statistics, time, tempfile
+    for lib in glob.glob(os.path.join(os.path.dirname(np.__file__) + ".libs", "*openblas*")):
+        h = ctypes.CDLL(lib)
+        for n in ("scipy_openblas_set_num_threads64_", "openblas_set_num_threads"):
+            if hasattr(h, n):
+                getattr(h, n)(1)
+""")
+
+STUDY_TODAY = PIN + textwrap.dedent("""
+    from modarm.config.materials import default_materials
+    from modarm.study import StudyConfig, run_study, study_energy
+    cfg = StudyConfig(default_materials()); E = study_energy(cfg)
+    run_study(cfg, energy=E)
+    ts = []
+    for _ in range(5):
+        t = time.perf_counter(); run_study(cfg, energy=E); ts.append(time.perf_counter() - t)
+    print(json.dumps({"sweep_s": statistics.median(ts)}))
+""")
+STUDY_BASE = STUDY_TODAY   # the same API before and after
+
+CLI_STUDY = textwrap.dedent("""
+    import json, subprocess, sys, time
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "modarm.cli", "study"], check=True, capture_output=True)
+    print(json.dumps({"wall_s": time.perf_counter() - t}))
+""")
+
+SIM_TODAY = PIN + textwrap.dedent("""
+    from modarm.api import load_sequence, make_sim_backend
+    from modarm.run.runlog import RunLog
+    from modarm.run.rerun_sink import RerunSink
+    from modarm.run.sequencer import Sequencer
+    seq = load_sequence("sequences/cap_opening.yaml")
+    def go(rerun):
+        be = make_sim_backend(seq, geometry=rerun)
+        sinks = [RunLog()] + ([RerunSink(tempfile.mktemp(suffix=".rrd"))] if rerun else [])
+        t = time.perf_counter()
+        Sequencer(seq.plan, be, sinks, "fast", valves=seq.valves, supply_mpa=0.4).run()
+        return time.perf_counter() - t
+    go(False)
+    plain = statistics.median(go(False) for _ in range(3))
+    rr = statistics.median(go(True) for _ in range(3))
+    print(json.dumps({"plain_s": plain, "rerun_s": rr}))
+""")
+SIM_BASE = PIN + textwrap.dedent("""
+    from modarm.config.sequence import load_sequence, valve_specs
+    from modarm.run.cli import make_sim_backend
+    from modarm.run.runlog import RunLog
+    from modarm.run.rerun_sink import RerunSink
+    from modarm.run.sequencer import Sequencer
+    seq = load_sequence("sequences/cap_opening.yaml")
+    def go(rerun):
+        be = make_sim_backend(seq, geometry=rerun)
+        sinks = [RunLog()] + ([RerunSink(tempfile.mktemp(suffix=".rrd"))] if rerun else [])
+        t = time.perf_counter()
+        Sequencer(seq.plan, be, sinks, "fast", valves=valve_specs(seq.arm), supply_mpa=0.4).run()
+        return time.perf_counter() - t
+    go(False)
+    plain = statistics.median(go(False) for _ in range(3))
+    rr = statistics.median(go(True) for _ in range(3))
+    print(json.dumps({"plain_s": plain, "rerun_s": rr}))
+""")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rounds", type=int, default=5)
+    args = ap.parse_args()
+    tree = baseline_tree(ISSUE8_BASELINE)
+    run_s = 17.5
+    print(f"baseline: commit {ISSUE8_BASELINE} (before the architecture issue); {args.rounds} "
+          f"alternating rounds, medians")
+    new, old = alternate(STUDY_TODAY, STUDY_BASE, tree, args.rounds)
+    n, o = median(new, "sweep_s"), median(old, "sweep_s")
+    print(f"study sweep after start-up   today {1e3 * n:7.1f} ms   baseline {1e3 * o:7.1f} ms   "
+          f"{o / n:5.2f}x faster   target <= 60 ms: {'met' if n <= 0.060 else 'MISSED'}")
+    new, old = alternate(CLI_STUDY, CLI_STUDY, tree, args.rounds)
+    n, o = median(new, "wall_s"), median(old, "wall_s")
+    print(f"`modarm study` wall          today {n:7.3f} s    baseline {o:7.3f} s    "
+          f"{o / n:5.2f}x faster   target <= 0.35 s: {'met' if n <= 0.35 else 'MISSED'}")
+    new, old = alternate(SIM_TODAY, SIM_BASE, tree, args.rounds)
+    for key, label, target in (("plain_s", "without rerun", 60), ("rerun_s", "with rerun", 40)):
+        n, o = median(new, key), median(old, key)
+        print(f"cap opening {label:<14}   today {run_s / n:6.1f}x real time   baseline "
+              f"{run_s / o:6.1f}x   {o / n:5.2f}x faster   target >= {target}x: "
+              f"{'met' if run_s / n >= target else 'MISSED'}")
+
+
+if __name__ == "__main__":
+    main()

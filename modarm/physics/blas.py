@@ -1,0 +1,72 @@
+"""One BLAS thread for modarm's small dense solves.
+
+numpy's OpenBLAS starts one thread per core and lets them spin between calls.  modarm
+solves thousands of 8- to 150-coordinate systems in a row: threads gain nothing there,
+and on a 2-core machine their spinning competes with the solver itself (measured: the
+simulated cap opening takes ~15 % more wall time and ~35 % more CPU time with
+the default threading; under load a 113-coordinate solve went from 0.3 ms to 1.7 ms).
+:func:`single_threaded` sets one thread for the duration of a ``with`` block and
+restores the previous number after; the CLI uses it for the whole process.  Without
+an OpenBLAS it does nothing.
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import functools
+from pathlib import Path
+
+_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+            "openblas_set_num_threads64_", "openblas_set_num_threads")
+_GETTERS = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads",
+            "openblas_get_num_threads64_", "openblas_get_num_threads")
+
+
+@functools.lru_cache(maxsize=1)
+def _openblas():
+    """(set, get) of the OpenBLAS numpy loaded, or None."""
+    import numpy as np
+    folders = [Path(np.__file__).resolve().parent.parent / "numpy.libs",
+               Path(np.__file__).resolve().parent / ".dylibs"]
+    for folder in folders:
+        for lib in sorted(folder.glob("*openblas*")) if folder.is_dir() else ():
+            try:
+                handle = ctypes.CDLL(str(lib))
+            except OSError:
+                continue
+            setter = next((getattr(handle, n) for n in _SETTERS if hasattr(handle, n)), None)
+            getter = next((getattr(handle, n) for n in _GETTERS if hasattr(handle, n)), None)
+            if setter is not None and getter is not None:
+                setter.argtypes, setter.restype = [ctypes.c_int], None
+                getter.argtypes, getter.restype = [], ctypes.c_int
+                return setter, getter
+    return None
+
+
+def threads() -> int | None:
+    """BLAS threads now (None: no OpenBLAS found)."""
+    found = _openblas()
+    return None if found is None else int(found[1]())
+
+
+def set_threads(n: int) -> None:
+    found = _openblas()
+    if found is not None:
+        found[0](int(n))
+
+
+@contextlib.contextmanager
+def single_threaded():
+    """One BLAS thread inside the block (see the module docstring)."""
+    before = threads()
+    if before is None or before == 1:
+        yield
+        return
+    set_threads(1)
+    try:
+        yield
+    finally:
+        set_threads(before)
+
+
+__all__ = ["single_threaded", "threads", "set_threads"]
