@@ -24,15 +24,17 @@ os.environ.setdefault("CI", "1")  # rerun 0.41: no usage analytics when CI is se
 import numpy as np  # noqa: E402
 import rerun as rr  # noqa: E402
 
-from modarm.run.backend import ValveCommand  # noqa: E402
+from modarm.plan import ValveCommand  # noqa: E402
 from modarm.run.rerun_sink import RerunSink  # noqa: E402
+from modarm.telemetry import (ArmDrawing, ArmTopology, ModuleTelemetry, Scalar,  # noqa: E402
+                              TaskTelemetry, Telemetry)
 
 RATE_HZ = 100
 MODULES = tuple(f"module_{i + 1}" for i in range(4))
 VALVES = tuple(f"V{i + 1}" for i in range(8))
 
 
-def synthetic_states(seconds: float) -> list[tuple[float, dict[str, object]]]:
+def synthetic_states(seconds: float) -> list[tuple[float, Telemetry]]:
     """Precomputed ticks: (t_s, state) as the simulated backend produces them."""
     rng = np.random.default_rng(0)
     n_vertices = 12 * len(MODULES)
@@ -41,21 +43,21 @@ def synthetic_states(seconds: float) -> list[tuple[float, dict[str, object]]]:
     muscles = np.concatenate([rng.integers(0, 12, (12, 4)) + 12 * m for m in range(len(MODULES))])
     owner = np.repeat(np.arange(len(MODULES)), 12)
     base = rng.normal(scale=40.0, size=(n_vertices, 3)) + owner[:, None] * [0, 0, 110.0]
+    topo = ArmTopology(MODULES, struts, threads, muscles, ("g",) * len(muscles), owner)
     ticks = []
     for k in range(int(seconds * RATE_HZ) + 1):
         t = k / RATE_HZ
         w = np.pi * t
-        ticks.append((t, {
-            "pressures_mpa": {v: 0.2 + 0.1 * np.sin(w + i) for i, v in enumerate(VALVES)},
-            "modules": [{"name": n, "psi_deg": 40 + np.sin(w), "height_mm": 110.0}
-                        for n in MODULES],
-            "tip_rotation_deg": 80 * np.sin(w), "tip_position_mm": [0.0, 0.0, 440.0],
-            "cap_angle_deg": 10 * t, "grip_force_n": 2.0,
-            "geometry": {"vertices": base * (1 + 0.01 * np.sin(w)), "struts": struts,
-                         "threads": threads, "muscles": muscles,
-                         "muscle_pressure_mpa": np.full(len(muscles), 0.3),
-                         "module_of_vertex": owner},
-        }))
+        # the simulated backend draws at 25 Hz only: every 4th tick carries the drawing
+        drawing = (ArmDrawing(topo, base * (1 + 0.01 * np.sin(w)), np.full(len(muscles), 0.3))
+                   if k % 4 == 0 else None)
+        ticks.append((t, Telemetry(
+            pressures_mpa={v: 0.2 + 0.1 * np.sin(w + i) for i, v in enumerate(VALVES)},
+            modules=tuple(ModuleTelemetry(n, 40 + np.sin(w), 110.0) for n in MODULES),
+            tip_rotation_deg=80 * np.sin(w), tip_position_mm=np.array([0.0, 0.0, 440.0]),
+            task=TaskTelemetry("cap", scalars=(Scalar("cap_angle", "cap angle (deg)", 10 * t),
+                                               Scalar("grip_force", "grip force (N)", 2.0))),
+            drawing=drawing)))
     return ticks
 
 
@@ -84,13 +86,14 @@ def time_naive(ticks, folder: Path) -> float:
     t0 = time.perf_counter()
     for t, state in ticks:
         rec.set_time("run_time", duration=t)
-        for v, p in state["pressures_mpa"].items():
+        for v, p in state.pressures_mpa.items():
             rec.log(f"plots/pressure/{v}", rr.Scalars(p))
-        for m in state["modules"]:
-            rec.log(f"plots/psi/{m['name']}", rr.Scalars(m["psi_deg"]))
-            rec.log(f"plots/height/{m['name']}", rr.Scalars(m["height_mm"]))
-        for key in ("tip_rotation_deg", "cap_angle_deg", "grip_force_n"):
-            rec.log(f"plots/{key}", rr.Scalars(state[key]))
+        for m in state.modules:
+            rec.log(f"plots/psi/{m.name}", rr.Scalars(m.psi_deg))
+            rec.log(f"plots/height/{m.name}", rr.Scalars(m.height_mm))
+        rec.log("plots/tip_rotation", rr.Scalars(state.tip_rotation_deg))
+        for sc in state.task.scalars:
+            rec.log(f"plots/{sc.key}", rr.Scalars(sc.value))
     rec.flush()
     rec.disconnect()
     return time.perf_counter() - t0

@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/run.py
 
-study_bench.py first, then sim_bench.py, rerun_sink_bench.py and serial_latency.py when present.
+study_bench.py first, then sim_bench.py, rerun_sink_bench.py, serial_latency.py and
+architecture_bench.py (today's code against the commit before the architecture issue).
 Benchmarks report; they never fail the run (exit status 0 unless a bench crashes).
 """
 from __future__ import annotations
@@ -13,7 +14,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ("study_bench.py", "sim_bench.py", "rerun_sink_bench.py", "serial_latency.py")
+BENCHES = ("study_bench.py", "sim_bench.py", "rerun_sink_bench.py", "serial_latency.py",
+           "architecture_bench.py")
 
 
 def main() -> int:

@@ -15,18 +15,11 @@ from pathlib import Path
 
 os.environ.setdefault("CI", "1")
 
-from modarm.config.sequence import load_sequence, valve_specs  # noqa: E402
-from modarm.run.cli import DEFAULT_SEQUENCE, make_sim_backend  # noqa: E402
+from modarm.api import load_sequence, make_sim_backend  # noqa: E402
+from modarm.cli.run import DEFAULT_SEQUENCE  # noqa: E402
+from modarm.physics import blas  # noqa: E402
+from modarm.run.backend import NullSink  # noqa: E402
 from modarm.run.sequencer import Sequencer  # noqa: E402
-
-
-class NullSink:
-    def step(self, *a): pass
-    def valves(self, *a): pass
-    def io(self, *a): pass
-    def state(self, *a): pass
-    def message(self, *a): pass
-    def close(self): pass
 
 
 class Timed:
@@ -51,11 +44,11 @@ def run(seq, sink) -> dict:
     backend = make_sim_backend(seq)
     timed = Timed(sink)
     t0 = time.perf_counter()
-    Sequencer(seq.plan, backend, [timed], "fast", valves=valve_specs(seq.arm),
+    Sequencer(seq.plan, backend, [timed], "fast", valves=seq.valves,
               supply_mpa=seq.arm.spec.supply_mpa).run()
     wall = time.perf_counter() - t0
     solve = backend.timings["solve"]
-    task = backend.timings["pneumatics"] + backend.timings["task"]
+    task = backend.timings["pneumatics"]
     tele = backend.timings["telemetry"]
     return {"wall": wall, "solve": solve, "pneumatics/task": task, "telemetry": tele,
             "sink": timed.s, "other": wall - solve - task - tele - timed.s,
@@ -63,6 +56,7 @@ def run(seq, sink) -> dict:
 
 
 def main() -> None:
+    blas.set_threads(1)   # as the CLI does
     seq = load_sequence(str(DEFAULT_SEQUENCE))
     run_s = seq.duration_s
     from modarm.run.rerun_sink import RerunSink

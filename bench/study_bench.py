@@ -12,7 +12,7 @@ All in one process, on the same problems:
 
     .venv/bin/python bench/study_bench.py [--repeats 3000] [--study-runs 5] [--quick]
 
-Targets (warm solve <= 150 us median, study <= 0.5 s, >= 30x faster than BFGS) are
+Targets (warm solve <= 150 us median, study sweep <= 60 ms, >= 30x faster than BFGS) are
 reported PASS/MISS for information; the exit status is always 0.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 
 OPTIMUM = "(A11 A21, A12 C22)"
 TARGET_WARM_US = 150.0
-TARGET_STUDY_S = 0.5
+TARGET_STUDY_S = 0.06   # the architecture issue's target for the sweep
 TARGET_RATIO = 30.0
 
 
@@ -59,8 +59,8 @@ class FGH:
     """(U, ∇U, ∇²U) through CasADi's buffer interface, cached on the last x, for scipy."""
 
     def __init__(self, fgh, p):
-        from modarm.physics.solver import _Evaluator
-        self.ev = _Evaluator(fgh)
+        from modarm.physics.newton import FGH as Evaluator
+        self.ev = Evaluator(fgh)
         self.p = np.asarray(p, float)
         self.last = None
         self.calls = 0
@@ -97,7 +97,7 @@ def trust_exact(fgh, x0, p):
 # ----------------------------------------------------------------------------- warm solve
 def warm_case(label, problem, params_at, x_hi, repeats, out):
     """Time solve(0.39 MPa) from the 0.40 MPa equilibrium, and the two baselines."""
-    from modarm.physics.solver import solve
+    from modarm.physics.newton import solve
     p39 = params_at(0.39)
     ref = solve(problem, x_hi, p39)
     assert ref.ok, ref.message
@@ -106,8 +106,9 @@ def warm_case(label, problem, params_at, x_hi, repeats, out):
     ns = timed_ns(lambda: solve(problem, x_hi, p39), repeats)
     med, p90 = stats_us(ns)
     n_b = max(20, repeats // 100)
-    r_b = bfgs(problem.f, x_hi, p39)
-    ns_b = timed_ns(lambda: bfgs(problem.f, x_hi, p39), n_b)
+    Ef = problem.energy_function()
+    r_b = bfgs(Ef, x_hi, p39)
+    ns_b = timed_ns(lambda: bfgs(Ef, x_hi, p39), n_b)
     r_t = trust_exact(problem.fgh, x_hi, p39)
     ns_t = timed_ns(lambda: trust_exact(problem.fgh, x_hi, p39), n_b * 5)
     mb, pb = stats_us(ns_b)
@@ -130,40 +131,38 @@ def warm_case(label, problem, params_at, x_hi, repeats, out):
 
 def profile_warm(problem, x_hi, p39, repeats):
     """Where a warm solve's time goes: compiled call, numpy linear algebra, Python."""
-    from modarm.physics import solver as S
-    ev = S._Evaluator(problem.fgh)
+    from modarm.physics import newton as S
+    from modarm.physics.compiled import Buffered
     counts = {"eval": 0}
-    orig = S._eval
+    inner = problem.evaluate
 
-    def counting(pr, x, p):
+    def counting(x, p):
         counts["eval"] += 1
-        return orig(pr, x, p)
+        return inner(x, p)
 
-    S._eval = counting
-    try:
-        res = S.solve(problem, x_hi, p39)
-    finally:
-        S._eval = orig
+    counted = S.Problem(counting, problem.scale, problem.length_ref, problem.energy)
+    res = S.solve(counted, x_hi, p39)
     n_eval, n_it = counts["eval"], res.iterations
-    H = ev(x_hi, p39)[2]
+    raw = Buffered(problem.fgh)
+    raw.inputs[0][:], raw.inputs[1][:] = x_hi, p39
+    U, g, H = inner(x_hi, p39)
     s = problem.scale
     Hs = H * s[:, None] * s[None, :]
-    g = ev(x_hi, p39)[1]
     parts = {
-        "casadi fgh call (buffer, raw)": stats_us(timed_ns(ev.call, repeats))[0],
-        "_Evaluator call (copies in/out)": stats_us(timed_ns(lambda: ev(x_hi, p39), repeats))[0],
+        "casadi fgh call (buffer, raw)": stats_us(timed_ns(raw, repeats))[0],
+        "evaluator call (copies in/out)": stats_us(timed_ns(lambda: inner(x_hi, p39), repeats))[0],
         "np.linalg.solve 8x8": stats_us(timed_ns(lambda: np.linalg.solve(Hs, g), repeats))[0],
-        "np.linalg.eigvalsh 8x8 (verify)": stats_us(timed_ns(lambda: np.linalg.eigvalsh(Hs), repeats))[0],
-        "_verify (incl. eigvalsh)": stats_us(timed_ns(
-            lambda: S._verify(problem, x_hi, 0.0, g, H, 1, "newton", ""), repeats))[0],
+        "np.linalg.eigvalsh 8x8": stats_us(timed_ns(lambda: np.linalg.eigvalsh(Hs), repeats))[0],
+        "verify (Cholesky test)": stats_us(timed_ns(
+            lambda: S.verify(problem, x_hi, 0.0, g, H, 1, "newton", ""), repeats))[0],
     }
     total = stats_us(timed_ns(lambda: S.solve(problem, x_hi, p39), repeats))[0]
     print(f"\n[profile of one warm solve: {n_it} Newton iterations, {n_eval} fgh evaluations]")
     for k, v in parts.items():
         print(f"  {k:<36}{v:>8.2f} us per call")
     est_call = n_eval * parts["casadi fgh call (buffer, raw)"]
-    est_copy = n_eval * (parts["_Evaluator call (copies in/out)"] - parts["casadi fgh call (buffer, raw)"])
-    est_lin = n_it * parts["np.linalg.solve 8x8"] + parts["np.linalg.eigvalsh 8x8 (verify)"]
+    est_copy = n_eval * (parts["evaluator call (copies in/out)"] - parts["casadi fgh call (buffer, raw)"])
+    est_lin = n_it * parts["np.linalg.solve 8x8"] + parts["verify (Cholesky test)"]
     rest = total - est_call - est_copy - est_lin
     print(f"  total {total:.1f} us = casadi {est_call:.1f} + evaluator copies {est_copy:.1f} "
           f"+ linear algebra {est_lin:.1f} + other Python/numpy overhead {rest:.1f}")
@@ -233,10 +232,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="skip the slow BFGS sweep")
     args = ap.parse_args(argv)
 
+    from modarm.physics import blas
     from modarm.physics.arrangements import lookup
-    from modarm.physics.energy import ModuleEnergy
-    from modarm.physics.solver import Problem, solve
+    from modarm.physics.c3 import C3Model
+    from modarm.physics.newton import solve
     from modarm.study import StudyConfig, run_study, study_energy
+    blas.set_threads(1)
 
     machine_info()
     mat = materials()
@@ -246,7 +247,8 @@ def main(argv=None) -> int:
     t_build = time.perf_counter() - t0
     arr = lookup(OPTIMUM)
     t0 = time.perf_counter()
-    E2 = ModuleEnergy(cfg.strut_length_mm, mat, list(arr.orbits))
+    E2 = C3Model(cfg.strut_length_mm, mat, list(arr.orbits))
+    E2.fgh
     t_build2 = time.perf_counter() - t0
     print(f"graph build: study graph ({len(orbits)} orbits) {t_build:.2f} s, "
           f"two-orbit graph {t_build2:.2f} s")
@@ -257,11 +259,11 @@ def main(argv=None) -> int:
     x_hi = opt.branch.end.eq.x  # equilibrium at 0.40 MPa
 
     warm = {}
-    P1 = Problem(E.fgh, E.scale, E.L, E.f)
+    P1 = E.problem
     inst = np.array([1.0 if o in arr.orbits else 0.0 for o in orbits])
     ref1 = warm_case("study graph, 18 orbits", P1, lambda p: E.params(p * inst, installed=inst),
                      x_hi, args.repeats, warm)
-    P2 = Problem(E2.fgh, E2.scale, E2.L, E2.f)
+    P2 = E2.problem
     x2 = solve(P2, x_hi, E2.params(0.40)).x
     ref2 = warm_case("two-orbit graph", P2, lambda p: E2.params(p), x2, args.repeats, warm)
     print(f"  two graphs agree: dpsi = {math.degrees(ref2.x[7] - ref1.x[7]):.1e} deg")
@@ -286,7 +288,7 @@ def main(argv=None) -> int:
     t_bfgs = None
     if not args.quick:
         t0 = time.perf_counter()
-        sw_b, nfev_b = sweep(lambda x, p: bfgs(E.f, x, p), E, orbits, res.rest_q)
+        sw_b, nfev_b = sweep(lambda x, p: bfgs(E.f, x, p), E, orbits, res.rest_q)  # full energy
         t_bfgs = time.perf_counter() - t0
         print(f"  BFGS + finite differences sweep (same grid, run once; does LESS work than "
               f"the study: no contact location, no stability check): {t_bfgs:.2f} s, "

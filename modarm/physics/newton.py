@@ -175,15 +175,15 @@ class Equilibrium:
 
 def _positive_definite(Hs: np.ndarray) -> bool:
     """Cholesky of Hs − ε·I succeeds iff every eigenvalue exceeds ε (5 µs, not 30 for
-    an eigendecomposition)."""
+    an eigendecomposition).  A failed factorisation leaves NaN on the diagonal; callers
+    run inside ``np.errstate(all="ignore")`` so that it is not printed."""
     eps = PD_TOL * max(1.0, float(np.abs(Hs.diagonal()).max()))
     shifted = Hs.copy()
     shifted.flat[::len(Hs) + 1] -= eps
-    with np.errstate(all="ignore"):
-        try:
-            L = _cholesky(shifted)
-        except np.linalg.LinAlgError:
-            return False
+    try:
+        L = _cholesky(shifted)
+    except np.linalg.LinAlgError:
+        return False
     return bool(np.isfinite(L.diagonal()).all())
 
 
@@ -197,6 +197,11 @@ def reduce_gauge(Hs: np.ndarray, G: np.ndarray) -> np.ndarray:
 
 def verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilibrium:
     """Decide the status of a candidate (x, U, ∇U, ∇²U) and package it."""
+    with np.errstate(all="ignore"):
+        return _verify(problem, x, U, g, H, iterations, method, message)
+
+
+def _verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilibrium:
     s, _, ss_l2, _ = problem._scaling
     gn = float(np.abs(s * g).max()) / problem.length_ref
     Hs = H * ss_l2
@@ -255,7 +260,7 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
     for it in range(1, max_iter + 1):
         gs = g * s
         if np.abs(gs).max() < stop:
-            return verify(problem, x, U, g, H, it - 1, "newton", "")
+            return _verify(problem, x, U, g, H, it - 1, "newton", "")
         dx = _direction(H * ss, gs) * s
         slope = g @ dx
         slack = 1e-12 * max(1.0, abs(U))
@@ -267,9 +272,9 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
                 break
             t *= 0.5
         else:
-            return verify(problem, x, U, g, H, it, "newton", "line search failed")
+            return _verify(problem, x, U, g, H, it, "newton", "line search failed")
         x, U, g, H = xt, Ut, gt, Ht
-    return verify(problem, x, U, g, H, max_iter, "newton", f"no convergence in {max_iter} iterations")
+    return _verify(problem, x, U, g, H, max_iter, "newton", f"no convergence in {max_iter} iterations")
 
 
 def ipopt(problem: Problem, x0, p) -> Equilibrium:
@@ -388,10 +393,10 @@ def _newton_batch(problem, mapped, X0, P, max_iter):
         gs = G[active] * s
         done = np.abs(gs).max(axis=1) < stop
         for i in active[done]:
-            out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton", "")
+            out[i] = _verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton", "")
         over = ~done & (it[active] >= max_iter)
         for i in active[over]:
-            out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], max_iter, "newton",
+            out[i] = _verify(problem, X[i], float(U[i]), G[i], H[i], max_iter, "newton",
                             f"no convergence in {max_iter} iterations")
         keep = ~done & ~over
         stepping, gs = active[keep], gs[keep]
@@ -416,7 +421,7 @@ def _newton_batch(problem, mapped, X0, P, max_iter):
             if not len(pending):
                 break
         for i in stepping[pending]:   # line search failed
-            out[i] = verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton",
+            out[i] = _verify(problem, X[i], float(U[i]), G[i], H[i], int(it[i]), "newton",
                             "line search failed")
         failed = set(stepping[pending].tolist())
         active = np.array([i for i in stepping if i not in failed], int)

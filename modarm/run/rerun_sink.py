@@ -12,7 +12,8 @@ One ``rr.log`` call costs ~80 µs.  A 100 Hz run with eight valves and four modu
 has ~30 scalars per tick, so logging them one by one would cost ~2.4 ms per 10 ms
 tick, more than the physics.  The sink therefore appends plain Python floats to
 buffers and sends each entity as one column chunk (``rr.send_columns``) every
-``flush_every_s`` seconds of run time and on :meth:`RerunSink.close`.  The 3D
+``flush_every_s`` seconds of wall time (a live viewer lags by at most that; a fast
+simulated run is sent in a few large chunks) and on :meth:`RerunSink.close`.  The 3D
 geometry (struts, threads, muscles, vertices, tip frame) is decimated to
 ``geometry_hz`` and sent the same way, one ``LineStrips3D``/``Points3D`` column
 partitioned per frame.  Only static things (styling, base marker) use ``rr.log``,
@@ -144,7 +145,7 @@ class RerunSink:
         Highest rate at which the 3D geometry is logged; scalars are logged every tick.
     pmax_mpa : float, MPa
         Muscle pressure drawn fully red (0 MPa is grey).
-    flush_every_s : float, s of run time
+    flush_every_s : float, s of wall time
         Buffered rows are sent at least this often (the live viewer lags by up to this).
     base_radius_mm : float, mm
         Radius of the base ring drawn at z = 0.
@@ -165,7 +166,7 @@ class RerunSink:
     def __init__(self, rrd_path: str | None = None, *, spawn: bool = False,
                  connect_url: str | None = None, recording_name: str = "modarm run",
                  geometry_hz: float = 25.0, pmax_mpa: float = 0.4,
-                 flush_every_s: float = 1.0, base_radius_mm: float = 60.0,
+                 flush_every_s: float = 0.5, base_radius_mm: float = 60.0,
                  application_id: str = "modarm") -> None:
         if rrd_path is None and not spawn and connect_url is None:
             raise ConfigError("RerunSink needs an output: give rrd_path, spawn=True or "
@@ -228,6 +229,7 @@ class RerunSink:
         self._closed = False
         self._styled: set[str] = set()
         self._rows: list[list[float]] = []
+        self._segments: list[tuple[list[str], list[list[float]]]] = []
         self._row_cols: list[str] = []
         self._row_sig: tuple | None = None
         self._valve_version = 0
@@ -245,7 +247,6 @@ class RerunSink:
 
     def valves(self, t_s: float, commands: Mapping[str, ValveCommand]) -> None:
         """Record valve commands (0 vented / 1 energised) at run time ``t_s`` (s)."""
-        self._spill_rows()   # the valve plots get this sample in time order
         for valve, command in commands.items():
             state = 1.0 if command.energised else 0.0
             if valve not in self._valve_state:
@@ -333,8 +334,14 @@ class RerunSink:
         """Send all buffered rows now (normally automatic, every ``flush_every_s``)."""
         t0 = time.perf_counter()
         self._spill_rows()
-        # Nearly every series is sampled on the same ticks: build each distinct time
-        # column once per flush instead of once per series.
+        # The tick rows: one time column per segment, shared by all its series.
+        for cols, rows in self._segments:
+            table = np.array(rows, dtype=float)
+            column = _time_column(table[:, 0])
+            for k, path in enumerate(cols, start=1):
+                self._rec.send_columns(path, [column], rr.Scalars.columns(scalars=table[:, k]))
+        self._segments.clear()
+        # Single samples (valve commands): build each distinct time column once.
         time_columns: list[tuple[list[float], rr.TimeColumn]] = []
         for path, (times, values) in self._scalars.items():
             if not times:
@@ -366,10 +373,11 @@ class RerunSink:
         if self._closed:
             raise RuntimeError("RerunSink used after close()")
         self._last_t = t_s
+        now = time.monotonic()
         if self._last_flush_t is None:
-            self._last_flush_t = t_s
-        elif t_s - self._last_flush_t >= self.flush_every_s:
-            self._last_flush_t = t_s
+            self._last_flush_t = now
+        elif now - self._last_flush_t >= self.flush_every_s:
+            self._last_flush_t = now
             self.flush()
 
     def _plot(self, key: str) -> str:
@@ -398,16 +406,10 @@ class RerunSink:
         self._row_cols, self._row_sig = [c for c, _ in cols], sig
 
     def _spill_rows(self) -> None:
-        """Move the buffered tick rows into the per-series buffers."""
-        if not self._rows:
-            return
-        table = np.array(self._rows, dtype=float)
-        times = table[:, 0].tolist()
-        for k, path in enumerate(self._row_cols, start=1):
-            buffer = self._scalars[path]
-            buffer[0].extend(times)
-            buffer[1].extend(table[:, k].tolist())
-        self._rows.clear()
+        """Close the current segment of tick rows (sent at the next flush)."""
+        if self._rows:
+            self._segments.append((self._row_cols, self._rows))
+            self._rows = []
 
     def _series(self, path: str, label: str) -> list:
         buffer = self._scalars.get(path)
