@@ -122,6 +122,7 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
         be = make_sim_backend(seq, arm=arm, tick_hz=tick_hz)
     elif backend == "serial":
         be = make_serial_backend(seq, port, protocol, baud)
+        be.check_config(seq.valves, seq.arm.spec.supply_mpa)   # before any file is opened
     else:
         raise ConfigError(f"unknown backend {backend!r} (known: sim, serial)", field="--backend")
     check_tick(seq, tick_hz, be)
@@ -141,6 +142,8 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
                       supply_mpa=seq.arm.spec.supply_mpa, tick_hz=tick_hz).run()
     finally:
         log.close()  # also on abort; the sequencer has closed it already (idempotent)
+        task = getattr(be, "task", None)
+        log.outcome = task.outcome() if task is not None else ""
     return log
 
 

@@ -93,6 +93,11 @@ class Task:
         """The run-log entry at the end (JSON values)."""
         return None
 
+    def outcome(self) -> str:
+        """A few words on how the run went for the task (the end of ``modarm run``'s
+        summary line); default none."""
+        return ""
+
     def succeeded(self) -> bool | None:
         """Whether the task was achieved (the demo's exit status); None: no goal."""
         return None

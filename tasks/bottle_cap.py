@@ -207,6 +207,11 @@ class BottleCapTask(Task):
         return (f"cap: {self.diameter_mm:g} mm, thread torque {self.torque_nmm:g} N·mm, "
                 f"lets go after {self.release_deg:g} deg")
 
+    def outcome(self) -> str:
+        if self.removed:
+            return f"cap removed at {self.removed_at_s:.2f} s"
+        return f"cap NOT removed ({self.rotation_deg:.0f} deg turned)"
+
     def succeeded(self) -> bool:
         return self.removed
 

@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import argparse
 import ast
-import importlib
 import re
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
+from plugin_package import install, uninstall
 
 from modarm import plugins
 from modarm.errors import ConfigError, HardwareError
@@ -177,17 +176,9 @@ class ListSink:
 @pytest.fixture
 def acme(tmp_path, monkeypatch):
     """The package ``acme-valves`` installed: module ``acme_valves`` + its dist-info."""
-    (tmp_path / "acme_valves.py").write_text(textwrap.dedent(ACME), encoding="utf-8")
-    info = tmp_path / "acme_valves-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: acme-valves\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
-        "[modarm.links]\n" + "".join(f"{k} = {v}\n" for k, v in ENTRY_POINTS.items()))
-    sys.modules.pop("acme_valves", None)
-    monkeypatch.syspath_prepend(str(tmp_path))  # also invalidates the import caches
-    yield tmp_path
-    sys.modules.pop("acme_valves", None)
-    importlib.invalidate_caches()
+    yield install(tmp_path, monkeypatch, "acme_valves", ACME, {"modarm.links": ENTRY_POINTS},
+                  dist="acme-valves")
+    uninstall("acme_valves")
 
 
 def settle(emu: DeviceEmulator, sink: ListSink) -> None:

@@ -10,9 +10,9 @@ from __future__ import annotations
 import importlib
 import re
 import sys
-import textwrap
 from pathlib import Path
 
+import plugin_package
 import pytest
 
 from modarm.cli import main
@@ -80,21 +80,12 @@ def install(tmp_path, monkeypatch):
     installed: list[str] = []
 
     def run(module: str, source: str, entry_points: dict[str, str], dist: str = "labmods") -> Path:
-        (tmp_path / f"{module}.py").write_text(textwrap.dedent(source), encoding="utf-8")
-        info = tmp_path / f"{dist}-0.1.dist-info"
-        info.mkdir()
-        (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
-        (info / "entry_points.txt").write_text(
-            "[modarm.modules]\n" + "".join(f"{k} = {v}\n" for k, v in entry_points.items()))
         installed.append(module)
-        sys.modules.pop(module, None)
-        monkeypatch.syspath_prepend(str(tmp_path))  # also invalidates the import caches
-        return tmp_path
+        return plugin_package.install(tmp_path, monkeypatch, module, source,
+                                      {"modarm.modules": entry_points}, dist=dist)
 
     yield run
-    for module in installed:
-        sys.modules.pop(module, None)
-    importlib.invalidate_caches()
+    plugin_package.uninstall(*installed)
 
 
 @pytest.fixture

@@ -6,14 +6,12 @@ a sequence names it in its ``task:`` section and runs on the simulated arm.
 """
 from __future__ import annotations
 
-import importlib
 import json
 import re
-import sys
-import textwrap
 from pathlib import Path
 
 import pytest
+from plugin_package import install, uninstall
 
 from modarm.api import load_sequence, run_sequence
 from modarm.errors import ConfigError
@@ -101,18 +99,11 @@ valves:
 
 @pytest.fixture
 def labtasks(tmp_path, monkeypatch):
-    (tmp_path / "labtasks.py").write_text(textwrap.dedent(LABTASKS), encoding="utf-8")
-    info = tmp_path / "labtasks-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: labtasks\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
-        "[modarm.tasks]\nhang_weight = labtasks:HangWeight\nnope = labtasks:NotATask\n")
-    sys.modules.pop("labtasks", None)
-    monkeypatch.syspath_prepend(str(tmp_path))
+    install(tmp_path, monkeypatch, "labtasks", LABTASKS,
+            {"modarm.tasks": {"hang_weight": "labtasks:HangWeight", "nope": "labtasks:NotATask"}})
     (tmp_path / "one.yaml").write_text(ARM)
     yield tmp_path
-    sys.modules.pop("labtasks", None)
-    importlib.invalidate_caches()
+    uninstall("labtasks")
 
 
 def test_listed_beside_the_built_in(labtasks):

@@ -5,7 +5,6 @@ rerun sink draws; no drawing library is imported here.
 """
 from __future__ import annotations
 
-import functools
 import weakref
 from typing import Mapping
 

@@ -60,11 +60,7 @@ def summary(log, run_s: float) -> str:
     text = f"{len(d['steps'])} steps, {run_s:.2f} s of run in {wall:.2f} s wall ({run_s / wall:.1f}× real time)"
     if d["mode"] == "realtime" and d["jitter"]["n"]:
         text += f"; step start error max {d['jitter']['max_abs_ms']:.2f} ms"
-    if d["cap"] is not None:
-        cap = d["cap"]
-        text += (f"; cap removed at {cap['removed_at_s']:.2f} s" if cap["removed"]
-                 else f"; cap NOT removed ({cap['rotation_deg']:.0f} deg turned)")
-    return text
+    return text + (f"; {log.outcome}" if log.outcome else "")
 
 
 def run_demo(out_dir: str | os.PathLike = "out") -> int:

@@ -14,7 +14,7 @@ from typing import Any
 
 from ..errors import ConfigError
 from ..plan import EPS_MPA as _EPS_MPA
-from ..plan import PlanStep, ValveCommand, ValveSpec, check_plan, plan_duration_s
+from ..plan import PlanStep, ValveCommand, ValveSpec, plan_duration_s
 from ..tasks import Task, load_task
 from .arm import LoadedArm, load_arm
 from .loader import Deferred, error_at, load_deferred, load_file, non_negative, positive

@@ -24,7 +24,6 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .compiled import Buffered
 from .newton import GRAD_TOL, Problem
 from .protocol import ParamLayout
 

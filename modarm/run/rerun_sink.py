@@ -61,7 +61,7 @@ import rerun as rr
 
 from modarm.errors import ConfigError, HardwareError
 from modarm.plan import ValveCommand
-from modarm.telemetry import ArmDrawing, ArmTopology, Lines, Points, Scalar, Telemetry
+from modarm.telemetry import ArmTopology, Lines, Points, Scalar, Telemetry
 
 TIMELINE = "run_time"
 #: Where ``rr.spawn()`` puts the viewer (and ``--connect``'s usual value).

@@ -61,6 +61,8 @@ class RunLog:
         self._wall0 = time.perf_counter()
         self.wall_s: float | None = None
         self._closed = False
+        #: how the run went for its task, in a few words ('' without one): set after the run
+        self.outcome = ""
 
     # ------------------------------------------------------------------ RunSink
     def step(self, t_s: float, name: str, cycle: int, planned_s: float) -> None:

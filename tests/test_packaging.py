@@ -1,0 +1,67 @@
+"""modarm installed as a user installs it: ``pip install .`` (not editable), run from
+another directory.  The shipped arms and sequences are package data, the plugins are
+entry points, and nothing reads the source tree."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import sysconfig
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _packages() -> tuple[list[str], dict[str, str]]:
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    return meta["packages"], meta["package-dir"]
+
+
+def test_every_package_folder_is_listed():
+    listed, dirs = _packages()
+    on_disk = set()
+    for name, folder in dirs.items():
+        base = ROOT / folder
+        for init in base.rglob("__init__.py"):
+            rel = init.parent.relative_to(base)
+            on_disk.add(".".join([name, *rel.parts]) if rel.parts else name)
+    assert on_disk <= set(listed), sorted(on_disk - set(listed))
+    for name in listed:   # and every listed one exists (data-only ones need no __init__)
+        parts = name.split(".")
+        folder = next((ROOT / dirs[".".join(parts[:k])] / Path(*parts[k:])
+                       for k in range(len(parts), 0, -1) if ".".join(parts[:k]) in dirs), None)
+        assert folder is not None and folder.is_dir(), name
+
+
+@pytest.mark.slow
+def test_installed_not_editable_runs_the_demo_from_elsewhere(tmp_path):
+    """The bug report: installed with `pip install .`, `modarm demo` said 'cannot read
+    file' (the sequence was looked up in the source tree)."""
+    env_dir = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(env_dir)], check=True)
+    py = env_dir / "bin" / "python"
+    site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                               capture_output=True, text=True, check=True).stdout.strip())
+    # the dependencies come from this environment (no download); its own .pth files are
+    # not read from there, so the editable modarm of this checkout stays out of sight
+    (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                    "--target", str(site), str(ROOT)], check=True, capture_output=True, timeout=600)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"CI": "1"}
+    where = subprocess.run([str(py), "-c", "import modarm, modarm_tasks; print(modarm.__file__); "
+                            "print(modarm_tasks.__file__)"], cwd=elsewhere, env=env,
+                           capture_output=True, text=True, check=True).stdout.split()
+    assert all(str(site) in w for w in where), where      # the installed copy, not the checkout
+    out = subprocess.run([str(py), "-m", "modarm", "demo", "--out", "out"], cwd=elsewhere, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert re.search(r"cap removed at t = 16\.53 s", out.stdout), out.stdout
+    log = json.loads((elsewhere / "out" / "cap_opening.json").read_text())
+    assert log["cap"]["removed"]
