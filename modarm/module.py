@@ -37,8 +37,10 @@ from .physics.topology import RestShape
 
 ENTRY_POINT_GROUP = plugins.MODULES.group
 GRAVITY = 9.81  # m/s²
-#: model families a module can be built in
-FAMILIES = ("c3",)
+#: model families a module can be built in (``--model``: c3, 3d)
+FAMILIES = ("c3", "full3d")
+#: what the command line and files call the families
+FAMILY_NAMES = {"c3": "c3", "3d": "full3d", "full3d": "full3d"}
 
 
 def arrangement_param(ctx, text: str, field: str = "arrangement") -> Arrangement:
@@ -81,6 +83,18 @@ class ModuleType:
     def orbits(self) -> tuple[Sequence[Orbit], Sequence[int]]:
         """Muscle orbits and the index (into :attr:`groups`) of each orbit's group."""
         raise NotImplementedError
+
+    def muscles(self) -> Sequence[tuple[str, str, int]]:
+        """Muscle by muscle, for a type whose muscles are not C3-symmetric: ``(a, b,
+        group index)`` per muscle, each routed from the far end of a's strut over a to b
+        and over b's strut.  Such a type exists only in the 3D model.  Implement either
+        this or :meth:`orbits`."""
+        raise NotImplementedError
+
+    @property
+    def c3_symmetric(self) -> bool:
+        """Whether the type's muscles are C3 orbits (it can be built in the C3 model)."""
+        return type(self).orbits is not ModuleType.orbits
 
     def extra_energy(self, q, V, extra) -> Any:
         """Extra CasADi energy (N·mm).
@@ -149,12 +163,24 @@ class ModuleType:
 
 
 def _build(family: str, module: ModuleType) -> ModuleModel:
-    if family != "c3":
+    if family not in FAMILIES:
         raise ConfigError(f"unknown model family '{family}' (known: {', '.join(FAMILIES)})")
-    from .physics.c3 import C3Model
-    orbits, groups = module.orbits()
-    return C3Model(module.strut_length, module.materials, tuple(orbits), tuple(groups),
-                   module.extra_terms())
+    if family == "c3":
+        if not module.c3_symmetric:
+            raise ConfigError(f"module '{module.name}' ({module.type_name}) declares its muscles "
+                              f"one by one, not as C3 orbits: it exists only in the 3D model "
+                              f"(use --model 3d)")
+        from .physics.c3 import C3Model
+        orbits, groups = module.orbits()
+        return C3Model(module.strut_length, module.materials, tuple(orbits), tuple(groups),
+                       module.extra_terms())
+    from .physics.full3d import Full3DModel, MuscleSet, sets_from_orbits
+    if module.c3_symmetric:
+        orbits, groups = module.orbits()
+        sets = sets_from_orbits(orbits, groups)
+    else:
+        sets = [MuscleSet(((a, b),), int(gr), f"{a} {b}") for a, b, gr in module.muscles()]
+    return Full3DModel(module.strut_length, module.materials, sets, module.extra_terms())
 
 
 class _ModelCache:
@@ -214,10 +240,11 @@ def load_type(name: str) -> type[ModuleType]:
         raise ConfigError(f"{where}: Params lacks {', '.join(missing)}")
     if not (isinstance(cls.groups, tuple) and cls.groups and all(isinstance(g, str) for g in cls.groups)):
         raise ConfigError(f"{where}: groups must be a non-empty tuple of valve-group names")
-    if cls.orbits is ModuleType.orbits:
-        raise ConfigError(f"{where} does not implement orbits() (its muscle orbits and groups)")
+    if cls.orbits is ModuleType.orbits and cls.muscles is ModuleType.muscles:
+        raise ConfigError(f"{where} does not implement orbits() (its muscle orbits and groups) "
+                          f"or muscles() (muscle by muscle)")
     return cls
 
 
 __all__ = ["ModuleType", "ModuleContext", "arrangement_param", "available_types", "load_type",
-           "GRAVITY", "ENTRY_POINT_GROUP", "FAMILIES"]
+           "GRAVITY", "ENTRY_POINT_GROUP", "FAMILIES", "FAMILY_NAMES"]

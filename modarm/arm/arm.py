@@ -1,9 +1,15 @@
 """An arm built from module types: the frozen physics model and what it was made of.
 
 :func:`build_arm` asks every module type for its compiled model in the chosen family
-(``c3`` by default) and lets the family assemble them (``physics/c3/arm.py``).  The
-result, :class:`Arm`, is immutable; solving it never changes it (``arm.solve`` and the
-functions of :mod:`modarm.arm.statics` take a start state and return a new one).
+(``c3``, the default, or ``full3d``) and lets the family assemble them
+(``physics/c3/arm.py``, ``physics/full3d/arm.py``).  The result, :class:`Arm`, is
+immutable; solving it never changes it (``arm.solve`` and the functions of
+:mod:`modarm.arm.statics` take a start state and return a new one).
+
+Frames: the *base frame* has its origin at the base centroid and z along the arm's rest
+axis, from the base to the tip; every coordinate, load and reported position is in it.
+The *world frame* (z up) is the base frame turned by the mounting:
+``world = R_mount @ base``.
 """
 from __future__ import annotations
 
@@ -15,11 +21,44 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..errors import ConfigError
-from ..module import GRAVITY, ModuleType
+from ..module import FAMILY_NAMES, GRAVITY, ModuleType
 from ..physics.arm import ArmModel
 
-#: gravity in the base frame (z from the base along the arm's rest axis) per mounting
-MOUNTINGS = {"hanging": (0.0, 0.0, 1.0), "standing": (0.0, 0.0, -1.0)}
+#: the mountings by name: rotation from the base frame to the world frame (z up).
+#: hanging: the arm points down from a ceiling; standing: up from a table; horizontal:
+#: out of a wall along world +x (base x points down).
+MOUNTINGS = {
+    "hanging": ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)),
+    "standing": ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+    "horizontal": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0)),
+}
+
+
+def rotation(axis: Sequence[float], angle_deg: float) -> np.ndarray:
+    """The rotation by ``angle_deg`` about ``axis`` (Rodrigues)."""
+    a = np.asarray(axis, float)
+    n = np.linalg.norm(a)
+    if not n > 0:
+        raise ConfigError("a rotation axis must not be zero")
+    a = a / n
+    t = math.radians(angle_deg)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(t) * K + (1 - math.cos(t)) * K @ K
+
+
+def mounting_rotation(mounting) -> np.ndarray:
+    """R_mount of a mounting name, or of ``{"axis": [...], "angle_deg": a}`` (a rotation
+    of the standing arm)."""
+    if isinstance(mounting, str):
+        if mounting not in MOUNTINGS:
+            raise ConfigError(f"unknown mounting '{mounting}' (known: {', '.join(MOUNTINGS)}, "
+                              f"or {{axis: [x, y, z], angle_deg: a}})")
+        return np.array(MOUNTINGS[mounting])
+    try:
+        return rotation(mounting["axis"], float(mounting["angle_deg"]))
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError(f"a mounting is a name ({', '.join(MOUNTINGS)}) or "
+                          f"{{axis: [x, y, z], angle_deg: a}}, got {mounting!r}") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,11 +73,11 @@ class Arm:
         The module types, base to tip.
     interfaces : tuple of str
         ``vertex`` or ``plate`` between consecutive modules.
-    mounting : str
-        ``hanging`` or ``standing``.
+    mounting : str or mapping
+        ``hanging``, ``standing``, ``horizontal`` or ``{axis, angle_deg}``.
     base : str
-        ``free`` (the base holds the first bottom triangle in place and orientation, not
-        its size) or ``plate`` (clamped at rest size).
+        ``free`` (the base holds the first bottom triangle's rigid motion, not its size)
+        or ``plate`` (clamped at rest size).
     payload_kg : float
     contact_mm, contact_stiffness : float
         Strut contact distance (mm) and penalty stiffness (N/mm).
@@ -50,7 +89,7 @@ class Arm:
     model: ArmModel
     modules: tuple[ModuleType, ...]
     interfaces: tuple[str, ...]
-    mounting: str = "hanging"
+    mounting: object = "hanging"
     base: str = "free"
     payload_kg: float = 0.0
     contact_mm: float = 9.0
@@ -79,16 +118,30 @@ class Arm:
     def mass_kg(self) -> float:
         return sum(m.mass_kg for m in self.modules) + self.payload_kg
 
+    @property
+    def mounting_name(self) -> str:
+        return self.mounting if isinstance(self.mounting, str) else "rotated"
+
+    @functools.cached_property
+    def R_mount(self) -> np.ndarray:
+        """Rotation from the base frame to the world frame (z up)."""
+        return mounting_rotation(self.mounting)
+
     @functools.cached_property
     def gravity_direction(self) -> np.ndarray:
         """Unit vector of gravity in the base frame."""
-        return np.array(MOUNTINGS[self.mounting])
+        return self.R_mount.T @ np.array([0.0, 0.0, -1.0])
+
+    def to_world(self, points: np.ndarray) -> np.ndarray:
+        """Points (…, 3) from the base frame to the world frame, mm."""
+        return np.asarray(points, float) @ self.R_mount.T
 
     # -------------------------------------------------------------- parameters
     def params(self, pressures: Mapping[str, float] | None = None, torque_nmm: float = 0.0,
                force_n: float = 0.0, gravity: bool = True,
                extra: Mapping[str, float] | None = None, hold_stiffness: float = 0.0,
-               hold_angle_deg: float = 0.0) -> np.ndarray:
+               hold_angle_deg: float = 0.0, *, force_vec=None, torque_vec=None,
+               hold_lateral: float = 0.0) -> np.ndarray:
         """The arm's parameter vector, checked.
 
         Parameters
@@ -96,7 +149,8 @@ class Arm:
         pressures : mapping
             MPa by ``module.group``; others 0.
         torque_nmm : float
-            Tip torque about the arm axis, N·mm, positive in the sense of positive twist.
+            Tip torque about the fixed arm axis, N·mm, positive in the sense of positive
+            twist.
         force_n : float
             Axial tip force, N, positive pulling the tip away from the base.
         gravity : bool
@@ -107,12 +161,22 @@ class Arm:
         hold_stiffness, hold_angle_deg : float
             An object held at the tip: a torsional spring (N·mm/rad) pulling the tip
             rotation to ``hold_angle_deg`` (its reaction is the torque the object feels).
+        force_vec : (3,), optional
+            A dead force at the tip centroid, N, base frame (3D model; with ``force_n`` the
+            two add up).
+        torque_vec : (3,), optional
+            A couple on the tip, N·mm, base frame (3D model: its z part turns the tip about
+            its own centroid, ``torque_nmm`` about the fixed axis; in the C3 model, where the
+            tip stays on the axis, they add up).
+        hold_lateral : float
+            The tip held on the arm axis by a lateral spring, N/mm (a cap on a bottle).
 
         Raises
         ------
         ConfigError
             An unknown group or extra parameter (the message lists the known ones), a
-            pressure that is not a finite number in 0 .. its limit, a non-finite load.
+            pressure that is not a finite number in 0 .. its limit, a non-finite load, or a
+            side load on the C3 model.
         """
         idx = self._indices
         p = idx["base"].copy()
@@ -141,15 +205,30 @@ class Arm:
                     raise ConfigError(f"{name} must be a finite number, got {value}")
                 p[k] = value
         for what, value in (("torque_nmm", torque_nmm), ("force_n", force_n),
-                            ("hold_stiffness", hold_stiffness), ("hold_angle_deg", hold_angle_deg)):
+                            ("hold_stiffness", hold_stiffness), ("hold_angle_deg", hold_angle_deg),
+                            ("hold_lateral", hold_lateral)):
             if not math.isfinite(value):
                 raise ConfigError(f"{what} must be a finite number, got {value}")
         if gravity:
             p[idx["gravity"]] = idx["g"]
         p[idx["force_z"]] = force_n
-        p[idx["torque_z"]] = torque_nmm
+        p[idx["axis_torque"]] = torque_nmm
+        for key, vec, what in (("force", force_vec, "force"), ("torque", torque_vec, "torque")):
+            if vec is None:
+                continue
+            v = np.asarray(vec, float).reshape(-1)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ConfigError(f"the tip {what} must be 3 finite numbers, got {vec!r}")
+            if not self.model.lateral_loads and (v[0] or v[1]):
+                raise ConfigError(f"the C3 model cannot take a sideways tip {what} (it can only "
+                                  f"twist and stretch): use the 3D model (--model 3d)")
+            p[idx[key]] += v
+        if hold_lateral and not self.model.lateral_loads:
+            raise ConfigError("holding the tip on the axis needs the 3D model (--model 3d): "
+                              "the C3 model's tip is always on it")
         p[idx["hold_stiffness"]] = hold_stiffness
         p[idx["hold_angle"]] = math.radians(hold_angle_deg)
+        p[idx["hold_lateral"]] = hold_lateral
         return p
 
     @functools.cached_property
@@ -158,12 +237,18 @@ class Arm:
         lay = self.model.layout
         sl = lay.slices
         base = lay.pack(extra=self.model.extra_defaults)
+        g = self.gravity_direction * GRAVITY
+        if not self.model.lateral_loads and (abs(g[0]) > 1e-12 or abs(g[1]) > 1e-12):
+            raise ConfigError(f"the C3 model needs gravity along the arm axis (mounting hanging "
+                              f"or standing); mounting '{self.mounting_name}' needs the 3D model "
+                              f"(--model 3d)")
         return {"base": base,
-                "group": {g: sl["pressure"].start + k for k, g in enumerate(self.group_names)},
+                "group": {g_: sl["pressure"].start + k for k, g_ in enumerate(self.group_names)},
                 "extra": {e: sl["extra"].start + k for k, e in enumerate(self.extra_names)},
-                "gravity": sl["gravity"], "g": self.gravity_direction * GRAVITY,
-                "force_z": sl["force"].start + 2, "torque_z": sl["torque"].start + 2,
-                "hold_stiffness": sl["hold_stiffness"].start, "hold_angle": sl["hold_angle"].start}
+                "gravity": sl["gravity"], "g": g, "force": sl["force"], "torque": sl["torque"],
+                "force_z": sl["force"].start + 2, "axis_torque": sl["axis_torque"].start,
+                "hold_stiffness": sl["hold_stiffness"].start, "hold_angle": sl["hold_angle"].start,
+                "hold_lateral": sl["hold_lateral"].start, "rotation_ref": sl["rotation_ref"].start}
 
     def pressures_of(self, p: np.ndarray) -> dict[str, float]:
         return dict(zip(self.group_names, p[self.model.layout.slices["pressure"]]))
@@ -179,10 +264,12 @@ class Arm:
 
     def solve(self, pressures: Mapping[str, float] | None = None, *, torque_nmm: float = 0.0,
               force_n: float = 0.0, gravity: bool = True, extra: Mapping[str, float] | None = None,
-              start=None):
+              start=None, **loads):
         """What the arm does under these pressures and tip loads, reached quasi-statically
         (see :func:`modarm.arm.statics.follow`) from ``start`` (an ArmState; default the
         resting pose: solved at zero pressure with the same gravity and no tip load).
+        ``loads``: the other keywords of :meth:`params` (``force_vec``, ``torque_vec``,
+        ``hold_lateral``, ``hold_stiffness``, ``hold_angle_deg``).
 
         Returns
         -------
@@ -191,37 +278,59 @@ class Arm:
         from .statics import follow, resting
         if start is None:
             start = resting(self, gravity=gravity, extra=extra)
-        return follow(self, start, self.params(pressures, torque_nmm, force_n, gravity, extra))
+        return follow(self, start, self.params(pressures, torque_nmm, force_n, gravity, extra, **loads))
+
+    def in_family(self, family: str) -> "Arm":
+        """The same arm assembled in another model family (cached)."""
+        family = FAMILY_NAMES.get(family, family)
+        if family == self.family:
+            return self
+        cache = self.__dict__.setdefault("_families", {})
+        if family not in cache:
+            cache[family] = build_arm(self.modules, self.interfaces, mounting=self.mounting,
+                                      base=self.base, payload_kg=self.payload_kg,
+                                      contact_mm=self.contact_mm,
+                                      contact_stiffness=self.contact_stiffness,
+                                      limits_mpa=self.limits_mpa, family=family, name=self.name)
+        return cache[family]
 
 
 def build_arm(modules: Sequence[ModuleType], interfaces: Sequence[str] | None = None, *,
-              mounting: str = "hanging", base: str = "free", payload_kg: float = 0.0,
+              mounting="hanging", base: str = "free", payload_kg: float = 0.0,
               contact_mm: float = 9.0, contact_stiffness: float = 20.0,
               limits_mpa: Mapping[str, float] | None = None, family: str = "c3",
               name: str = "arm") -> Arm:
-    """Assemble module types (base to tip) into an :class:`Arm` in model ``family``.
+    """Assemble module types (base to tip) into an :class:`Arm` in model ``family``
+    (``c3``; ``full3d`` or ``3d``).
 
     Raises
     ------
     ConfigError
-        An unknown family or mounting, or a number of interfaces that does not fit.
+        An unknown family or mounting, a number of interfaces that does not fit, or a
+        module type that does not exist in the family.
     """
     modules = tuple(modules)
     interfaces = tuple(interfaces) if interfaces is not None else ("vertex",) * (len(modules) - 1)
     if len(interfaces) != len(modules) - 1:
         raise ConfigError(f"expected {len(modules) - 1} interfaces (one between each pair of "
                           f"modules), got {len(interfaces)}")
-    if mounting not in MOUNTINGS:
-        raise ConfigError(f"unknown mounting '{mounting}' (known: {', '.join(MOUNTINGS)})")
-    if family != "c3":
-        raise ConfigError(f"unknown model family '{family}' (known: c3)")
-    from ..physics.c3.arm import ModuleSlot, assemble
-    slots = [ModuleSlot(m.name, m.model(family), m.mass_kg, tuple(m.groups),
+    mounting_rotation(mounting)
+    fam = FAMILY_NAMES.get(family)
+    if fam is None:
+        raise ConfigError(f"unknown model '{family}' (known: c3, 3d)")
+    from ..physics.arm import ModuleSlot
+    slots = [ModuleSlot(m.name, m.model(fam), m.mass_kg, tuple(m.groups),
                         tuple(m.extra_parameters)) for m in modules]
+    if fam == "c3":
+        from ..physics.c3.arm import assemble
+    else:
+        from ..physics.full3d.arm import assemble
     model = assemble(slots, interfaces, base=base, payload_kg=payload_kg, contact_mm=contact_mm,
                      contact_stiffness=contact_stiffness)
-    return Arm(model, modules, interfaces, mounting, base, payload_kg, contact_mm,
-               contact_stiffness, dict(limits_mpa or {}), name)
+    arm = Arm(model, modules, interfaces, mounting, base, payload_kg, contact_mm,
+              contact_stiffness, dict(limits_mpa or {}), name)
+    arm._indices   # a mounting the family cannot take fails here, not at the first solve
+    return arm
 
 
-__all__ = ["Arm", "build_arm", "MOUNTINGS"]
+__all__ = ["Arm", "build_arm", "MOUNTINGS", "mounting_rotation", "rotation"]

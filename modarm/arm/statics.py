@@ -95,11 +95,11 @@ class ArmState:
         return self._get("height_mm", lambda: [float(v) for v in self._psi_h()[1]])
 
     def _tip(self):
-        return self._get("tip", lambda: self.arm.model.kinematics.tip(self.x))
+        return self._get("tip", lambda: self.arm.model.kinematics.tip(self.x, self.params))
 
     @property
     def tip_rotation_abs_deg(self) -> float:
-        return self._get("rot", lambda: math.degrees(self.arm.model.kinematics.tip_rotation(self.x)))
+        return self._get("rot", lambda: math.degrees(self.arm.model.kinematics.tip_rotation(self.x, self.params)))
 
     @property
     def tip_position_mm(self) -> np.ndarray:
@@ -220,7 +220,14 @@ def follow(arm: Arm, start: ArmState, target: np.ndarray, guess: np.ndarray | No
     model = arm.model
     problem = model.problem
     target = np.asarray(target, float)
-    p0, delta = start.params, target - start.params
+    p0 = start.params
+    if model.lateral_loads:
+        # the tip rotation is unwrapped about the start's: a reference, not a load
+        ref = model.layout.slices["rotation_ref"].start
+        r = math.radians(start.tip_rotation_abs_deg)
+        target, p0 = target.copy(), p0.copy()
+        target[ref] = p0[ref] = r
+    delta = target - p0
     if guess is None:
         guess = secant_guess(start, target)
     kin = model.kinematics

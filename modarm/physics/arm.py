@@ -24,8 +24,34 @@ from typing import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
+from .compiled import Buffered
 from .newton import GRAD_TOL, Problem
 from .protocol import ParamLayout
+
+
+@dataclass(frozen=True)
+class ModuleSlot:
+    """One module of an arm as an assembler sees it."""
+
+    name: str
+    model: object                    # a ModuleModel of the assembler's family
+    mass_kg: float
+    groups: tuple[str, ...]          # this module's valve-group names
+    extra_names: tuple[str, ...]     # its extra-term parameter names
+
+
+def arm_layout(group_names: Sequence[str], extra_names: Sequence[str]) -> ParamLayout:
+    """The arm parameter vector, the same for every model family: pressures by
+    ``module.group`` (MPa), extra parameters by ``module.name``, gravity (3, m/s², base
+    frame), the tip force (3, N) and couple (3, N·mm), the hold spring on the tip's
+    rotation (N·mm/rad, and its angle, rad), a lateral hold on the arm axis (N/mm) and the
+    reference angle the tip rotation is unwrapped about (rad).  ``torque`` is a couple
+    (3, N·mm); ``axis_torque`` (N·mm) turns the tip about the fixed arm axis (the scalar
+    ``--torque``; in the C3 model the two are the same thing)."""
+    return ParamLayout([("pressure", len(group_names)), ("extra", len(extra_names)),
+                        ("gravity", 3), ("force", 3), ("torque", 3), ("axis_torque", 1),
+                        ("hold_stiffness", 1), ("hold_angle", 1), ("hold_lateral", 1),
+                        ("rotation_ref", 1)])
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,10 +118,11 @@ class Piece:
         Arm coordinates -> the piece's q.
     params : AffineMap
         Arm parameters -> the piece's p.
-    gate : int or None
-        Index of an earlier piece whose Function's 4th output (a scalar) is > 0 where
-        this piece's energy is not exactly zero; elsewhere (strut contact far from any
-        contact) the piece is not evaluated.
+    gate : int, casadi.Function or None
+        Where the piece's energy is exactly zero (strut contact far from any contact) it
+        need not be evaluated: an int names an earlier piece whose Function's 4th output
+        (a scalar) is > 0 where this piece is not zero; a Function (q, p) -> scalar of the
+        piece's own inputs says the same (a cheap distance test).
     """
 
     name: str
@@ -103,14 +130,119 @@ class Piece:
     energy: Callable[[], ca.Function]
     coords: AffineMap
     params: AffineMap
-    gate: int | None = None
+    gate: "int | ca.Function | None" = None
+
+
+@dataclass(frozen=True, eq=False)
+class PairSet:
+    """Strut contact of many pairs of struts, each pair evaluated only where it is within
+    the contact distance (most states: none), through one small compiled function of the
+    pair's 12 coordinates (each strut an end point and a direction, as in the 3D model).
+
+    Attributes
+    ----------
+    name : str
+    maps : tuple of AffineMap
+        Arm coordinates -> each pair's (p_a, v_a, p_b, v_b), 12 numbers.
+    lengths : (n_pairs, 2) ndarray
+        The two struts' lengths, mm.
+    params : AffineMap
+        Arm parameters -> (contact_mm, contact_stiffness).
+    """
+
+    name: str
+    maps: tuple
+    lengths: np.ndarray
+    params: AffineMap
+
+
+@functools.lru_cache(maxsize=1)
+def _pair_functions():
+    """The compiled contact penalty of one strut pair and the distance of many (mapped)."""
+    from . import contact
+    from .compiled import cache_key, compiled
+    z = ca.SX.sym("z", 12)
+    pp = ca.SX.sym("pp", 4)                     # La, Lb, contact_mm, contact_stiffness
+
+    def ends(pa, va, L):
+        return pa.T, (pa + L * va / ca.norm_2(va)).T
+    a0, a1 = ends(z[0:3], z[3:6], pp[0])
+    b0, b1 = ends(z[6:9], z[9:12], pp[1])
+    d = contact.segment_distance_sx(a0, a1, b0, b1)
+    U = contact.penalty(d, pp[2], pp[3])
+    key = cache_key("strut-pair-contact")
+    fgh = compiled("pair_contact_fgh", key, lambda: ca.Function(
+        "pair_contact_fgh", [z, pp], [U, ca.densify(ca.gradient(U, z)), ca.densify(ca.hessian(U, z)[0])]))
+    dist = compiled("pair_distance", key, lambda: ca.Function("pair_distance", [z, pp[:2]], [d]))
+    return ca.Function("pair_contact_U", [z, pp], [U]), fgh, dist
+
+
+class _PairSetEvaluator:
+    """Distances of every pair in one mapped call; the penalty of the active ones."""
+
+    def __init__(self, ps: PairSet, n: int, n_params: int):
+        self.ps, self.n = ps, n
+        k = len(ps.maps)
+        self.k = k
+        f, fgh, dist = _pair_functions()
+        self.A = np.vstack([m.dense(n) for m in ps.maps]) if k else np.zeros((0, n))
+        self.c = np.concatenate([m.const for m in ps.maps]) if k else np.zeros(0)
+        self.P = ps.params.dense(n_params)
+        self.Pc = ps.params.const
+        width = 1
+        while width < max(k, 1):
+            width *= 2
+        self._dist = Buffered(dist.map(width) if width > 1 else dist)
+        self.width = width
+        self._dist.inputs[1].reshape(width, 2)[:k] = ps.lengths
+        self._fgh = Buffered(fgh)
+        # per pair: where its 12 coordinates come from (for the scatter)
+        self.cols = [np.flatnonzero(np.abs(m.dense(n)).sum(axis=0)) for m in ps.maps]
+        self.J = [self.A[12 * j:12 * j + 12][:, c] for j, c in enumerate(self.cols)]
+        self.last_active: list[int] = []
+
+    def __call__(self, x, p, G, H):
+        k = self.k
+        if not k:
+            return 0.0
+        dc, kc = self.P @ p + self.Pc
+        if not kc > 0:
+            self.last_active = []
+            return 0.0
+        Z = (self.A @ x + self.c).reshape(k, 12)
+        self._dist.inputs[0].reshape(self.width, 12)[:k] = Z
+        D = self._dist()[0][:k]
+        active = np.flatnonzero(D < dc)
+        self.last_active = active.tolist()
+        U = 0.0
+        for j in active:
+            b = self._fgh
+            b.inputs[0][:] = Z[j]
+            b.inputs[1][:] = (self.ps.lengths[j, 0], self.ps.lengths[j, 1], dc, kc)
+            Uj, gj, Hj = b()
+            U += float(Uj[0])
+            J, c = self.J[j], self.cols[j]
+            G[c] += J.T @ gj
+            H[np.ix_(c, c)] += J.T @ Hj.reshape(12, 12) @ J
+        return U
+
+    def energy(self, x, p):
+        f = _pair_functions()[0]
+        pc = ca.mtimes(ca.DM(self.P), p) + ca.DM(self.Pc)
+        U = 0
+        for j, m in enumerate(self.ps.maps):
+            L = self.ps.lengths[j]
+            U += f(m(x), ca.vertcat(float(L[0]), float(L[1]), pc[0], pc[1]))
+        return U
 
 
 class Assembly:
     """(x, p) -> (U, ∇U, ∇²U) of a sum of pieces; see the module docstring."""
 
-    def __init__(self, pieces: Sequence[Piece], n: int, n_params: int):
+    def __init__(self, pieces: Sequence[Piece], n: int, n_params: int,
+                 pair_sets: Sequence[PairSet] = ()):
         self.pieces, self.n, self.n_params = tuple(pieces), n, n_params
+        self.pair_sets = [_PairSetEvaluator(ps, n, n_params) for ps in pair_sets]
         sizes = [pc.coords.size for pc in self.pieces]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         self.Q = np.zeros(int(offsets[-1]))            # every piece's q, concatenated
@@ -128,7 +260,8 @@ class Assembly:
         self._c = np.concatenate([pc.params.const for pc in self.pieces]) if self.pieces else np.zeros(0)
         self._gates: list[tuple] = []
         self._aux: dict[int, np.ndarray] = {}
-        rows, cols, coef = [], [], []
+        rows, cols, coef = [], [], []          # scatter of the pieces always evaluated
+        g_rows, g_cols, g_coef = [], [], []    # gather of every piece's inputs
         h_sel, h_to, h_w = [], [], []
         h_base = 0
         self._H_all = np.zeros(int(sum(s * s for s in sizes)))
@@ -145,6 +278,11 @@ class Assembly:
                 buf.set_res(3, memoryview(aux))
             if pc.gate is None:
                 self._calls.append(call)
+            elif isinstance(pc.gate, ca.Function):
+                gate = Buffered(pc.gate)   # reads the piece's own inputs from the shared arrays
+                gate._buf.set_arg(0, memoryview(self.Q[o:o + s]))
+                gate._buf.set_arg(1, memoryview(self._P[p_off[k]:p_off[k + 1]]))
+                self._gates.append([k, gate, slice(o, o + s), slice(h_base, h_base + s * s), call, False])
             else:
                 if pc.gate not in self._aux:
                     raise ValueError(f"piece {pc.name}: its gate piece {pc.gate} comes later or "
@@ -153,23 +291,28 @@ class Assembly:
                                     slice(h_base, h_base + s * s), call, False])
             self._bufs.append(buf)                    # they hold the memoryviews alive
             m = pc.coords
-            rows.append(m.rows + o)
-            cols.append(m.cols)
-            coef.append(m.coef)
-            # Hessian: every pair of entries of the map within this piece
             r, c, w = m.rows, m.cols, m.coef
-            if len(r):
-                ri, rj = np.meshgrid(np.arange(len(r)), np.arange(len(r)), indexing="ij")
-                ri, rj = ri.ravel(), rj.ravel()
-                # the piece's Hessian is stored column-major; it is symmetric
-                h_sel.append(h_base + r[ri] * s + r[rj])
-                h_to.append(c[ri] * n + c[rj])
-                h_w.append(w[ri] * w[rj])
+            # Hessian: every pair of entries of the map within this piece
+            ri, rj = np.meshgrid(np.arange(len(r)), np.arange(len(r)), indexing="ij")
+            ri, rj = ri.ravel(), rj.ravel()
+            # the piece's Hessian is stored column-major; it is symmetric
+            scatter = (r + o, c, w, h_base + r[ri] * s + r[rj], c[ri] * n + c[rj], w[ri] * w[rj])
+            g_rows.append(r + o)
+            g_cols.append(c)
+            g_coef.append(w)
+            if pc.gate is None:
+                for acc, part in zip((rows, cols, coef, h_sel, h_to, h_w), scatter):
+                    acc.append(part)
+            else:   # scattered only when evaluated
+                self._gates[-1].append(scatter)
             h_base += s * s
         cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))
         self._rows, self._cols, self._coef = cat(rows, int), cat(cols, int), cat(coef, float)
+        self._g_rows, self._g_cols, self._g_coef = cat(g_rows, int), cat(g_cols, int), cat(g_coef, float)
         self._h_sel, self._h_to, self._h_w = cat(h_sel, int), cat(h_to, int), cat(h_w, float)
         self._selection = bool(np.all(self._coef == 1.0)) and len(np.unique(self._rows)) == len(self._rows)
+        self._g_selection = (bool(np.all(self._g_coef == 1.0))
+                             and len(np.unique(self._g_rows)) == len(self._g_rows))
         self._unit_h = bool(np.all(self._h_w == 1.0))
         self._p_key: bytes | None = None
         self.calls = 0
@@ -184,24 +327,22 @@ class Assembly:
     def __call__(self, x, p):
         self.set_params(p)
         n = self.n
-        if self._selection:
+        if self._g_selection:
             self.Q[:] = self._const
-            self.Q[self._rows] = x[self._cols]
+            self.Q[self._g_rows] = x[self._g_cols]
         else:
-            self.Q[:] = self._const + np.bincount(self._rows, self._coef * x[self._cols],
+            self.Q[:] = self._const + np.bincount(self._g_rows, self._g_coef * x[self._g_cols],
                                                    minlength=len(self.Q))
         for call in self._calls:
             call()
+        active = []
         for gated in self._gates:
-            k, gate, sl_q, sl_h, call, dirty = gated
-            if gate[0] > 0:
+            k, gate, sl_q, sl_h, call, dirty, scatter = gated
+            if (gate()[0][0] if isinstance(gate, Buffered) else gate[0]) > 0:
                 call()
-                gated[5] = True
-            elif dirty:   # exactly zero here: clear what an earlier call left
+                active.append(scatter)
+            else:   # exactly zero here
                 self.U[k] = 0.0
-                self.G[sl_q] = 0.0
-                self._H_all[sl_h] = 0.0
-                gated[5] = False
         self.calls += 1
         U = float(self.U.sum())
         if self._selection:
@@ -211,7 +352,13 @@ class Assembly:
         Hw = self._H_all[self._h_sel]
         if not self._unit_h:
             Hw *= self._h_w
-        H = np.bincount(self._h_to, weights=Hw, minlength=n * n).reshape(n, n)
+        H = np.bincount(self._h_to, weights=Hw, minlength=n * n)
+        for r, c, w, hs, ht, hw in active:
+            G += np.bincount(c, weights=w * self.G[r], minlength=n)
+            H += np.bincount(ht, weights=hw * self._H_all[hs], minlength=n * n)
+        H = H.reshape(n, n)
+        for ps in self.pair_sets:
+            U += ps(x, p, G, H)
         return U, G, H
 
     def piece_coords(self, k: int, x) -> np.ndarray:
@@ -225,6 +372,8 @@ class Assembly:
             q = pc.coords(x)
             pp = ca.mtimes(ca.DM(pc.params.dense(self.n_params)), p) + ca.DM(pc.params.const)
             U += pc.energy()(q, pp)
+        for ps in self.pair_sets:
+            U += ps.energy(x, p)
         return ca.Function("arm_U", [x, p], [U], ["x", "p"], ["U"])
 
 
@@ -238,13 +387,13 @@ class ArmKinematics:
         """Per module ψ (rad, relative to the module's rest twist) and height (mm)."""
         raise NotImplementedError
 
-    def tip_rotation(self, x: np.ndarray) -> float:
+    def tip_rotation(self, x: np.ndarray, p: np.ndarray | None = None) -> float:
         """Tip rotation about the arm axis, rad."""
-        return self.tip(x)[0]
+        return self.tip(x, p)[0]
 
-    def tip(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    def tip(self, x: np.ndarray, p: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
         """Tip rotation about the arm axis (rad), position (3,) mm and orientation (3, 3),
-        in the base frame."""
+        in the base frame (``p``: the parameters, for the unwrapping reference)."""
         raise NotImplementedError
 
     def world_vertices(self, x: np.ndarray) -> list[np.ndarray]:
@@ -331,4 +480,5 @@ def vector(value, what: str) -> np.ndarray:
     return v
 
 
-__all__ = ["AffineMap", "Piece", "Assembly", "ArmKinematics", "ArmModel", "vector"]
+__all__ = ["AffineMap", "Piece", "PairSet", "Assembly", "ArmKinematics", "ArmModel", "ModuleSlot",
+           "arm_layout", "vector"]

@@ -59,14 +59,14 @@ class GatedFGH:
     positive, i.e. where that term is not exactly zero (strut contact: most states have
     none), summed."""
 
-    def __init__(self, fgh: ca.Function, gated: ca.Function):
+    def __init__(self, fgh: ca.Function, gated: ca.Function, gated_params: slice):
         self.core, self.gated = FGH(fgh), FGH(gated)
-        self.fn = fgh
+        self.fn, self.gated_params = fgh, gated_params
 
     def __call__(self, x, p):
         U, g, H = self.core(x, p)
         if self.core.extra[0] > 0:
-            Uc, gc, Hc = self.gated(x, p)
+            Uc, gc, Hc = self.gated(x, p[self.gated_params])
             U, g, H = U + Uc, g + gc, H + Hc
         return U, g, H
 

@@ -4,7 +4,9 @@ Each case is (file stem, modarm CLI arguments); the JSON is written with ``--jso
 ``python tests/golden/regenerate.py`` rewrites the files from the current code: do that
 only when a change of the numbers is intended, and say why in the commit.  The files in
 the repository were written by commit 7778cae (before the architecture issue) and are
-still matched to 1e-9 by today's code.
+still matched to 1e-9 by today's code, but for ``arm_lift``: rewritten when strut contact
+between neighbouring modules entered the model (issue 9; the contracted lift module's
+struts touch its neighbours' and the state moves by ~2e-6 mm).
 """
 CASES = [
     ("study", ["study"]),

@@ -22,34 +22,14 @@ height, the tip torque and the hold spring on the tip's rotation Σψ.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Sequence
 
 import casadi as ca
 import numpy as np
 
-from ..arm import AffineMap, ArmKinematics, ArmModel, Assembly, Piece
-from ..protocol import ParamLayout
+from ..arm import AffineMap, ArmKinematics, ArmModel, Assembly, ModuleSlot, Piece, arm_layout
 from .geometry import COORD_NAMES, N_COORDS, bottom_centroid, vertices
-from .model import C3Model, H, PSI, R1, R2
-
-
-@dataclass(frozen=True)
-class ModuleSlot:
-    """One module of the stack as the assembler sees it."""
-
-    name: str
-    model: C3Model
-    mass_kg: float
-    groups: tuple[str, ...]          # this module's valve-group names
-    extra_names: tuple[str, ...]     # its extra-term parameter names
-
-
-def arm_layout(group_names: Sequence[str], extra_names: Sequence[str]) -> ParamLayout:
-    """The arm parameter vector, the same for every model family."""
-    return ParamLayout([("pressure", len(group_names)), ("extra", len(extra_names)),
-                        ("gravity", 3), ("force", 3), ("torque", 3),
-                        ("hold_stiffness", 1), ("hold_angle", 1)])
+from .model import H, PSI, R1, R2
 
 
 class C3Kinematics(ArmKinematics):
@@ -81,10 +61,10 @@ class C3Kinematics(ArmKinematics):
     def psi_height(self, x):
         return x[self.psi_idx], x[self.h_idx]
 
-    def tip_rotation(self, x):
+    def tip_rotation(self, x, p=None):
         return float(x[self.psi_idx].sum())
 
-    def tip(self, x):
+    def tip(self, x, p=None):
         rot = float(x[self.psi_idx].sum())
         c, s = math.cos(rot), math.sin(rot)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -136,6 +116,61 @@ def _chain_piece(masses: Sequence[float], payload_kg: float) -> tuple[ca.Functio
     fgh = ca.Function("c3_chain_fgh", [q, p], [U, ca.densify(ca.gradient(U, q)),
                                               ca.densify(ca.hessian(U, q)[0])])
     return f, fgh
+
+
+def _pair_orbits() -> list[tuple[int, int]]:
+    """One (strut of module i, strut of module i+1) pair per C3 orbit (the C3 map turns
+    both modules' letters together): 36 pairs less the 3 that meet at a shared vertex
+    (X21–X22 of one module and X11–X12 of the next are joined there, not in contact):
+    11 orbits."""
+    from ..topology import STRUTS, shift
+    seen, reps = {(3 + k, k) for k in range(3)}, []
+    for a in range(6):
+        for b in range(6):
+            if (a, b) in seen:
+                continue
+            for k in range(3):
+                ia = STRUTS.index(tuple(shift(v[0], k) + v[1:] for v in STRUTS[a]))
+                ib = STRUTS.index(tuple(shift(v[0], k) + v[1:] for v in STRUTS[b]))
+                seen.add((ia, ib))
+            reps.append((a, b))
+    return reps
+
+
+def _interface_contact(La: float, Lb: float):
+    """Strut contact between module i and module i+1 of a C3 stack: (q_i, q_i+1) (16) and
+    (contact_mm, contact_stiffness); with a gate (> 0 where it is not zero)."""
+    from .. import contact
+    from ..compiled import cache_key, compiled
+    from ..topology import STRUT_INDEX
+    q = ca.SX.sym("q", 16)
+    pc = ca.SX.sym("pc", 2)
+    qa, qb = q[:8], q[8:]
+
+    def centred(qq, L):
+        V = vertices(qq, L)
+        c = ca.horzcat(qq[0] / 2, math.sqrt(3) * qq[0] / 6, 0)
+        return V - ca.repmat(c, 12, 1)
+    Va = centred(qa, La)
+    t = math.pi + qa[PSI]
+    R = ca.vertcat(ca.horzcat(ca.cos(t), -ca.sin(t), 0), ca.horzcat(ca.sin(t), ca.cos(t), 0),
+                   ca.horzcat(0, 0, 1))
+    Vb = ca.mtimes(centred(qb, Lb), R.T) + ca.repmat(ca.horzcat(0, 0, qa[H]), 12, 1)
+    ds = []
+    for i, j in _pair_orbits():
+        (a, b), (c, d) = STRUT_INDEX[i], STRUT_INDEX[j]
+        ds.append(contact.segment_distance_sx(Va[a, :], Va[b, :], Vb[c, :], Vb[d, :]))
+    U = sum(3 * contact.penalty(d, pc[0], pc[1]) for d in ds)
+    gate = ca.if_else(pc[1] > 0, pc[0] - ca.mmin(ca.vertcat(*ds)), -1)
+    key = cache_key("c3-interface-contact", La, Lb)
+
+    def build():
+        return ca.Function("c3_interface_contact_fgh", [q, pc],
+                           [U, ca.densify(ca.gradient(U, q)), ca.densify(ca.hessian(U, q)[0])])
+    fgh = compiled("c3_interface_contact_fgh", key, build)
+    gate_fn = compiled("c3_interface_gate", key,
+                       lambda: ca.Function("c3_interface_gate", [q, pc], [gate]))
+    return ca.Function("c3_interface_contact_U", [q, pc], [U]), fgh, gate_fn
 
 
 def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: str = "free",
@@ -191,18 +226,29 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
         const[lay.slices["weight"]] = 0.0
         pmap = AffineMap.build(lay.size, terms, const)
         pieces.append(Piece(slot.name, E.fgh, (lambda E=E: E.core_f), m, pmap))
-        pieces.append(Piece(f"{slot.name}.contact", E.contact_fgh, (lambda E=E: E.contact_f), m, pmap,
+        cmap = AffineMap.build(2, [], [contact_mm, contact_stiffness])
+        pieces.append(Piece(f"{slot.name}.contact", E.contact_fgh, (lambda E=E: E.contact_f), m, cmap,
                             gate=len(pieces) - 1))
         g_off += len(slot.groups)
         e_off += len(slot.extra_names)
+    # strut contact between neighbouring modules (gated: evaluated only near contact)
+    cparams = AffineMap.build(2, [], [contact_mm, contact_stiffness])
+    for i in range(len(slots) - 1):
+        f, fgh, gate = _interface_contact(slots[i].model.L, slots[i + 1].model.L)
+        a, b = maps[i], maps[i + 1]
+        imap = AffineMap.build(16, list(zip(a.rows, a.cols, a.coef)) +
+                               [(8 + r, c, w) for r, c, w in zip(b.rows, b.cols, b.coef)],
+                               np.concatenate([a.const, b.const]))
+        pieces.append(Piece(f"contact {slots[i].name}/{slots[i + 1].name}", fgh, (lambda f=f: f),
+                            imap, cparams, gate=gate))
     kin = C3Kinematics(slots, maps)
     k = len(slots)
     chain_f, chain_fgh = _chain_piece([s.mass_kg for s in slots], payload_kg)
     cmap = AffineMap.build(2 * k, [(i, int(kin.h_idx[i]), 1.0) for i in range(k)]
                            + [(k + i, int(kin.psi_idx[i]), 1.0) for i in range(k)])
     pmap = AffineMap.build(5, [(0, P["gravity"].start + 2, 1.0), (1, P["force"].start + 2, 1.0),
-                               (2, P["torque"].start + 2, 1.0), (3, P["hold_stiffness"].start, 1.0),
-                               (4, P["hold_angle"].start, 1.0)])
+                               (2, P["torque"].start + 2, 1.0), (2, P["axis_torque"].start, 1.0),
+                               (3, P["hold_stiffness"].start, 1.0), (4, P["hold_angle"].start, 1.0)])
     pieces.append(Piece("chain", chain_fgh, lambda: chain_f, cmap, pmap))
     assembly = Assembly(pieces, n, layout.size)
     extra_defaults = np.array([d for s in slots for d in s.model.extra.defaults], float)
@@ -212,4 +258,4 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
                     float(np.mean([s.model.L for s in slots])), lateral_loads=False)
 
 
-__all__ = ["ModuleSlot", "assemble", "arm_layout", "C3Kinematics"]
+__all__ = ["assemble", "C3Kinematics"]

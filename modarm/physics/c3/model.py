@@ -152,9 +152,11 @@ class C3Model:
         """The strut-contact penalty: once two strut axes come closer than
         ``contact_mm`` (strut Ø + muscle Ø), ½ k (d_c − d)² per pair, three pairs per
         C3 orbit.  k = 0 in the paper's study, which stops at first contact instead."""
-        V = vertices(q, self.L) if V is None else V
         lay = self.layout
-        d_c, k_c = p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0]
+        return self._contact(q, p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0], V)
+
+    def _contact(self, q, d_c, k_c, V=None):
+        V = vertices(q, self.L) if V is None else V
         U = 0
         for d in contact.strut_distances_sx(V, STRUT_PAIR_ORBITS):
             U += 3 * contact.penalty(d, d_c, k_c)
@@ -194,9 +196,16 @@ class C3Model:
         return ca.Function(f"{self.label}_core_U", [q, p], [U], ["q", "p"], ["U"])
 
     @functools.cached_property
+    def _contact_symbols(self):
+        q = ca.SX.sym("q", 8)
+        pc = ca.SX.sym("pc", 2)            # contact_mm, contact_stiffness
+        return q, pc, self._contact(q, pc[0], pc[1])
+
+    @functools.cached_property
     def contact_f(self) -> ca.Function:
-        q, p, _, Uc = self._symbols
-        return ca.Function(f"{self.label}_contact_U", [q, p], [Uc], ["q", "p"], ["U"])
+        """(q, (contact_mm, contact_stiffness)) -> contact energy, symbolic."""
+        q, pc, Uc = self._contact_symbols
+        return ca.Function("c3_contact_U", [q, pc], [Uc], ["q", "pc"], ["U"])
 
     def _fgh(self, name: str, which: int, gate: bool = False) -> ca.Function:
         def build():
@@ -229,14 +238,28 @@ class C3Model:
 
     @functools.cached_property
     def contact_fgh(self) -> ca.Function:
-        """(q, p) -> (U, ∇U, ∇²U) of the contact penalty alone (2/3 of the module's
-        instructions: it is evaluated only when :meth:`contact_active`)."""
-        return self._fgh("c3_contact_fgh", 3)
+        """(q, (contact_mm, contact_stiffness)) -> (U, ∇U, ∇²U) of the contact penalty
+        alone (2/3 of a module's instructions: evaluated only where the core function's
+        gate output says it is not zero).  It depends on the strut length only: one
+        compiled function serves every module type."""
+        name = "c3_contact_fgh"
+
+        def build():
+            q, pc, U = self._contact_symbols
+            return ca.Function(name, [q, pc], [U, ca.densify(ca.gradient(U, q)),
+                                              ca.densify(ca.hessian(U, q)[0])],
+                               ["q", "pc"], ["U", "grad", "hess"])
+        return compiled(name, cache_key("c3-contact", self.L), build)
+
+    @property
+    def contact_params(self) -> slice:
+        """Where (contact_mm, contact_stiffness) sit in the parameter vector."""
+        return slice(self.layout.slices["contact_mm"].start, self.layout.slices["contact_stiffness"].stop)
 
     @functools.cached_property
     def problem(self) -> Problem:
         """The module alone (A11 fixed, as in the paper's statics) as a solver Problem."""
-        return Problem(GatedFGH(self.fgh, self.contact_fgh), self.scale, self.L,
+        return Problem(GatedFGH(self.fgh, self.contact_fgh, self.contact_params), self.scale, self.L,
                        lambda: self.f, fgh=self.fgh)
 
     # ------------------------------------------------------------------ parameters
@@ -278,6 +301,15 @@ class C3Model:
     def min_strut_distance(self, q: np.ndarray) -> float:
         self._distances.inputs[0][:] = q
         return float(self._distances()[0].min())
+
+    def c3_coords(self, q: np.ndarray) -> np.ndarray:
+        """The C3 coordinates of a state: the state itself."""
+        return np.asarray(q, float)
+
+    def muscle_list(self) -> list[tuple[str, str, int]]:
+        """(a, b, group) of every muscle that can act (for drawing)."""
+        return [(a, b, gr) for o, gr in zip(self.orbits, self.groups) if not o.degenerate
+                for a, b in o.muscles]
 
     @functools.cached_property
     def output_names(self) -> tuple[str, ...]:

@@ -1,0 +1,163 @@
+"""The full 3D module: 12 vertices from 36 coordinates with every strut exactly L long.
+
+A strut is a rigid body: an end point and a direction.  Structure I's struts are given
+by their bottom ends X11 and the direction from X11 to X12, structure II's by their top
+ends X22 and the direction from X22 to X21, so that the bottom and top triangles
+(which neighbouring modules share) are plain coordinates::
+
+    q = (X11 for A,B,C | v1 for A,B,C | X22 for A,B,C | v2 for A,B,C)   each 3 numbers
+    X12 = X11 + L v1/|v1|,   X21 = X22 + L v2/|v2|
+
+The length |v| of a direction is a gauge: the energy depends on v/|v| only, and a
+penalty ½ k_g (|v| − 1)² (which the physics cannot feel) fixes it.  No constraints, no
+multipliers, no chart singularities (a direction is never "at a pole").  At an
+equilibrium each gauge direction is an exact eigenvector of the Hessian with the
+penalty's eigenvalue (the energy is homogeneous of degree 0 in v), chosen far above the
+structure's own stiffness: the stability test is a plain Cholesky of the whole Hessian.
+
+Coordinates are in the arm's base frame (z from the base along the rest axis).  The
+module frame (for a module type's own terms) has its origin at A11, x along A11->B11 and
+z normal to the bottom triangle: in a C3-symmetric shape it is exactly the C3 model's
+frame.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..topology import BOTTOM, LETTERS, TOP, VERTEX_INDEX
+
+N_COORDS = 36
+#: slices of the 36 coordinates
+P1, V1, P4, V2 = slice(0, 9), slice(9, 18), slice(18, 27), slice(27, 36)
+COORD_NAMES = tuple(f"{x}11.{c}" for x in LETTERS for c in "xyz") + \
+    tuple(f"v1{x}.{c}" for x in LETTERS for c in "xyz") + \
+    tuple(f"{x}22.{c}" for x in LETTERS for c in "xyz") + \
+    tuple(f"v2{x}.{c}" for x in LETTERS for c in "xyz")
+#: the direction coordinates (unit vectors in a solved state)
+DIRECTION_COORDS = np.array([V1.start <= k < V1.stop or V2.start <= k < V2.stop for k in range(N_COORDS)])
+
+
+def vertices_sx(q, L: float):
+    """(12, 3) vertices (VERTEX_NAMES order) from the 36 coordinates (SX or MX)."""
+    rows = [None] * 12
+    for k, x in enumerate(LETTERS):
+        p1 = q[3 * k:3 * k + 3].T
+        v1 = q[9 + 3 * k:9 + 3 * k + 3].T
+        p4 = q[18 + 3 * k:18 + 3 * k + 3].T
+        v2 = q[27 + 3 * k:27 + 3 * k + 3].T
+        rows[VERTEX_INDEX[f"{x}11"]] = p1
+        rows[VERTEX_INDEX[f"{x}12"]] = p1 + L * v1 / ca.norm_2(v1)
+        rows[VERTEX_INDEX[f"{x}22"]] = p4
+        rows[VERTEX_INDEX[f"{x}21"]] = p4 + L * v2 / ca.norm_2(v2)
+    return ca.vertcat(*rows)
+
+
+def coords_from_vertices(V: np.ndarray, L: float) -> np.ndarray:
+    """The 36 coordinates of a shape given by its vertices (struts of length L)."""
+    q = np.zeros(N_COORDS)
+    for k, x in enumerate(LETTERS):
+        a11, a12 = V[VERTEX_INDEX[f"{x}11"]], V[VERTEX_INDEX[f"{x}12"]]
+        a21, a22 = V[VERTEX_INDEX[f"{x}21"]], V[VERTEX_INDEX[f"{x}22"]]
+        q[3 * k:3 * k + 3] = a11
+        q[9 + 3 * k:12 + 3 * k] = (a12 - a11) / L
+        q[18 + 3 * k:21 + 3 * k] = a22
+        q[27 + 3 * k:30 + 3 * k] = (a21 - a22) / L
+    return q
+
+
+def frame_sx(V):
+    """(R, o): the module frame of vertices V (rows of R are its axes in the base frame,
+    o its origin A11): origin A11, x along A11->B11, z normal to the bottom triangle."""
+    a, b, c = (V[i, :] for i in BOTTOM)
+    ex = (b - a) / ca.norm_2(b - a)
+    n = ca.cross(b - a, c - a)
+    ez = n / ca.norm_2(n)
+    ey = ca.cross(ez, ex)
+    return ca.vertcat(ex, ey, ez), a
+
+
+def in_frame_sx(V):
+    """Vertices in the module frame (12×3)."""
+    R, o = frame_sx(V)
+    return ca.mtimes(V - ca.repmat(o, 12, 1), R.T)
+
+
+def measured_c3_sx(Vf):
+    """The C3 reduced coordinates (r1, θ1, φ1, r2, θ2, φ2, h, ψ) measured on the A struts of
+    vertices in the module frame: exact in a C3-symmetric shape, a projection otherwise
+    (h is the height of A22 above the bottom plane, ψ the rotation of the top triangle)."""
+    i = VERTEX_INDEX
+    a11, b11, a12 = Vf[i["A11"], :], Vf[i["B11"], :], Vf[i["A12"], :]
+    a21, a22, b22, c22 = Vf[i["A21"], :], Vf[i["A22"], :], Vf[i["B22"], :], Vf[i["C22"], :]
+    r1 = ca.norm_2(b11 - a11)
+    d1 = a12 - a11
+    t1 = ca.atan2(ca.sqrt(d1[0] ** 2 + d1[1] ** 2), d1[2])
+    f1 = ca.atan2(d1[1], d1[0])
+    r2 = ca.norm_2(b22 - a22)
+    d2 = a22 - a21
+    t2 = ca.atan2(ca.sqrt(d2[0] ** 2 + d2[1] ** 2), d2[2])
+    top = (a22 + b22 + c22) / 3
+    # A22 sits at 30° + ψ about the top centroid (the top triangle is the bottom one
+    # turned half a turn and then by ψ)
+    psi = ca.atan2(a22[1] - top[1], a22[0] - top[0]) - math.pi / 6
+    f2 = ca.atan2(d2[1], d2[0]) - psi
+    return ca.vertcat(r1, t1, f1, r2, t2, f2, a22[2], psi)
+
+
+def bend_sx(V):
+    """(angle rad, lean direction (3,) unit, in the base frame): how far the top
+    triangle's normal is tilted from the bottom one's, and towards where."""
+    nb = ca.cross(V[BOTTOM[1], :] - V[BOTTOM[0], :], V[BOTTOM[2], :] - V[BOTTOM[0], :])
+    nt = ca.cross(V[TOP[1], :] - V[TOP[0], :], V[TOP[2], :] - V[TOP[0], :])
+    nb, nt = nb / ca.norm_2(nb), nt / ca.norm_2(nt)
+    c = ca.dot(nb, nt)
+    s = ca.norm_2(ca.cross(nb, nt))
+    lean = nt - c * nb
+    return ca.atan2(s, c), lean / ca.sqrt(ca.dot(lean, lean) + 1e-30)
+
+
+def rest_bottom(r: float) -> np.ndarray:
+    """(3, 3) bottom vertices of a module at rest, side r, centroid at the origin, A11 at
+    210° (the C3 frame shifted to its centroid): A11->B11 along +x."""
+    rho = r / math.sqrt(3)
+    return np.array([[rho * math.cos(math.radians(a)), rho * math.sin(math.radians(a)), 0.0]
+                     for a in (210.0, 330.0, 90.0)])
+
+
+def free_base_map(r: float) -> np.ndarray:
+    """(9, 3) map from the free base's 3 coordinates to the bottom vertices' displacement:
+    each vertex moves ρ_X along its radial rail and tangentially by τ_X, with τ chosen so
+    that the centroid stays put and the triangle does not turn (Σ τ = 0): the base holds
+    the triangle's rigid motion, not its shape."""
+    B = rest_bottom(r)
+    u = B / np.linalg.norm(B, axis=1, keepdims=True)
+    w = np.column_stack([-u[:, 1], u[:, 0], np.zeros(3)])      # tangential, counter-clockwise
+    # unknown τ (3) from: Σ ρ_X u_X + Σ τ_X w_X = 0 (x, y), Σ τ_X = 0
+    A = np.vstack([w[:, :2].T, np.ones((1, 3))])              # (3, 3)
+    M = np.zeros((9, 3))
+    for j in range(3):                                         # column j: ρ_j = 1
+        rho = np.zeros(3)
+        rho[j] = 1.0
+        tau = np.linalg.solve(A, -np.concatenate([(rho[:, None] * u[:, :2]).sum(axis=0), [0.0]]))
+        M[:, j] = (rho[:, None] * u + tau[:, None] * w).ravel()
+    return M
+
+
+def cayley(w) -> Any:
+    """Rotation matrix of the Cayley parameters w (3,): smooth, exact, no singularity short
+    of a half turn (SX or numpy)."""
+    if isinstance(w, (ca.SX, ca.MX)):
+        W = ca.skew(w)
+        return ca.SX.eye(3) + 4 / (4 + ca.dot(w, w)) * (W + ca.mtimes(W, W) / 2)
+    w = np.asarray(w, float)
+    W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    return np.eye(3) + 4 / (4 + w @ w) * (W + W @ W / 2)
+
+
+__all__ = ["N_COORDS", "P1", "V1", "P4", "V2", "COORD_NAMES", "DIRECTION_COORDS", "vertices_sx",
+           "coords_from_vertices", "frame_sx", "in_frame_sx", "measured_c3_sx", "bend_sx",
+           "rest_bottom", "free_base_map", "cayley"]
