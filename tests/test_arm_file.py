@@ -109,7 +109,7 @@ ERRORS = [
     ("wrong_type", "supply_mpa: 0.4 ", "supply_mpa: abc ", "supply_mpa: abc",
      "supply_mpa: expected a number, got 'abc'"),
     ("wrong_literal", "mounting: hanging", "mounting: sideways", "mounting: sideways",
-     "mounting: expected one of 'hanging', 'standing', got 'sideways'"),
+     "mounting: unknown mounting 'sideways' (known: hanging, standing, horizontal, or {axis: [x, y, z], angle_deg: a})"),
     ("unknown_module_type", "{name: lift, type: contraction}", "{name: lift, type: lifter}",
      "{name: lift, type: lifter}",
      "modules[2].type: unknown module type 'lifter' (available: contraction, gripper, torsion)"),

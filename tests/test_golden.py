@@ -25,9 +25,10 @@ from cases import CASES, VOLATILE  # noqa: E402
 
 def differences(a, b, path="") -> list[str]:
     if isinstance(a, dict):
-        if set(a) != set(b):
-            return [f"{path}: keys {sorted(set(a) ^ set(b))}"]
-        return [d for k in a if k not in VOLATILE for d in differences(a[k], b[k], f"{path}.{k}")]
+        # the documented JSON keeps its keys; more may be added
+        if not set(b) <= set(a):
+            return [f"{path}: missing keys {sorted(set(b) - set(a))}"]
+        return [d for k in b if k not in VOLATILE for d in differences(a[k], b[k], f"{path}.{k}")]
     if isinstance(a, list):
         if len(a) != len(b):
             return [f"{path}: {len(a)} items, golden {len(b)}"]

@@ -4,54 +4,133 @@ from __future__ import annotations
 import math
 from typing import Mapping
 
+import numpy as np
+
 from .arm import Arm
 from .statics import ArmState
 
 
-def arm_report(arm: Arm, rest: ArmState, state: ArmState, *, pressures: Mapping[str, float],
-               torque_nmm: float, force_n: float, gravity: bool) -> dict:
-    """``{"modules": [...], "tip": {...}, "gripper_aperture_mm", "loads", "solver"}``:
-    per module ψ, height, ψ from the resting pose, height ratio, r1, r2 and the type's
-    outputs; the tip's rotation from the resting pose and absolute, its position."""
+def _module_entries(arm: Arm, rest: ArmState, state: ArmState) -> list[dict]:
     modules = []
-    for m, q, psi, h, out, q0 in zip(arm.modules, state.q, state.psi_deg, state.height_mm,
-                                      state.outputs, rest.q):
-        modules.append({"name": m.name, "type": m.type_name, "psi_deg": psi, "height_mm": h,
-                        "psi_from_rest_deg": psi - math.degrees(q0[7]),
-                        "height_ratio": h / m.rest.height,
-                        "r1_mm": float(q[0]), "r2_mm": float(q[3]),
-                        **{k: float(v) for k, v in out.items()}})
+    c3 = [mm.c3_coords(q) for mm, q in zip(arm.model.modules, state.q)]
+    c3_rest = [mm.c3_coords(q) for mm, q in zip(arm.model.modules, rest.q)]
+    bends = arm.model.kinematics.bends(state.x) if arm.family == "full3d" else None
+    for k, (m, q, psi, h, out, q0) in enumerate(zip(arm.modules, c3, state.psi_deg, state.height_mm,
+                                                    state.outputs, c3_rest)):
+        entry = {"name": m.name, "type": m.type_name, "psi_deg": psi, "height_mm": h,
+                 "psi_from_rest_deg": psi - math.degrees(q0[7]),
+                 "height_ratio": h / m.rest.height,
+                 "r1_mm": float(q[0]), "r2_mm": float(q[3])}
+        if bends is not None:
+            angle, lean = bends[k]
+            entry["bend_deg"] = math.degrees(angle)
+            entry["bend_direction_deg"] = (math.degrees(math.atan2(lean[1], lean[0]))
+                                           if angle > 1e-12 else 0.0)
+        entry.update({key: float(v) for key, v in out.items()})
+        modules.append(entry)
+    return modules
+
+
+def arm_report(arm: Arm, rest: ArmState, state: ArmState, *, pressures: Mapping[str, float],
+               torque_nmm: float, force_n: float, gravity: bool, loads: Mapping | None = None) -> dict:
+    """``{"model", "modules": [...], "tip": {...}, "gripper_aperture_mm", "loads", "solver"}``:
+    per module ψ, height, ψ from the resting pose, height ratio, r1, r2 (C3 coordinates;
+    measured on the A struts in the 3D model), its bending angle and direction (3D) and
+    the type's outputs; the tip's rotation about the arm axis from the resting pose and
+    absolute, its position (base frame and world frame) and orientation (a rotation matrix,
+    rows, base frame, from the rest orientation)."""
     aperture = next((o["aperture_mm"] for o in state.outputs if "aperture_mm" in o), None)
+    R = np.asarray(state.tip_orientation, float)
     return {
-        "modules": modules,
+        "model": "3d" if arm.family == "full3d" else "c3",
+        "modules": _module_entries(arm, rest, state),
         "tip": {"rotation_deg": state.tip_rotation_abs_deg - rest.tip_rotation_abs_deg,
                 "rotation_abs_deg": state.tip_rotation_abs_deg,
                 "rest_rotation_deg": rest.tip_rotation_abs_deg,
                 "position_mm": [float(v) for v in state.tip_position_mm],
-                "rest_position_mm": [float(v) for v in rest.tip_position_mm]},
+                "rest_position_mm": [float(v) for v in rest.tip_position_mm],
+                "position_world_mm": [float(v) for v in arm.to_world(state.tip_position_mm)],
+                "orientation": [[float(v) for v in row] for row in R]},
         "gripper_aperture_mm": aperture,
         "loads": {"pressures_mpa": dict(pressures), "torque_nmm": torque_nmm,
-                  "force_n": force_n, "gravity": gravity, "mounting": arm.mounting},
+                  "force_n": force_n, "gravity": gravity, "mounting": arm.mounting_name,
+                  **{k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else v)
+                     for k, v in (loads or {}).items()}},
         "solver": {"grad_norm_n": state.eq.grad_norm, "min_eig": state.eq.min_eig,
                    "status": state.eq.status, "snaps": state.snaps},
     }
 
 
+def stability_report(arm: Arm, state: ArmState) -> dict:
+    """``{"stability": {stable_3d, min_eigenvalue, grad_norm_n, mode}, "settles_to": ...}``:
+    the 3D check of the state and, when it is unstable, the nearest 3D minimum (its tip,
+    modules' bends) or null with the reason."""
+    from ..errors import SolverError
+    from .stability import settle, stability
+    check = stability(arm, state)
+    out = {"stability": check.as_dict()}
+    if not check.stable_3d:
+        try:
+            s3 = settle(arm, state, check)
+        except SolverError as exc:
+            out["settles_to"] = None
+            lay = arm.model.layout
+            tau = state.params[lay.slices["axis_torque"].start]
+            held = state.params[lay.slices["hold_lateral"].start]
+            why = (": with the tip free, a torque about the fixed axis swings it off the axis and "
+                   "around it (a cap on a bottle holds it there: --hold-axis)"
+                   if tau and not held else "")
+            out["settle_note"] = f"{exc}{why}"
+        else:
+            arm3 = s3.arm
+            out["settles_to"] = {
+                "tip_position_mm": [float(v) for v in s3.tip_position_mm],
+                "tip_position_world_mm": [float(v) for v in arm.to_world(s3.tip_position_mm)],
+                "tip_rotation_abs_deg": s3.tip_rotation_abs_deg,
+                "bend_deg": [math.degrees(b) for b, _ in arm3.model.kinematics.bends(s3.x)],
+                "min_eigenvalue": float(s3.eq.min_eig)}
+    return out
+
+
 def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
     """The text ``modarm arm`` prints."""
     pressures = report["loads"]["pressures_mpa"]
+    model = "3D model" if arm.family == "full3d" else "C3 model"
     lines = [f"{arm.name}: {len(arm.modules)} module{'s' if len(arm.modules) != 1 else ''}, "
-             f"{arm.mounting}{'' if gravity else ' (gravity off)'}, {arm.mass_kg * 1000:.0f} g",
+             f"{arm.mounting_name}{'' if gravity else ' (gravity off)'}, {arm.mass_kg * 1000:.0f} g, "
+             f"{model}",
              f"  loads: {', '.join(f'{k}={v:g} MPa' for k, v in pressures.items()) or 'no pressure'}; "
-             f"tip torque {report['loads']['torque_nmm']:g} N·mm, tip force {report['loads']['force_n']:g} N"]
+             f"tip torque {report['loads']['torque_nmm']:g} N·mm, tip force {report['loads']['force_n']:g} N"
+             + "".join(f", {k} {v}" for k, v in report["loads"].items()
+                       if k in ("force_vec", "torque_vec", "hold_lateral"))]
     for m in report["modules"]:
         extra = f"  aperture {m['aperture_mm']:.1f} mm" if "aperture_mm" in m else ""
+        bend = f"  bend {m['bend_deg']:5.2f} deg" if "bend_deg" in m else ""
         lines.append(f"  {m['name']:<12} {m['type']:<12} psi {m['psi_deg']:+8.2f} deg "
-                     f"(from rest {m['psi_from_rest_deg']:+8.2f})  height {m['height_mm']:7.2f} mm{extra}")
+                     f"(from rest {m['psi_from_rest_deg']:+8.2f})  height {m['height_mm']:7.2f} mm"
+                     f"{bend}{extra}")
     tip = report["tip"]
+    p = tip["position_mm"]
+    where = (f"tip at z = {p[2]:.1f} mm" if abs(p[0]) < 0.05 and abs(p[1]) < 0.05
+             else f"tip at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm")
     lines.append(f"  tip rotation {tip['rotation_deg']:+.2f} deg from the resting pose "
-                 f"({tip['rotation_abs_deg']:+.2f} deg absolute), tip at z = {tip['position_mm'][2]:.1f} mm")
+                 f"({tip['rotation_abs_deg']:+.2f} deg absolute), {where}")
+    if "stability" in report:
+        st = report["stability"]
+        mode = st["mode"]
+        soft = f"softest mode {mode['kind']}, mostly in {mode['module']}"
+        if st["stable_3d"]:
+            lines.append(f"  stable in 3D: smallest eigenvalue {st['min_eigenvalue']:.3g} N/mm ({soft})")
+        else:
+            lines.append(f"  UNSTABLE in 3D: smallest eigenvalue {st['min_eigenvalue']:.3g} N/mm ({soft})")
+            to = report.get("settles_to")
+            if to is not None:
+                q = to["tip_position_mm"]
+                lines.append(f"  in 3D it goes to: tip at ({q[0]:.1f}, {q[1]:.1f}, {q[2]:.1f}) mm, "
+                             f"modules bent {', '.join(f'{b:.1f}' for b in to['bend_deg'])} deg")
+            else:
+                lines.append(f"  in 3D: {report.get('settle_note', 'no stable state near it')}")
     return lines
 
 
-__all__ = ["arm_report", "summary_lines"]
+__all__ = ["arm_report", "stability_report", "summary_lines"]

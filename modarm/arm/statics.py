@@ -268,11 +268,12 @@ def resting(arm: Arm, gravity: bool = True, extra: Mapping[str, float] | None = 
 
 def predict(arm: Arm, pressures: Mapping[str, float] | None = None, torque_nmm: float = 0.0,
             force_n: float = 0.0, gravity: bool = True,
-            extra: Mapping[str, float] | None = None) -> tuple[ArmState, ArmState]:
+            extra: Mapping[str, float] | None = None, **loads) -> tuple[ArmState, ArmState]:
     """The resting pose and the state under the given pressures and tip load, applied
-    quasi-statically from it.  Returns (rest, loaded)."""
+    quasi-statically from it.  ``loads``: the other keywords of :meth:`Arm.params`
+    (``force_vec``, ``torque_vec``, ``hold_lateral``).  Returns (rest, loaded)."""
     rest = resting(arm, gravity, extra)
-    loaded = follow(arm, rest, arm.params(pressures, torque_nmm, force_n, gravity, extra),
+    loaded = follow(arm, rest, arm.params(pressures, torque_nmm, force_n, gravity, extra, **loads),
                     keep_previous=False)
     return rest, loaded
 

@@ -5,8 +5,18 @@ from ..errors import ConfigError
 from .common import finite, pressure_arg, write_json, writable
 
 
+def scalar_or_vector(option: str, text: str) -> tuple[float, list[float] | None]:
+    """``NMM`` (a number) or ``X,Y,Z`` (three numbers): (scalar, None) or (0, vector)."""
+    parts = [t for t in text.replace(" ", "").split(",")]
+    if len(parts) == 1:
+        return finite(option)(parts[0]), None
+    if len(parts) != 3:
+        raise ConfigError(f"expected a number or three numbers X,Y,Z, got {text!r}", field=option)
+    return 0.0, [finite(option)(t) for t in parts]
+
+
 def cmd_arm(args) -> int:
-    from ..arm.report import arm_report, summary_lines
+    from ..arm.report import arm_report, stability_report, summary_lines
     from ..arm.statics import predict
     from ..config.arm import load_arm
     loaded = load_arm(args.arm)
@@ -23,17 +33,27 @@ def cmd_arm(args) -> int:
             raise ConfigError(f"{name}={value} MPa is outside 0 .. {limit} MPa (the limit of "
                               f"{'valve ' + vid if vid else 'the supply'})", field="--pressure")
         pressures[name] = value
-    torque = finite("--torque")(args.torque)
-    force = finite("--force")(args.force)
+    torque, torque_vec = scalar_or_vector("--torque", args.torque)
+    force, force_vec = scalar_or_vector("--force", args.force)
     for option, path in (("--json", args.json), ("--rrd", args.rrd)):
         if path:
             writable(path, option)
-    arm = loaded.build()
+    arm = loaded.build(args.model, mounting=args.mounting)
     gravity = not args.no_gravity
-    rest, state = predict(arm, pressures, torque, force, gravity)
+    loads = {}
+    if force_vec is not None:
+        loads["force_vec"] = force_vec
+    if torque_vec is not None:
+        loads["torque_vec"] = torque_vec
+    if args.hold_axis:
+        from ..physics.full3d.arm import HELD_LATERAL_STIFFNESS
+        loads["hold_lateral"] = HELD_LATERAL_STIFFNESS
+    rest, state = predict(arm, pressures, torque, force, gravity, **loads)
     report = arm_report(arm, rest, state, pressures=pressures, torque_nmm=torque, force_n=force,
-                        gravity=gravity)
+                        gravity=gravity, loads=loads)
     report["arm"] = loaded.spec.name
+    if not args.no_stability:
+        report.update(stability_report(arm, state))
     print("\n".join(summary_lines(arm, report, gravity=gravity)))
     if args.json:
         write_json(args.json, report)
@@ -63,9 +83,21 @@ def add(sub) -> None:
     p = sub.add_parser("arm", help="predict what an arm (YAML) does under pressures and a tip load")
     p.add_argument("arm", metavar="ARM.yaml")
     p.add_argument("--pressure", metavar="MODULE.GROUP=MPA", action="append")
-    p.add_argument("--torque", metavar="NMM", default="0",
-                   help="tip torque about the arm axis, N·mm, positive in the sense of positive twist")
-    p.add_argument("--force", metavar="N", default="0", help="axial tip force, N, positive pulling away from the base")
+    p.add_argument("--torque", metavar="NMM|TX,TY,TZ", default="0",
+                   help="a number: tip torque about the fixed arm axis, N·mm, positive in the "
+                        "sense of positive twist; three numbers: a couple on the tip (3D model)")
+    p.add_argument("--force", metavar="N|FX,FY,FZ", default="0",
+                   help="a number: axial tip force, N, positive pulling away from the base; "
+                        "three numbers: a dead force at the tip, base frame (3D model)")
+    p.add_argument("--model", choices=("c3", "3d"), default="c3",
+                   help="c3: C3-symmetric modules (fast; twist and stretch only), 3d: every "
+                        "vertex free (bending, side loads, any mounting)")
+    p.add_argument("--mounting", choices=("hanging", "standing", "horizontal"),
+                   help="override the arm file's mounting")
+    p.add_argument("--hold-axis", action="store_true",
+                   help="hold the tip on the arm axis, as a cap on a bottle does (3D model)")
+    p.add_argument("--no-stability", action="store_true",
+                   help="skip the 3D stability check of the state")
     p.add_argument("--no-gravity", action="store_true")
     p.add_argument("--json", metavar="PATH")
     p.add_argument("--rrd", metavar="PATH")

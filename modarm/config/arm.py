@@ -8,7 +8,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from .. import plugins
 from ..errors import ConfigError
@@ -61,7 +61,9 @@ class HardwareSpec:
 @dataclass(frozen=True)
 class ArmFile:
     name: str
-    mounting: Literal["hanging", "standing"]
+    #: hanging | standing | horizontal, or {axis: [x, y, z], angle_deg: a} (a rotation of
+    #: the standing arm); the C3 model takes hanging and standing only
+    mounting: Any
     modules: list[ModuleSpec]
     supply_mpa: float = field(metadata={"check": in_range(0.0, 1.0)})
     valves: dict[str, ValveEntry]
@@ -80,6 +82,11 @@ class ArmFile:
     hardware: HardwareSpec | None = None
 
     def __validate__(self, ctx):
+        from ..arm.arm import mounting_rotation
+        try:
+            mounting_rotation(self.mounting)
+        except ConfigError as exc:
+            ctx.error("mounting", exc.detail)
         if not self.modules:
             ctx.error("modules", "an arm needs at least one module")
         seen = {}
@@ -137,10 +144,11 @@ class LoadedArm:
         out.update({g: self.spec.valves[v].limit_mpa for g, v in self.group_valve.items()})
         return out
 
-    def build(self, family: str = "c3") -> Arm:
-        """The :class:`~modarm.arm.Arm` of this file in model ``family``."""
+    def build(self, family: str = "c3", mounting=None) -> Arm:
+        """The :class:`~modarm.arm.Arm` of this file in model ``family`` (``c3`` or ``3d``),
+        optionally with another ``mounting``."""
         s = self.spec
-        return build_arm(self.modules, self.interfaces, mounting=s.mounting, base=s.base,
+        return build_arm(self.modules, self.interfaces, mounting=mounting or s.mounting, base=s.base,
                          payload_kg=s.payload_g / 1000.0, contact_mm=s.contact_mm,
                          contact_stiffness=s.contact_stiffness_n_per_mm,
                          limits_mpa=self.limits_mpa, family=family, name=s.name)

@@ -90,6 +90,30 @@ def tip_tilt_sx(P4):
     return ca.atan2(-n[1], n[2]), ca.atan2(n[0], n[2])
 
 
+#: how close a strut axis may come to the mount's plane (strut radius), mm
+BASE_CLEARANCE_MM = 3.0
+
+
+def _base_contact(L: float, skip_bottom: bool):
+    """The mount (the base plane z = 0) against a module's vertices: a strut end may not
+    pass through it (½ k (clearance − z)² below the clearance), with its gate.  The first
+    module's bottom triangle sits on it and is left out."""
+    from ..compiled import cache_key, compiled
+    q = ca.SX.sym("q", 36)
+    pc = ca.SX.sym("pc", 2)          # clearance, stiffness
+    V = g.vertices_sx(q, L)
+    rows = [k for k in range(12) if not (skip_bottom and k in BOTTOM)]
+    z = ca.vertcat(*[V[k, 2] for k in rows])
+    U = sum(0.5 * pc[1] * ca.fmax(pc[0] - z[k], 0) ** 2 for k in range(z.shape[0]))
+    gate = ca.if_else(pc[1] > 0, pc[0] - ca.mmin(z), -1)
+    key = cache_key("f3-base-contact", L, skip_bottom)
+    name = f"f3_base_contact{'_first' if skip_bottom else ''}"
+    fgh = compiled(f"{name}_fgh", key, lambda: ca.Function(
+        f"{name}_fgh", [q, pc], [U, ca.densify(ca.gradient(U, q)), ca.densify(ca.hessian(U, q)[0])]))
+    gate_fn = compiled(f"{name}_gate", key, lambda: ca.Function(f"{name}_gate", [q, pc], [gate]))
+    return ca.Function(f"{name}_U", [q, pc], [U]), fgh, gate_fn
+
+
 TIP_PARAMS = ("gravity", "force", "torque", "axis_torque", "hold_stiffness", "hold_angle",
               "hold_lateral", "rotation_ref")
 
@@ -217,16 +241,23 @@ class Full3DKinematics(ArmKinematics):
         return [m.vertices(q) for m, q in zip(self.models, self.module_coords(x))]
 
     def admissible(self, x):
-        """Every module's top triangle on the far side of its bottom one (a module pushed
-        through itself would turn inside out: a collapse, not a state)."""
-        for m, q in zip(self.models, self.module_coords(x)):
+        """Every module's top triangle on the far side of its bottom one, and the first
+        bottom triangle facing away from the base (a module pushed through itself, or
+        through its base, would turn inside out: a collapse, not a state)."""
+        for k, (m, q) in enumerate(zip(self.models, self.module_coords(x))):
             V = m.vertices(q)
             nb = np.cross(V[BOTTOM[1]] - V[BOTTOM[0]], V[BOTTOM[2]] - V[BOTTOM[0]])
+            if k == 0 and nb[2] <= 0:
+                return False
             if (V[list(TOP)].mean(axis=0) - V[list(BOTTOM)].mean(axis=0)) @ nb <= 0:
                 return False
         return True
 
     def inadmissible_message(self, x, where):
+        V0 = self.models[0].vertices(self.module_coords(x)[0])
+        if np.cross(V0[BOTTOM[1]] - V0[BOTTOM[0]], V0[BOTTOM[2]] - V0[BOTTOM[0]])[2] <= 0:
+            return (f"the arm collapses {where}: module '{self.slots[0].name}' would turn inside "
+                    f"out through its base")
         for slot, m, q in zip(self.slots, self.models, self.module_coords(x)):
             V = m.vertices(q)
             nb = np.cross(V[BOTTOM[1]] - V[BOTTOM[0]], V[BOTTOM[2]] - V[BOTTOM[0]])
@@ -317,6 +348,11 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
         pieces.append(Piece(slot.name, m.fgh, (lambda m=m: m.core_f), amap, pmap))
         g_off += len(slot.groups)
         e_off += len(slot.extra_names)
+    # the mount: no vertex passes through the base plane (the arm can fall onto it)
+    bparams = AffineMap.build(2, [], [BASE_CLEARANCE_MM, contact_stiffness])
+    for i, (slot, m, amap) in enumerate(zip(slots, models, maps)):
+        f, fgh, gate = _base_contact(m.L, skip_bottom=(i == 0))
+        pieces.append(Piece(f"{slot.name}.mount", fgh, (lambda f=f: f), amap, bparams, gate=gate))
     pair_maps, lengths = contact_pairs(maps, models, interfaces)
     contacts = PairSet("strut contact", tuple(pair_maps), np.array(lengths),
                        AffineMap.build(2, [], [contact_mm, contact_stiffness]))

@@ -1,0 +1,186 @@
+"""Stability in 3D: is a state a minimum against every motion, and what is its softest mode?
+
+A C3 state is a minimum among C3-symmetric shapes; it can still be a saddle once the
+arm may bend, tilt and shear (physics.md §10).  :func:`stability` embeds any state in
+the 3D model of the same arm (a 3D state is taken as it is), takes the Hessian of the
+energy there (with the strut lengths exact, the base's rigid motion removed and the
+direction gauges decoupled far above, see ``physics/full3d/geometry.py``) and reports
+its smallest eigenvalue, scaled like the solver's (N/mm: lengths in units of the strut
+length, directions as unit vectors), and what the softest mode does.
+:func:`settle` follows an unstable mode to the nearest 3D minimum.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import SolverError
+from ..physics.full3d.arm import embed
+from .arm import Arm
+from ..physics.newton import newton
+from .statics import ArmState, state_of
+
+
+@dataclass(frozen=True)
+class Stability:
+    """The 3D check of one state.
+
+    Attributes
+    ----------
+    stable_3d : bool
+        Every eigenvalue of the 3D Hessian positive (and the state an equilibrium in 3D).
+    min_eigenvalue : float
+        Smallest eigenvalue of the scaled 3D Hessian, N/mm.
+    grad_norm : float
+        Scaled 3D gradient norm at the state, N (a C3 state under C3-symmetric loads is a
+        3D equilibrium: ~1e-9 or less).
+    mode : dict
+        What the softest mode does: ``kind`` (``twist/stretch``, ``bending``, ``sideways
+        sway``), ``direction`` (base frame), ``module`` (the one that moves most), and the
+        tip's ``lateral_mm``, ``axial_mm``, ``tilt_deg`` and ``twist_deg`` per mode shape
+        normalised to 1 mm of largest vertex motion.
+    x3 : ndarray
+        The state in the 3D model's coordinates; ``p`` its parameters.
+    """
+
+    stable_3d: bool
+    min_eigenvalue: float
+    grad_norm: float
+    mode: dict
+    x3: np.ndarray = field(repr=False)
+    p: np.ndarray = field(repr=False)
+    eigenvector: np.ndarray = field(repr=False)
+
+    def as_dict(self) -> dict:
+        return {"stable_3d": self.stable_3d, "min_eigenvalue": self.min_eigenvalue,
+                "grad_norm_n": self.grad_norm, "mode": self.mode}
+
+
+def in_3d(arm: Arm, state: ArmState) -> tuple[Arm, np.ndarray, np.ndarray]:
+    """(the arm's 3D model, the state's 3D coordinates, its parameters)."""
+    arm3 = arm.in_family("3d")
+    model = arm3.model
+    p = np.array(state.params, float)
+    p[model.layout.slices["rotation_ref"].start] = math.radians(state.tip_rotation_abs_deg)
+    if state.arm.family == "full3d":
+        return arm3, np.array(state.x, float), p
+    x3 = embed(state.arm.model.kinematics.world_vertices(state.x), model)
+    return arm3, x3, p
+
+
+def stability(arm: Arm, state: ArmState) -> Stability:
+    """The 3D check of ``state`` (C3 or 3D); see the module docstring."""
+    arm3, x3, p = in_3d(arm, state)
+    model = arm3.model
+    U, g, H = model.assembly(x3, p)
+    s, L = model.scale, model.length_ref
+    Hs = H * np.outer(s, s) / L ** 2
+    w, v = np.linalg.eigh(Hs)
+    gn = float(np.abs(s * g).max()) / L
+    mode = describe_mode(arm3, x3, p, v[:, 0])
+    return Stability(bool(w[0] > 0 and gn < 1e-6), float(w[0]), gn, mode, x3, p, v[:, 0])
+
+
+def describe_mode(arm3: Arm, x3: np.ndarray, p: np.ndarray, z: np.ndarray) -> dict:
+    """What the mode ``z`` (scaled coordinates) does to the tip and the modules."""
+    model = arm3.model
+    kin = model.kinematics
+    dx = z * model.scale
+    # normalise: the largest vertex motion is 1 mm
+    eps = 1e-3
+    V0 = np.vstack(kin.world_vertices(x3))
+    V1 = np.vstack(kin.world_vertices(x3 + eps * dx))
+    scale = eps / max(float(np.abs(V1 - V0).max()), 1e-15)
+    h = 1e-4 * scale
+    plus, minus = x3 + h * dx, x3 - h * dx
+    rot_p, c_p, R_p = kin.tip(plus, p)
+    rot_m, c_m, R_m = kin.tip(minus, p)
+    dc = (c_p - c_m) / (2 * h) * scale
+    dtwist = (rot_p - rot_m) / (2 * h) * scale
+    n_p, n_m = R_p[:, 2], R_m[:, 2]
+    dtilt = (n_p - n_m) / (2 * h) * scale
+    lateral, axial = float(np.hypot(dc[0], dc[1])), float(abs(dc[2]))
+    tilt = float(np.hypot(dtilt[0], dtilt[1]))
+    twist = abs(dtwist)
+    # which module moves most: the change of its own shape (bend and lean) and place
+    per_module = []
+    for k, (mm, qp, qm) in enumerate(zip(model.modules, kin.module_coords(plus), kin.module_coords(minus))):
+        Vp, Vm = mm.vertices(qp), mm.vertices(qm)
+        per_module.append(float(np.abs(Vp - Vm).max()) / (2 * h) * scale)
+    # where a module's own contribution is largest: its motion less the one below it
+    own = [per_module[0]] + [max(0.0, b - a) for a, b in zip(per_module, per_module[1:])]
+    module = arm3.modules[int(np.argmax(own))].name
+    L = model.length_ref
+    if lateral + tilt * L < 0.2 * (axial + twist * L):
+        kind, direction = "twist/stretch", [0.0, 0.0, 1.0]
+    elif lateral >= tilt * L:
+        kind = "sideways sway"
+        direction = (np.array([dc[0], dc[1], 0.0]) / max(lateral, 1e-15)).tolist()
+    else:
+        kind = "bending"
+        axis = np.cross([0.0, 0.0, 1.0], [dtilt[0], dtilt[1], 0.0])
+        direction = (axis / max(np.linalg.norm(axis), 1e-15)).tolist()
+    return {"kind": kind, "direction": [round(float(d), 6) for d in direction], "module": module,
+            "lateral_mm": lateral, "axial_mm": axial, "tilt_deg": math.degrees(tilt),
+            "twist_deg": math.degrees(twist)}
+
+
+def settle(arm: Arm, state: ArmState, check: Stability | None = None) -> ArmState:
+    """Where the 3D model goes from an unstable state: pushed along its softest mode, the
+    nearest 3D minimum (an ArmState of the 3D model).
+
+    Raises
+    ------
+    SolverError
+        When no stable 3D state is found from there.
+    """
+    check = check or stability(arm, state)
+    arm3 = arm.in_family("3d")
+    if check.stable_3d:
+        return state_of(arm3, check.x3, check.p)
+    model = arm3.model
+    problem = model.problem
+    why = ""
+    # push along the unstable mode; where Newton (whose steps go downhill on an indefinite
+    # Hessian) lands on another saddle, push again along that one's unstable mode
+    x, z = check.x3, check.eigenvector
+    for _ in range(6):
+        eq = newton(problem, x + 0.05 * z * model.scale, check.p, max_iter=800)
+        if eq.ok and model.kinematics.admissible(eq.x):
+            return state_of(arm3, eq.x, check.p, eq)
+        why = eq.message or "the arm collapses"
+        if eq.status != "saddle":
+            break
+        w, v = np.linalg.eigh(eq.hessian_scaled)
+        x, z = eq.x, v[:, 0]
+    raise SolverError(f"no stable 3D state near this one ({why})")
+
+
+def lateral_stiffness(arm: Arm, state: ArmState) -> dict:
+    """The tip's lateral stiffness at a state (N/mm), from the 3D Hessian: a unit side
+    force at the tip centroid along base x and y, the tip's deflection from H⁻¹ f."""
+    check = stability(arm, state)
+    arm3 = arm.in_family("3d")
+    model = arm3.model
+    _, _, H = model.assembly(check.x3, check.p)
+    out = {}
+    for axis, name in ((0, "x"), (1, "y")):
+        f = np.zeros(3)
+        f[axis] = 1.0
+        # generalised force of a dead tip force: -∂U/∂x of U = −f·c (finite differences of
+        # the tip centroid, which is affine in the coordinates)
+        c0 = model.kinematics.tip(check.x3, check.p)[1]
+        Jf = np.zeros(model.n)
+        for k in range(model.n):
+            e = np.zeros(model.n)
+            e[k] = 1.0
+            Jf[k] = (model.kinematics.tip(check.x3 + e, check.p)[1] - c0) @ f
+        dx = np.linalg.solve(H, Jf)
+        defl = float((model.kinematics.tip(check.x3 + dx, check.p)[1] - c0) @ f)
+        out[name] = 1.0 / defl if defl > 0 else float("inf")
+    return {"x_n_per_mm": out["x"], "y_n_per_mm": out["y"]}
+
+
+__all__ = ["Stability", "stability", "describe_mode", "settle", "lateral_stiffness", "in_3d"]
