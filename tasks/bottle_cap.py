@@ -36,6 +36,9 @@ from modarm.telemetry import Lines, Scalar, TaskTelemetry
 
 #: stiffness of a sticking contact between hand and cap, N·mm/rad
 HOLD_STIFFNESS = 1e5
+#: lateral stiffness with which the bottle's neck keeps a gripped cap on its axis, N/mm
+#: (an assumption: stiff against the hanging arm's ~0.004 N/mm; 3D model only)
+ON_AXIS_STIFFNESS = 1e4
 
 
 @dataclass(frozen=True)
@@ -144,7 +147,7 @@ class BottleCapTask(Task):
             if slip is not None:
                 return slip
         state = sim.solve(pressures, extra=extra, hold_stiffness=self.hold_stiffness,
-                          hold_angle_deg=self.hold_angle_deg)
+                          hold_angle_deg=self.hold_angle_deg, **self._on_axis(sim))
         out = state.outputs[self._hand]
         if out["grip_force_n"] <= 0:
             self.held = False
@@ -155,12 +158,18 @@ class BottleCapTask(Task):
             return state
         return self._slip(sim, pressures, extra, thread, math.copysign(1.0, reaction)) or state
 
+    @staticmethod
+    def _on_axis(sim: SimContext) -> dict:
+        """A cap on its thread holds the gripped tip on the bottle's axis (physics.md
+        §10): in 3D a stiff lateral spring at the tip; the C3 tip is on the axis anyway."""
+        return {"hold_lateral": ON_AXIS_STIFFNESS} if sim.arm.model.lateral_loads else {}
+
     def _slip(self, sim: SimContext, pressures, extra, thread: float, sign: float):
         """Solve the held cap slipping with the resisting torque ``sign`` × limit; None
         when the arm would not move against it (the contact sticks)."""
         grip_limit = sim.last.outputs[self._hand]["max_torque_nmm"]
         limit = min(thread, grip_limit)
-        slip = sim.solve(pressures, extra=extra, torque_nmm=sign * limit)
+        slip = sim.solve(pressures, extra=extra, torque_nmm=sign * limit, **self._on_axis(sim))
         out = slip.outputs[self._hand]
         moved = slip.tip_rotation_abs_deg - self.hold_angle_deg
         if moved * sign >= 0 or out["grip_force_n"] <= 0:
