@@ -18,6 +18,8 @@ from .errors import SolverError
 from .physics.arrangements import Arrangement, all_arrangements
 from .physics.c3 import C3Model
 from .physics.continuation import Branch, drive, drive_many, study_trace
+from .physics.full3d import Full3DModel, sets_from_orbits
+from .physics.full3d.check import ModuleCheck, ModuleStability
 from .physics.materials import Materials
 from .physics.newton import MappedFGH, solve
 
@@ -40,6 +42,19 @@ class ArrangementResult:
     arrangement: Arrangement
     branch: Branch | None          # None for a degenerate arrangement
     h0_mm: float
+    #: the 3D check (physics.md §10) of every point of the branch, then of its end;
+    #: empty when the study ran without it
+    stability: tuple[ModuleStability, ...] = ()
+
+    @property
+    def stable_3d(self) -> bool | None:
+        """Every state of the branch stable in 3D (None: not checked)."""
+        return all(s.stable_3d for s in self.stability) if self.stability else None
+
+    @property
+    def min_eigenvalue_3d(self) -> float | None:
+        """The smallest 3D eigenvalue along the branch, N/mm (None: not checked)."""
+        return min(s.min_eigenvalue for s in self.stability) if self.stability else None
 
     @property
     def end_reason(self) -> str:
@@ -76,6 +91,7 @@ class StudyResult:
     optimum: tuple[str, str] | None
     solves: int = 0
     classes: tuple[tuple[ArrangementResult, ArrangementResult], ...] = field(default_factory=tuple)
+    rest_stability: ModuleStability | None = None
 
     def by_name(self, name: str) -> ArrangementResult:
         return next(r for r in self.results if r.arrangement.name == name)
@@ -87,8 +103,15 @@ def study_energy(config: StudyConfig) -> tuple[C3Model, list]:
     return C3Model(config.strut_length_mm, config.materials, orbits), orbits
 
 
+def study_check_3d(config: StudyConfig, orbits) -> ModuleCheck:
+    """The 3D check of the study's states: one 3D graph over the same 18 orbits."""
+    return ModuleCheck(Full3DModel(config.strut_length_mm, config.materials,
+                                   sets_from_orbits(orbits, range(len(orbits)))))
+
+
 def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | None = None,
-              energy: tuple[C3Model, list] | None = None, lockstep: bool = True) -> StudyResult:
+              energy: tuple[C3Model, list] | None = None, lockstep: bool = True,
+              check_3d: bool | ModuleCheck = True) -> StudyResult:
     """Sweep the 27 arrangements and apply the selection rule.
 
     Parameters
@@ -101,6 +124,10 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
         Advance every arrangement's continuation together, one mapped compiled call per
         round for all of them (default); False follows them one after another (the same
         numbers, slower: the benchmark's reference).
+    check_3d : bool or ModuleCheck
+        Check every state for stability in 3D (physics.md §10: a minimum among C3 shapes
+        can be a saddle once the module may bend, tilt or shear); a ModuleCheck from
+        :func:`study_check_3d` reuses its graph.
 
     Raises
     ------
@@ -133,16 +160,28 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
     else:
         branches = [drive(problem, trace_of(a)) for a in active]
     by_name = dict(zip((a.name for a in active), branches))
+    check = (check_3d if isinstance(check_3d, ModuleCheck)
+             else study_check_3d(config, orbits) if check_3d else None)
+    rest_check = None
+    if check is not None:
+        rest_check = check.check(rest.x, check.model.params(0.0, installed=np.zeros(len(orbits))))
     results, solves = [], 1
     for k, arr in enumerate(arrangements, start=1):
         branch = by_name.get(arr.name)
-        results.append(ArrangementResult(arr, branch, h0))
+        checks: tuple = ()
+        if check is not None and branch is not None:
+            inst = np.array([1.0 if o in arr.orbits else 0.0 for o in orbits])
+            pts = (*branch.points, branch.end)
+            checks = tuple(check.check_many(
+                [pt.eq.x for pt in pts],
+                [check.model.params(pt.pressure_mpa * inst, installed=inst) for pt in pts]))
+        results.append(ArrangementResult(arr, branch, h0, checks))
         solves += branch.solves if branch is not None else 0
         if progress:
             progress(k, len(arrangements), arr.name)
     classes = _mirror_classes(results)
     return StudyResult(config, rest.x, distance(rest.x), tuple(results), _select(classes),
-                       solves, classes)
+                       solves, classes, rest_check)
 
 
 def _mapped(E: C3Model) -> MappedFGH:
@@ -176,9 +215,17 @@ def _select(classes) -> tuple[str, str] | None:
 
 
 # ---------------------------------------------------------------------------- output
-def _point_dict(pressure, x, h0, dist):
-    return {"pressure_mpa": round(float(pressure), 6), "psi_deg": float(math.degrees(x[7])),
-            "height_ratio": float(x[6] / h0), "min_strut_distance_mm": float(dist)}
+def _point_dict(pressure, x, h0, dist, check: ModuleStability | None = None):
+    out = {"pressure_mpa": round(float(pressure), 6), "psi_deg": float(math.degrees(x[7])),
+           "height_ratio": float(x[6] / h0), "min_strut_distance_mm": float(dist)}
+    if check is not None:
+        out.update(_check_dict(check))
+    return out
+
+
+def _check_dict(check: ModuleStability) -> dict:
+    return {"stable_3d": check.stable_3d, "min_eigenvalue_3d": check.min_eigenvalue,
+            "min_asymmetric_3d": check.min_asymmetric}
 
 
 def to_json(res: StudyResult) -> dict:
@@ -188,7 +235,8 @@ def to_json(res: StudyResult) -> dict:
         "rest": {"r1_mm": float(q[0]), "theta1_deg": math.degrees(q[1]), "phi1_deg": math.degrees(q[2]),
                  "r2_mm": float(q[3]), "theta2_deg": math.degrees(q[4]), "phi2_deg": math.degrees(q[5]),
                  "h_mm": float(q[6]), "psi_deg": math.degrees(q[7]),
-                 "min_strut_distance_mm": res.rest_min_distance},
+                 "min_strut_distance_mm": res.rest_min_distance,
+                 **(_check_dict(res.rest_stability) if res.rest_stability else {})},
         "settings": {"strut_length_mm": res.config.strut_length_mm, "contact_mm": res.config.contact_mm,
                      "pmax_mpa": res.config.pmax_mpa, "dp_mpa": res.config.dp_mpa,
                      "materials": res.config.materials.source},
@@ -201,14 +249,21 @@ def to_json(res: StudyResult) -> dict:
         entry = {"name": a.name, "mirror": a.mirror().name, "self_mirror": a.self_mirror,
                  "degenerate": a.degenerate,
                  "degenerate_orbits": [o.name for o in a.orbits if o.degenerate]}
+        checks = list(r.stability) or [None] * (0 if r.branch is None else len(r.branch.points) + 1)
         if r.branch is None:
-            entry["points"] = [_point_dict(0.0, res.rest_q, r.h0_mm, res.rest_min_distance)]
+            entry["points"] = [_point_dict(0.0, res.rest_q, r.h0_mm, res.rest_min_distance,
+                                           res.rest_stability)]
         else:
-            entry["points"] = [_point_dict(p.pressure_mpa, p.eq.x, r.h0_mm, p.min_strut_distance_mm)
-                               for p in r.branch.points]
+            entry["points"] = [_point_dict(p.pressure_mpa, p.eq.x, r.h0_mm, p.min_strut_distance_mm, c)
+                               for p, c in zip(r.branch.points, checks)]
         entry["end"] = {"reason": r.end_reason, "pressure_mpa": round(r.end_pressure, 6),
                         "psi_deg": r.end_psi_deg, "height_ratio": r.end_height_ratio,
                         "height_change_max": r.height_change}
+        if checks and checks[-1] is not None:
+            entry["end"].update(_check_dict(checks[-1]))
+        if r.stability:
+            entry["stable_3d"] = r.stable_3d
+            entry["min_eigenvalue_3d"] = r.min_eigenvalue_3d
         if r.branch is not None and r.branch.notes:
             entry["end"]["note"] = "; ".join(r.branch.notes)
         out["arrangements"].append(entry)
@@ -216,24 +271,38 @@ def to_json(res: StudyResult) -> dict:
 
 
 TABLE_HEADER = ("arrangement", "mirror", "psi_deg", "height_%", "max_dh_%", "end", "at_MPa")
+#: with the 3D check: the smallest 3D eigenvalue along the branch (N/mm), "!" for a saddle
+TABLE_3D = ("eig3d",)
+
+
+def _eig_cell(pos: ArrangementResult, neg: ArrangementResult) -> str:
+    if not pos.stability:
+        return ""
+    # a mirror pair has the same eigenvalues (the mirror is a symmetry of the energy)
+    w = min(pos.min_eigenvalue_3d, neg.min_eigenvalue_3d if neg.stability else math.inf)
+    flag = "" if pos.stable_3d and (neg.stable_3d is not False) else " !"
+    return f"{w:.3g}{flag}"
 
 
 def table_rows(res: StudyResult) -> list[tuple]:
     rows = []
+    checked = res.rest_stability is not None
     # by twist; ties (the self-mirror classes at ψ = 0 ± rounding) by name
     for pos, neg in sorted(res.classes, key=lambda c: (-round(c[0].end_psi_deg, 6), c[0].arrangement.name)):
         mirror = "(self)" if pos.arrangement.self_mirror else neg.arrangement.name
         psi = pos.end_psi_deg if abs(pos.end_psi_deg) >= 5e-3 else 0.0   # no "-0.00"
-        rows.append((pos.arrangement.name, mirror, f"{psi:.2f}",
-                     f"{100 * (pos.end_height_ratio - 1):+.2f}", f"{100 * pos.height_change:.2f}",
-                     pos.end_reason, f"{pos.end_pressure:.4f}"))
+        row = (pos.arrangement.name, mirror, f"{psi:.2f}",
+               f"{100 * (pos.end_height_ratio - 1):+.2f}", f"{100 * pos.height_change:.2f}",
+               pos.end_reason, f"{pos.end_pressure:.4f}")
+        rows.append(row + ((_eig_cell(pos, neg) or "-",) if checked else ()))
     return rows
 
 
 def format_table(res: StudyResult, only: set[str] | None = None) -> str:
     body = [r for r in table_rows(res) if only is None or r[0] in only or r[1] in only]
-    rows = [TABLE_HEADER] + body
-    widths = [max(len(str(r[i])) for r in rows) for i in range(len(TABLE_HEADER))]
+    header = TABLE_HEADER + (TABLE_3D if res.rest_stability is not None else ())
+    rows = [header] + body
+    widths = [max(len(str(r[i])) for r in rows) for i in range(len(header))]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     if res.optimum:
@@ -241,6 +310,11 @@ def format_table(res: StudyResult, only: set[str] | None = None) -> str:
                      f"{res.optimum[0]} and its mirror {res.optimum[1]}")
     else:
         lines.append(f"no arrangement twists more than {TWIST_THRESHOLD_DEG:.0f} deg")
+    if res.rest_stability is not None:
+        saddles = [r.arrangement.name for r in res.results if r.stable_3d is False]
+        lines.append("eig3d: smallest 3D eigenvalue along the branch, N/mm (physics.md §10); "
+                     + (f"SADDLES IN 3D (!): {', '.join(saddles)}" if saddles
+                        else "every state is stable in 3D"))
     return "\n".join(lines)
 
 

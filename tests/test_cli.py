@@ -26,7 +26,8 @@ def test_study_json_csv_interface(tmp_path, capsys):
     assert len(data["arrangements"]) == 27
     a = data["arrangements"][0]
     assert set(a) >= {"name", "mirror", "self_mirror", "degenerate", "points", "end"}
-    assert set(a["points"][0]) == {"pressure_mpa", "psi_deg", "height_ratio", "min_strut_distance_mm"}
+    assert set(a["points"][0]) == {"pressure_mpa", "psi_deg", "height_ratio", "min_strut_distance_mm",
+                                   "stable_3d", "min_eigenvalue_3d", "min_asymmetric_3d"}
     assert set(a["end"]) >= {"reason", "pressure_mpa", "psi_deg", "height_ratio"}
     assert data["optimum"] == {"positive": "(A11 A21, A12 C22)", "negative": "(A11 B21, A12 A22)"}
     assert {e["end"]["reason"] for e in data["arrangements"]} <= {"full", "contact", "snap", "degenerate"}

@@ -169,7 +169,9 @@ class Arm:
             its own centroid, ``torque_nmm`` about the fixed axis; in the C3 model, where the
             tip stays on the axis, they add up).
         hold_lateral : float
-            The tip held on the arm axis by a lateral spring, N/mm (a cap on a bottle).
+            The tip held on the arm axis by a lateral spring, N/mm (a cap on a bottle).  The
+            C3 model's tip is on the axis anyway: there the value only matters to the 3D
+            stability check of the state (:func:`modarm.arm.stability.stability`).
 
         Raises
         ------
@@ -223,9 +225,6 @@ class Arm:
                 raise ConfigError(f"the C3 model cannot take a sideways tip {what} (it can only "
                                   f"twist and stretch): use the 3D model (--model 3d)")
             p[idx[key]] += v
-        if hold_lateral and not self.model.lateral_loads:
-            raise ConfigError("holding the tip on the axis needs the 3D model (--model 3d): "
-                              "the C3 model's tip is always on it")
         p[idx["hold_stiffness"]] = hold_stiffness
         p[idx["hold_angle"]] = math.radians(hold_angle_deg)
         p[idx["hold_lateral"]] = hold_lateral

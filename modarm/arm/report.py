@@ -88,7 +88,7 @@ def stability_report(arm: Arm, state: ArmState) -> dict:
                 "tip_position_world_mm": [float(v) for v in arm.to_world(s3.tip_position_mm)],
                 "tip_rotation_abs_deg": s3.tip_rotation_abs_deg,
                 "bend_deg": [math.degrees(b) for b, _ in arm3.model.kinematics.bends(s3.x)],
-                "min_eigenvalue": float(s3.eq.min_eig)}
+                "min_eigenvalue": stability(arm3, s3).min_eigenvalue}
     return out
 
 

@@ -5,8 +5,9 @@ arm may bend, tilt and shear (physics.md §10).  :func:`stability` embeds any st
 the 3D model of the same arm (a 3D state is taken as it is), takes the Hessian of the
 energy there (with the strut lengths exact, the base's rigid motion removed and the
 direction gauges decoupled far above, see ``physics/full3d/geometry.py``) and reports
-its smallest eigenvalue, scaled like the solver's (N/mm: lengths in units of the strut
-length, directions as unit vectors), and what the softest mode does.
+its smallest eigenvalue against the vertex metric (N/mm per mm of vertex motion: the
+Hessian of the Lagrangian on the tangent space of the strut constraints, physics.md
+§10) and what the softest mode does.
 :func:`settle` follows an unstable mode to the nearest 3D minimum.
 """
 from __future__ import annotations
@@ -19,8 +20,13 @@ import numpy as np
 from ..errors import SolverError
 from ..physics.full3d.arm import embed
 from .arm import Arm
+from ..physics.modes import generalized_eigh
 from ..physics.newton import newton
 from .statics import ArmState, state_of
+
+
+#: how far the first push along an unstable mode goes, mm of vertex motion
+SETTLE_PUSH_MM = 20.0
 
 
 @dataclass(frozen=True)
@@ -32,7 +38,7 @@ class Stability:
     stable_3d : bool
         Every eigenvalue of the 3D Hessian positive (and the state an equilibrium in 3D).
     min_eigenvalue : float
-        Smallest eigenvalue of the scaled 3D Hessian, N/mm.
+        Smallest eigenvalue of the 3D Hessian against the vertex metric, N/mm.
     grad_norm : float
         Scaled 3D gradient norm at the state, N (a C3 state under C3-symmetric loads is a
         3D equilibrium: ~1e-9 or less).
@@ -43,6 +49,9 @@ class Stability:
         normalised to 1 mm of largest vertex motion.
     x3 : ndarray
         The state in the 3D model's coordinates; ``p`` its parameters.
+    eigenvector : ndarray
+        The softest mode in the 3D model's coordinates, normalised to 1 mm of vertex
+        motion (Σ |dV|² = 1 mm²).
     """
 
     stable_3d: bool
@@ -75,19 +84,22 @@ def stability(arm: Arm, state: ArmState) -> Stability:
     arm3, x3, p = in_3d(arm, state)
     model = arm3.model
     U, g, H = model.assembly(x3, p)
-    s, L = model.scale, model.length_ref
-    Hs = H * np.outer(s, s) / L ** 2
-    w, v = np.linalg.eigh(Hs)
-    gn = float(np.abs(s * g).max()) / L
-    mode = describe_mode(arm3, x3, p, v[:, 0])
-    return Stability(bool(w[0] > 0 and gn < 1e-6), float(w[0]), gn, mode, x3, p, v[:, 0])
+    w, Z = softest_modes(model, x3, H)
+    gn = float(np.abs(model.scale * g).max()) / model.length_ref
+    mode = describe_mode(arm3, x3, p, Z[:, 0])
+    return Stability(bool(w[0] > 0 and gn < 1e-6), float(w[0]), gn, mode, x3, p, Z[:, 0])
 
 
-def describe_mode(arm3: Arm, x3: np.ndarray, p: np.ndarray, z: np.ndarray) -> dict:
-    """What the mode ``z`` (scaled coordinates) does to the tip and the modules."""
+def softest_modes(model, x3: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending, N/mm) and modes (columns, 1 mm of vertex motion) of the 3D
+    Hessian ``H`` at ``x3`` against the vertex metric."""
+    return generalized_eigh(H, model.kinematics.metric(x3))
+
+
+def describe_mode(arm3: Arm, x3: np.ndarray, p: np.ndarray, dx: np.ndarray) -> dict:
+    """What the mode ``dx`` (3D coordinates) does to the tip and the modules."""
     model = arm3.model
     kin = model.kinematics
-    dx = z * model.scale
     # normalise: the largest vertex motion is 1 mm
     eps = 1e-3
     V0 = np.vstack(kin.world_vertices(x3))
@@ -147,14 +159,14 @@ def settle(arm: Arm, state: ArmState, check: Stability | None = None) -> ArmStat
     # Hessian) lands on another saddle, push again along that one's unstable mode
     x, z = check.x3, check.eigenvector
     for _ in range(6):
-        eq = newton(problem, x + 0.05 * z * model.scale, check.p, max_iter=800)
+        eq = newton(problem, x + SETTLE_PUSH_MM * z, check.p, max_iter=800)
         if eq.ok and model.kinematics.admissible(eq.x):
             return state_of(arm3, eq.x, check.p, eq)
         why = eq.message or "the arm collapses"
         if eq.status != "saddle":
             break
-        w, v = np.linalg.eigh(eq.hessian_scaled)
-        x, z = eq.x, v[:, 0]
+        x = eq.x
+        z = softest_modes(model, x, model.assembly(x, check.p)[2])[1][:, 0]
     raise SolverError(f"no stable 3D state near this one ({why})")
 
 
@@ -177,8 +189,7 @@ def lateral_stiffness(arm: Arm, state: ArmState) -> dict:
             e = np.zeros(model.n)
             e[k] = 1.0
             Jf[k] = (model.kinematics.tip(check.x3 + e, check.p)[1] - c0) @ f
-        dx = np.linalg.solve(H, Jf)
-        defl = float((model.kinematics.tip(check.x3 + dx, check.p)[1] - c0) @ f)
+        defl = float(Jf @ np.linalg.solve(H, Jf))   # the centroid is affine in the coordinates
         out[name] = 1.0 / defl if defl > 0 else float("inf")
     return {"x_n_per_mm": out["x"], "y_n_per_mm": out["y"]}
 

@@ -35,7 +35,7 @@ def cmd_study(args) -> int:
         if path:
             writable(path, option)
     t0 = time.perf_counter()
-    res = study.run_study(cfg, progress=study.terminal_progress())
+    res = study.run_study(cfg, progress=study.terminal_progress(), check_3d=not args.no_stability)
     wall = time.perf_counter() - t0
     if args.arrangement:
         wanted = {lookup(n).name for n in args.arrangement}
@@ -67,6 +67,8 @@ def add(sub) -> None:
     p.add_argument("--contact-mm", metavar="MM", default="9")
     p.add_argument("--pmax", metavar="MPA", default="0.4")
     p.add_argument("--dp", metavar="MPA", default="0.05")
+    p.add_argument("--no-stability", action="store_true",
+                   help="skip the 3D stability check of every state (physics.md §10)")
     p.add_argument("--arrangement", metavar="NAME", action="append",
                    help="print only this arrangement and its mirror (repeatable)")
     p.set_defaults(func=cmd_study)

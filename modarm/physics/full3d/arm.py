@@ -200,13 +200,44 @@ def _plate_piece(t_offsets: np.ndarray, b_offsets: np.ndarray):
 
 
 class Full3DKinematics(ArmKinematics):
-    def __init__(self, slots, maps, layout, F_rest, rotation):
+    def __init__(self, slots, maps, layout, F_rest, rotation, shared_bottom=(), plates=()):
         self.slots, self.maps = tuple(slots), tuple(maps)
         self.models = [s.model for s in slots]
         self.layout = layout
         self.F_rest = F_rest
         self._rotation = Buffered(rotation)
         self._ref = layout.slices["rotation_ref"].start
+        #: per module: its bottom triangle is the module below's top one (not counted twice)
+        self.shared_bottom = tuple(shared_bottom) or (False,) * len(self.slots)
+        #: per plate: (its 6 body coordinates, (6, 3) bolt offsets from its centre)
+        self.plates = tuple(plates)
+
+    def metric(self, x) -> np.ndarray:
+        """(n, n) metric of the arm's coordinates: Σ |dV|² over every vertex (a shared one
+        once) and every plate's bolt points, with the direction gauges as in
+        :func:`~modarm.physics.full3d.geometry.vertex_metric`."""
+        n = len(x)
+        M = np.zeros((n, n))
+        for m, amap, q, shared in zip(self.models, self.maps, self.module_coords(x), self.shared_bottom):
+            Mq = g.vertex_metric(q, m.L)
+            if shared:
+                Mq[g.P1, g.P1] -= np.eye(9)
+            A = amap.__dict__.get("_A")
+            if A is None or A.shape[1] != n:
+                amap(x)
+                A = amap.__dict__["_A"]
+            M += A.T @ Mq @ A
+        for cols, offsets in self.plates:
+            w = x[cols[3:6]]
+            J = np.zeros((3 * len(offsets), 6))
+            h = 1e-6
+            dR = [(g.cayley(w + h * e) - g.cayley(w - h * e)) / (2 * h) for e in np.eye(3)]
+            for k, o in enumerate(offsets):
+                J[3 * k:3 * k + 3, 0:3] = np.eye(3)
+                for j in range(3):
+                    J[3 * k:3 * k + 3, 3 + j] = dR[j] @ o
+            M[np.ix_(cols, cols)] += J.T @ J
+        return M
 
     def module_coords(self, x):
         return [m(x) for m in self.maps]
@@ -378,7 +409,10 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
     tparams = AffineMap.build(14, tterms)
     pieces.append(Piece("tip", tfgh, lambda: tf, AffineMap.build(9, tip_terms, last.const[18:27]), tparams))
     assembly = Assembly(pieces, n, layout.size, [contacts])
-    kin = Full3DKinematics(slots, maps, layout, F_rest, trot)
+    shared = [i > 0 and interfaces[i - 1] == "vertex" for i in range(len(slots))]
+    plate_metric = [(body, np.vstack([rest[a][list(TOP)] - c_rest, rest[b][list(BOTTOM)] - c_rest]))
+                    for a, b, _, body, c_rest in plate_bodies]
+    kin = Full3DKinematics(slots, maps, layout, F_rest, trot, shared, plate_metric)
     extra_defaults = np.array([d for s in slots for d in s.model.extra.defaults], float)
     return ArmModel("full3d", tuple(s.name for s in slots), tuple(names), np.array(scale),
                     np.array(x_rest), layout, group_names, extra_names, extra_defaults, assembly,

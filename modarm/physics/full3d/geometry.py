@@ -69,6 +69,36 @@ def coords_from_vertices(V: np.ndarray, L: float) -> np.ndarray:
     return q
 
 
+def vertex_metric(q: np.ndarray, L: float) -> np.ndarray:
+    """(36, 36) metric of the coordinates ``q`` (or (k, 36, 36) for a stack (k, 36)): Σ
+    over the 12 vertices of |dV|², plus, for each direction, its gauge motion counted as a
+    motion L·d|v| of the strut's far end.
+
+    Eigenvalues of the Hessian against this metric are stiffnesses in N/mm per mm of
+    vertex motion, as on the tangent space of the strut constraints in vertex
+    coordinates (physics.md §10); the gauge modes come out at the gauge penalty's
+    ``k_g / L²``, far above the structure's own."""
+    Q = np.asarray(q, float)
+    single = Q.ndim == 1
+    Q = Q.reshape(-1, N_COORDS)
+    k = len(Q)
+    M = np.zeros((k, N_COORDS, N_COORDS))
+    # the six struts: (near-end position, direction) coordinate offsets
+    pairs = [(3 * j, 9 + 3 * j) for j in range(3)] + [(18 + 3 * j, 27 + 3 * j) for j in range(3)]
+    eye = np.eye(3)
+    for p0, v0 in pairs:
+        v = Q[:, v0:v0 + 3]
+        nv = np.linalg.norm(v, axis=1)
+        u = v / nv[:, None]
+        D = (L / nv)[:, None, None] * (eye - u[:, :, None] * u[:, None, :])   # d(far end)/dv
+        # near end dp, far end dp + D dv; D is symmetric and DᵀD + (L/|v|)² u uᵀ = (L/|v|)² I
+        M[:, p0:p0 + 3, p0:p0 + 3] += 2 * eye
+        M[:, p0:p0 + 3, v0:v0 + 3] += D
+        M[:, v0:v0 + 3, p0:p0 + 3] += D
+        M[:, v0:v0 + 3, v0:v0 + 3] += (L / nv)[:, None, None] ** 2 * eye
+    return M[0] if single else M
+
+
 def frame_sx(V):
     """(R, o): the module frame of vertices V (rows of R are its axes in the base frame,
     o its origin A11): origin A11, x along A11->B11, z normal to the bottom triangle."""
@@ -159,5 +189,5 @@ def cayley(w) -> Any:
 
 
 __all__ = ["N_COORDS", "P1", "V1", "P4", "V2", "COORD_NAMES", "DIRECTION_COORDS", "vertices_sx",
-           "coords_from_vertices", "frame_sx", "in_frame_sx", "measured_c3_sx", "bend_sx",
+           "coords_from_vertices", "vertex_metric", "frame_sx", "in_frame_sx", "measured_c3_sx", "bend_sx",
            "rest_bottom", "free_base_map", "cayley"]
