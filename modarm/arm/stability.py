@@ -92,8 +92,33 @@ def stability(arm: Arm, state: ArmState) -> Stability:
 
 def softest_modes(model, x3: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues (ascending, N/mm) and modes (columns, 1 mm of vertex motion) of the 3D
-    Hessian ``H`` at ``x3`` against the vertex metric."""
-    return generalized_eigh(H, model.kinematics.metric(x3))
+    Hessian ``H`` at ``x3`` against the vertex metric.
+
+    The softest mode is made canonical: a C3-symmetric arm's sideways modes come in
+    degenerate pairs (sway along x or y is the same), where LAPACK would return any
+    combination; the first column is then the one that moves the tip along base +x (or,
+    for a mode that does not move the tip sideways, the sign that turns it positively)."""
+    w, Z = generalized_eigh(H, model.kinematics.metric(x3))
+    J = _tip_jacobian(model, len(x3))
+    z0 = Z[:, 0]
+    if len(w) > 1 and abs(w[1] - w[0]) <= 1e-6 * max(abs(w[0]), 1e-9):
+        a, b = (J @ Z[:, 0])[0], (J @ Z[:, 1])[0]
+        if math.hypot(a, b) > 1e-9:
+            z0 = (a * Z[:, 0] + b * Z[:, 1]) / math.hypot(a, b)
+    t = J @ z0
+    lead = t[0] if abs(t[0]) > 1e-9 else t[1] if abs(t[1]) > 1e-9 else t[2]
+    if lead < 0:
+        z0 = -z0
+    Z = Z.copy()
+    Z[:, 0] = z0
+    return w, Z
+
+
+def _tip_jacobian(model, n: int) -> np.ndarray:
+    """(3, n): the tip centroid's change per coordinate (it is affine in them)."""
+    last = model.kinematics.maps[-1]
+    A = last.dense(n)[18:27]
+    return (A[0:3] + A[3:6] + A[6:9]) / 3
 
 
 def describe_mode(arm3: Arm, x3: np.ndarray, p: np.ndarray, dx: np.ndarray) -> dict:
@@ -162,9 +187,10 @@ def settle(arm: Arm, state: ArmState, check: Stability | None = None) -> ArmStat
         eq = newton(problem, x + SETTLE_PUSH_MM * z, check.p, max_iter=800)
         if eq.ok and model.kinematics.admissible(eq.x):
             return state_of(arm3, eq.x, check.p, eq)
-        why = eq.message or "the arm collapses"
         if eq.status != "saddle":
+            why = eq.message or "the arm collapses"
             break
+        why = "pushed along its unstable mode, it only reaches other saddles"
         x = eq.x
         z = softest_modes(model, x, model.assembly(x, check.p)[2])[1][:, 0]
     raise SolverError(f"no stable 3D state near this one ({why})")

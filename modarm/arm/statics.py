@@ -217,16 +217,40 @@ def follow(arm: Arm, start: ArmState, target: np.ndarray, guess: np.ndarray | No
     SolverError
         When no stable equilibrium is verified on the way, or the arm collapses.
     """
+    target = np.asarray(target, float)
+    if not arm.model.lateral_loads:
+        return _follow(arm, start, start.params, target, guess, keep_previous)
+    return _follow_turning(arm, start, target, guess, keep_previous, 0)
+
+
+#: the most a 3D tip may turn in one continuation: its rotation is unwrapped about the
+#: start's (a reference, not a load), within half a turn
+MAX_TURN_DEG = 90.0
+
+
+def _follow_turning(arm: Arm, start: ArmState, target: np.ndarray, guess, keep_previous: bool,
+                    depth: int) -> ArmState:
+    """:func:`follow` in 3D: the tip's rotation about the axis is measured within ±180° of
+    a reference, set to the start's rotation; a load change that turns the tip further
+    than ``MAX_TURN_DEG`` (told by the modules' own twists, which never wrap) is followed
+    in halves, each with its own reference."""
+    ref = arm.model.layout.slices["rotation_ref"].start
+    r = math.radians(start.tip_rotation_abs_deg)
+    target, p0 = target.copy(), start.params.copy()
+    target[ref] = p0[ref] = r
+    state = _follow(arm, start, p0, target, guess, keep_previous)
+    turn = sum(state.psi_deg) - sum(start.psi_deg)
+    if abs(turn) <= MAX_TURN_DEG or depth >= 8:
+        return state
+    half = p0 + 0.5 * (target - p0)
+    mid = _follow_turning(arm, start, half, guess, keep_previous, depth + 1)
+    return _follow_turning(arm, mid, target, None, keep_previous, depth + 1)
+
+
+def _follow(arm: Arm, start: ArmState, p0: np.ndarray, target: np.ndarray, guess,
+            keep_previous: bool) -> ArmState:
     model = arm.model
     problem = model.problem
-    target = np.asarray(target, float)
-    p0 = start.params
-    if model.lateral_loads:
-        # the tip rotation is unwrapped about the start's: a reference, not a load
-        ref = model.layout.slices["rotation_ref"].start
-        r = math.radians(start.tip_rotation_abs_deg)
-        target, p0 = target.copy(), p0.copy()
-        target[ref] = p0[ref] = r
     delta = target - p0
     if guess is None:
         guess = secant_guess(start, target)
