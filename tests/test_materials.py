@@ -255,7 +255,7 @@ def test_missing_muscle_table(tmp_path):
 def test_unknown_and_missing_keys(tmp_path):
     p = write_files(tmp_path, THREAD_HEADER + good_thread_rows(), colour="red")
     with raises(f"{p['yaml']}:7: thread: unknown key 'colour' (known: natural_length_mm, table, "
-                "branch, max_order, tolerance)"):
+                "branch, max_order, tolerance, scale)"):
         load_materials(p["yaml"])
     p = write_files(tmp_path, THREAD_HEADER + good_thread_rows(),
                     yaml="thread:\n  table: thread.csv\nmuscle:\n  model: tondu_lopez\n")
@@ -415,3 +415,34 @@ def test_muscle_table_error_through_the_yaml(tmp_path):
     with raises(f"{p['muscle']}:4: pressure_mpa: too few pressure levels (1; need at least 2 "
                 "with at least 3 points each)"):
         load_materials(p["yaml"])
+
+
+def test_thread_scale_and_module_torsion_from_the_file(tmp_path):
+    """The design quantities a calibration writes are fields of the file."""
+    p = write_files(tmp_path, THREAD_HEADER + good_thread_rows(),
+                    yaml="thread:\n  natural_length_mm: 55\n  table: thread.csv\n  scale: 1.25\n"
+                         "muscle:\n  model: tondu_lopez\n  a: 10\n"
+                         "module:\n  torsion_stiffness_nmm_per_rad: 300\n")
+    m = load_materials(p["yaml"])
+    assert m.thread.scale == 1.25 and m.thread.natural_length_mm == 55
+    assert m.structure.torsion_stiffness_nmm_per_rad == 300
+    assert m.design()["muscle.a"] == 10
+    assert " x 1.25; " in m.source and "module torsion 300 N·mm/rad" in m.source
+    # the scale multiplies the whole curve
+    (tmp_path / "b").mkdir()
+    base = load_materials(write_files(tmp_path / "b", THREAD_HEADER + good_thread_rows())["yaml"])
+    assert float(m.thread.tension(80.0)) == pytest.approx(1.25 * float(base.thread.tension(80.0 * 60 / 55)),
+                                                         rel=1e-12)
+    for yaml, message in (("  scale: 0\n", "thread.scale: must be > 0, got 0"),):
+        (tmp_path / "c").mkdir()
+        q = write_files(tmp_path / "c", THREAD_HEADER + good_thread_rows(),
+                        yaml="thread:\n  natural_length_mm: 60\n  table: thread.csv\n" + yaml +
+                             "muscle:\n  model: tondu_lopez\n")
+        with raises(f"{q['yaml']}:4: {message}"):
+            load_materials(q["yaml"])
+    (tmp_path / "d").mkdir()
+    q = write_files(tmp_path / "d", THREAD_HEADER + good_thread_rows(),
+                    yaml="thread:\n  natural_length_mm: 60\n  table: thread.csv\nmuscle:\n  model: tondu_lopez\n"
+                         "module:\n  torsion_stiffness_nmm_per_rad: -1\n")
+    with raises(f"{q['yaml']}:7: module.torsion_stiffness_nmm_per_rad: must be >= 0, got -1"):
+        load_materials(q["yaml"])

@@ -25,13 +25,13 @@ import numpy as np
 from modarm.config.loader import (check, error_at, in_range, load_csv_rows, load_file,
                                   non_negative, positive)
 from modarm.errors import ConfigError
-from modarm.physics.materials import (Materials, PassiveTube, RubberThread, TableMuscle,
-                                      ThreadFit, TonduLopezMuscle)
+from modarm.physics.materials import (Materials, ModuleStructure, PassiveTube, RubberThread,
+                                      TableMuscle, ThreadFit, TonduLopezMuscle)
 
 __all__ = ["load_materials", "default_materials", "default_materials_path",
            "default_thread_table_path", "MaterialsFile", "ThreadSpec", "MuscleSpec",
            "PassiveSpec", "read_thread_table", "read_muscle_table", "MIN_THREAD_POINTS",
-           "MIN_LEVEL_POINTS", "MIN_PRESSURE_LEVELS", "SLACK_NOISE"]
+           "MIN_LEVEL_POINTS", "MIN_PRESSURE_LEVELS", "SLACK_NOISE", "ModuleSpec"]
 
 MIN_THREAD_POINTS = 5
 """Fewest rows a thread branch needs for the polynomial fit."""
@@ -57,6 +57,7 @@ class ThreadSpec:
 
     natural_length_mm : float, mm (> 0).
     table : str, CSV path relative to the YAML file, or ``default``.
+    scale : float, a factor on the whole force curve (> 0, default 1: as measured).
     branch : ``loading`` | ``unloading`` | ``mean``.
     max_order : int, highest polynomial order tried (1 … 12, the paper's limit).
     tolerance : float, error-norm limit as a fraction of the largest load (0 < t < 1).
@@ -68,6 +69,7 @@ class ThreadSpec:
     max_order: int = field(default=12, metadata={"check": in_range(1, 12)})
     tolerance: float = field(default=0.01, metadata={"check": check(lambda v: 0 < v < 1,
                                                                      "must be in (0, 1)")})
+    scale: float = field(default=1.0, metadata={"check": positive()})
 
 
 @dataclass(frozen=True)
@@ -106,11 +108,23 @@ class MuscleSpec:
 
 
 @dataclass(frozen=True)
+class ModuleSpec:
+    """``module:`` what the six-bar model lacks (optional section).
+
+    torsion_stiffness_nmm_per_rad : float, N·mm/rad (>= 0, default 0): a torsional spring
+    between the module's triangles (an assumption until calibrated).
+    """
+
+    torsion_stiffness_nmm_per_rad: float = field(default=0.0, metadata={"check": non_negative()})
+
+
+@dataclass(frozen=True)
 class MaterialsFile:
     """A whole materials file."""
 
     thread: ThreadSpec
     muscle: MuscleSpec
+    module: ModuleSpec = field(default_factory=ModuleSpec)
 
 
 # ---------------------------------------------------------------- paths
@@ -346,7 +360,7 @@ def load_materials(path: str | os.PathLike | None = None) -> Materials:
         raise error_at(th, "tolerance", f"{err} (table '{table.name}', branch '{th.branch}'; "
                                         f"raise max_order or tolerance, or check the data)"
                        ) from None
-    thread = RubberThread(th.natural_length_mm, fit)
+    thread = RubberThread(th.natural_length_mm, fit, th.scale)
 
     mu = spec.muscle
     passive = PassiveTube(mu.passive.stiffness_n, mu.passive.braid_angle_deg,
@@ -360,9 +374,12 @@ def load_materials(path: str | os.PathLike | None = None) -> Materials:
         muscle_desc = f"table {muscle_path.name}"
     note = " (packaged defaults: assumptions from physics.md §7, not measurements)" \
         if packaged else ""
+    scaled = f" x {th.scale:g}" if th.scale != 1.0 else ""
+    torsion = spec.module.torsion_stiffness_nmm_per_rad
+    extra = f"; module torsion {torsion:g} N·mm/rad" if torsion else ""
     source = (f"{os.fspath(yaml_path)}{note}: thread {table.name} branch {th.branch} "
-              f"order {fit.order}; muscle {muscle_desc}")
-    return Materials(thread, muscle, source)
+              f"order {fit.order}{scaled}; muscle {muscle_desc}{extra}")
+    return Materials(thread, muscle, source, ModuleStructure(torsion))
 
 
 @functools.cache

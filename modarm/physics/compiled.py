@@ -25,6 +25,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections import OrderedDict
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -101,9 +102,17 @@ def _jit_enabled() -> str | None:
     return shutil.which(os.environ.get("CC", "gcc"))
 
 
+#: Functions already loaded in this process, by (name, key, shared object or None):
+#: models that share a graph (another design, another strut length) share the Function
+#: without touching the disk (least recently used first out)
+_LOADED: "OrderedDict[tuple, ca.Function]" = OrderedDict()
+_LOADED_SIZE = 256
+
+
 def compiled(name: str, key: str, build: Callable[[], ca.Function],
              on_compile: Callable[[str], None] | None = None) -> ca.Function:
-    """The Function ``build()`` returns, compiled to C and cached under ``key``.
+    """The Function ``build()`` returns, compiled to C and cached under ``key`` (on disk,
+    and in this process: a second request for the same key returns the same Function).
 
     Parameters
     ----------
@@ -123,8 +132,18 @@ def compiled(name: str, key: str, build: Callable[[], ca.Function],
         With the same inputs, outputs and numbers as ``build()``'s.
     """
     cc = _jit_enabled()
-    if cc is None:
-        return build()
+    memo = (name, key, None if cc is None else str(cache_dir()))
+    fn = _LOADED.get(memo)
+    if fn is not None:
+        _LOADED.move_to_end(memo)
+        return fn
+    fn = _LOADED[memo] = build() if cc is None else _compile(name, key, build, on_compile, cc)
+    while len(_LOADED) > _LOADED_SIZE:
+        _LOADED.popitem(last=False)
+    return fn
+
+
+def _compile(name, key, build, on_compile, cc) -> ca.Function:
     folder = cache_dir()
     lib = folder / f"{name}_{key}.so"
     if lib.exists():

@@ -4,14 +4,101 @@ Pure physics (numpy + CasADi).  Reading files lives in :mod:`modarm.config.mater
 Every law exposes ``energy(l, ...)`` as a CasADi expression, the exact integral of its
 tension, so that the equilibrium is the stationary point of one energy (paper eq. 7).
 Units: mm, N, MPa, N·mm.
+
+Design parameters.  The quantities a design sweep or a calibration changes (the strut
+length, the thread's natural length and a factor on its whole force curve, the
+Tondu–Lopez constants, the idle tube's stiffness, an added torsional stiffness of the
+module) are *graph parameters* of every module model, not constants baked into its
+CasADi graph: :data:`DESIGN_NAMES` names them by their path in the materials file,
+:class:`LawValues` carries their values (floats or CasADi symbols) into the laws, and
+:meth:`Materials.design_values` gives the defaults a materials file implies.  What stays
+a constant of the graph (the shape of the thread curve, a measured muscle table, the
+braid lock) is :meth:`Materials.graph_key`: two materials with the same key share one
+compiled energy.
 """
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
+
+__all__ = ["DESIGN_NAMES", "TONDU_LOPEZ_NAMES", "LawValues", "check_design_value", "ThreadFit",
+           "RubberThread", "default_thread_law", "PassiveTube", "TonduLopezMuscle", "TableMuscle",
+           "ModuleStructure", "Materials", "design_block"]
+
+
+# --------------------------------------------------------------------------- design
+#: The design parameters of every module model, in parameter-vector order, named by their
+#: path in the materials file (``strut_length_mm`` is the module's own, not the file's).
+DESIGN_NAMES: tuple[str, ...] = (
+    "strut_length_mm",                       # L, mm
+    "thread.scale",                          # factor on the whole thread force curve
+    "thread.natural_length_mm",              # thread natural length, mm
+    "muscle.a", "muscle.b", "muscle.k",      # Tondu–Lopez constants (dimensionless)
+    "muscle.r0_mm",                          # Tondu–Lopez inner radius, mm
+    "muscle.passive.stiffness_n",            # idle tube, N per unit strain
+    "module.torsion_stiffness_nmm_per_rad",  # added torsional spring between the triangles
+)
+#: the Tondu–Lopez constants: meaningless for a measured muscle table
+TONDU_LOPEZ_NAMES = ("muscle.a", "muscle.b", "muscle.k", "muscle.r0_mm")
+
+
+def check_design_value(name: str, value: float) -> None:
+    """Refuse a design value no law can take (ValueError naming the parameter)."""
+    if name not in DESIGN_NAMES:
+        raise ValueError(f"unknown design parameter '{name}' (known: {', '.join(DESIGN_NAMES)})")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name}: must be a finite number, got {value!r}")
+    if name in ("muscle.passive.stiffness_n", "module.torsion_stiffness_nmm_per_rad"):
+        if v < 0:
+            raise ValueError(f"{name}: must be >= 0, got {v:g}")
+    elif v <= 0:
+        raise ValueError(f"{name}: must be > 0, got {v:g}")
+
+
+@dataclass(frozen=True)
+class LawValues:
+    """The design quantities the laws are evaluated with: floats, or CasADi symbols
+    taken from a model's parameter vector (one definition of each law serves both).
+
+    Derived quantities (the muscle's free contraction, π r0²) are computed once per
+    graph (:attr:`free_contraction`, :attr:`area`), so every muscle shares their nodes.
+    """
+
+    strut_length: Any
+    thread_scale: Any
+    natural_length: Any
+    a: Any
+    b: Any
+    k: Any
+    r0: Any
+    tube_stiffness: Any
+    torsion_stiffness: Any
+
+    @classmethod
+    def of(cls, values: Sequence) -> "LawValues":
+        """From a vector in :data:`DESIGN_NAMES` order (numpy or a CasADi column)."""
+        return cls(*(values[i] for i in range(len(DESIGN_NAMES))))
+
+    @functools.cached_property
+    def free_contraction(self):
+        """Tondu–Lopez free contraction (1 − √(b/a)) / k."""
+        sqrt = ca.sqrt if _symbolic(self.a, self.b) else math.sqrt
+        return (1.0 - sqrt(self.b / self.a)) / self.k
+
+    @functools.cached_property
+    def area(self):
+        """π r0², mm²."""
+        return math.pi * self.r0 ** 2
+
+
+def _symbolic(*xs) -> bool:
+    return any(isinstance(x, (ca.SX, ca.MX)) for x in xs)
 
 
 # --------------------------------------------------------------------------- threads
@@ -120,16 +207,28 @@ class ThreadFit:
 
 @dataclass(frozen=True)
 class RubberThread:
-    """A rubber thread: natural length and its fitted load law."""
+    """A rubber thread: natural length, its fitted load law, and a factor on the whole
+    force curve (``scale``: 1 for the thread as measured; a calibration's knob)."""
 
     natural_length_mm: float
     fit: ThreadFit
+    scale: float = 1.0
 
-    def tension(self, length):
-        return self.fit.load(length / self.natural_length_mm)
+    def tension(self, length, law: LawValues | None = None):
+        l0, s = self._values(law)
+        return s * self.fit.load(length / l0)
 
-    def energy(self, length):
-        return self.fit.energy(length, self.natural_length_mm)
+    def energy(self, length, law: LawValues | None = None):
+        """Stored energy, N·mm, at ``length`` (mm); ``law`` gives the natural length and
+        the scale (floats or symbols), default this thread's own."""
+        l0, s = self._values(law)
+        e = self.fit.energy(length, l0)
+        return e if law is None and self.scale == 1.0 else s * e
+
+    def _values(self, law):
+        if law is None:
+            return self.natural_length_mm, self.scale
+        return law.natural_length, law.thread_scale
 
 
 def default_thread_law(stretch: np.ndarray, k: float = 5.231) -> np.ndarray:
@@ -163,11 +262,13 @@ class PassiveTube:
         """Contraction ε at the braid lock (negative: a stretch)."""
         return 1.0 - 1.0 / math.cos(math.radians(self.braid_angle_deg))
 
-    def energy_density(self, eps):
-        """Energy per unit rest length (N) at contraction ε = 1 − l/l_rest."""
+    def energy_density(self, eps, stiffness=None):
+        """Energy per unit rest length (N) at contraction ε = 1 − l/l_rest; ``stiffness``
+        (N per unit strain, float or symbol) replaces :attr:`stiffness_n`."""
+        k = self.stiffness_n if stiffness is None else stiffness
         stretch = ca.fmax(-eps, 0)
         over = ca.fmax(self.lock_strain - eps, 0)
-        return 0.5 * self.stiffness_n * stretch ** 2 + 0.5 * self.lock_stiffness_n * over ** 2
+        return 0.5 * k * stretch ** 2 + 0.5 * self.lock_stiffness_n * over ** 2
 
 
 @dataclass(frozen=True)
@@ -205,16 +306,23 @@ class TonduLopezMuscle:
         passive = p.stiffness_n * max(-e, 0.0) + p.lock_stiffness_n * max(p.lock_strain - e, 0.0)
         return max(active, 0.0) + passive
 
-    def energy_density(self, eps, pressure_mpa):
-        """Energy per unit rest length (N): −∫_0^ε tension dε' (contraction lowers it)."""
-        e = ca.fmin(eps, self.free_contraction)
-        k = self.k
-        integral = self.a * (1 - (1 - k * e) ** 3) / (3 * k) - self.b * e
-        return -math.pi * self.r0_mm ** 2 * pressure_mpa * integral + self.passive.energy_density(eps)
+    def energy_density(self, eps, pressure_mpa, law: LawValues | None = None):
+        """Energy per unit rest length (N): −∫_0^ε tension dε' (contraction lowers it);
+        ``law`` gives a, b, k, r0 and the tube stiffness (default this muscle's own)."""
+        if law is None:
+            e = ca.fmin(eps, self.free_contraction)
+            k = self.k
+            integral = self.a * (1 - (1 - k * e) ** 3) / (3 * k) - self.b * e
+            return -math.pi * self.r0_mm ** 2 * pressure_mpa * integral + self.passive.energy_density(eps)
+        e = ca.fmin(eps, law.free_contraction)
+        k = law.k
+        integral = law.a * (1 - (1 - k * e) ** 3) / (3 * k) - law.b * e
+        return (-law.area * pressure_mpa * integral
+                + self.passive.energy_density(eps, law.tube_stiffness))
 
-    def energy(self, length, rest_length, pressure_mpa):
+    def energy(self, length, rest_length, pressure_mpa, law: LawValues | None = None):
         """Energy (N·mm) of a muscle of rest length ``rest_length`` (mm) at ``length``."""
-        return rest_length * self.energy_density(1 - length / rest_length, pressure_mpa)
+        return rest_length * self.energy_density(1 - length / rest_length, pressure_mpa, law)
 
 
 @dataclass(frozen=True)
@@ -276,18 +384,138 @@ class TableMuscle:
     def max_pressure(self) -> float:
         return float(max(self.pressures_mpa))
 
-    def energy_density(self, eps, pressure_mpa):
+    def energy_density(self, eps, pressure_mpa, law: LawValues | None = None):
+        """As :meth:`TonduLopezMuscle.energy_density`; of ``law`` only the tube
+        stiffness applies (the active force is the table's)."""
         spline = object.__getattribute__(self, "_spline")
-        return spline(ca.vertcat(pressure_mpa, eps)) + self.passive.energy_density(eps)
+        tube = None if law is None else law.tube_stiffness
+        return spline(ca.vertcat(pressure_mpa, eps)) + self.passive.energy_density(eps, tube)
 
-    def energy(self, length, rest_length, pressure_mpa):
-        return rest_length * self.energy_density(1 - length / rest_length, pressure_mpa)
+    def energy(self, length, rest_length, pressure_mpa, law: LawValues | None = None):
+        return rest_length * self.energy_density(1 - length / rest_length, pressure_mpa, law)
+
+
+@dataclass(frozen=True)
+class ModuleStructure:
+    """What the six-bar model itself lacks, as energy terms of the module.
+
+    Parameters
+    ----------
+    torsion_stiffness_nmm_per_rad : float
+        A torsional spring ½ k ψ² between the bottom and the top triangle, N·mm/rad
+        (default 0: the bare tensegrity).  It stands for what resists twist in a real
+        module beside threads and muscles (stiff end parts, the muscles' own bending
+        and torsion, tubing): an assumption to be calibrated, never a measured value
+        unless a user measured it.
+    """
+
+    torsion_stiffness_nmm_per_rad: float = 0.0
 
 
 @dataclass(frozen=True)
 class Materials:
-    """The materials of one module: its threads and its muscles."""
+    """The materials of one module: its threads, its muscles and what the six-bar model
+    lacks (:class:`ModuleStructure`)."""
 
     thread: RubberThread
     muscle: TonduLopezMuscle | TableMuscle
     source: str = "built-in defaults (physics.md §7: assumptions, not measurements)"
+    structure: ModuleStructure = field(default_factory=ModuleStructure)
+
+    # ---------------------------------------------------------------- design block
+    def design_values(self, strut_length_mm: float) -> np.ndarray:
+        """The design parameters these materials imply, in :data:`DESIGN_NAMES` order
+        (a table muscle's Tondu–Lopez entries are NaN-free placeholders: unused)."""
+        mu = self.muscle
+        tl = isinstance(mu, TonduLopezMuscle)
+        return np.array([
+            float(strut_length_mm), self.thread.scale, self.thread.natural_length_mm,
+            mu.a if tl else 9.0, mu.b if tl else 4.0, mu.k if tl else 1.5, mu.r0_mm if tl else 1.5,
+            mu.passive.stiffness_n, self.structure.torsion_stiffness_nmm_per_rad], float)
+
+    def design(self) -> dict[str, float]:
+        """The materials' own design parameters by name (the strut length is the module's)."""
+        values = self.design_values(0.0)
+        return {n: float(v) for n, v in zip(DESIGN_NAMES, values)
+                if n != "strut_length_mm" and self.applies(n)}
+
+    def applies(self, name: str) -> bool:
+        """Whether design parameter ``name`` means anything for these materials."""
+        return name not in TONDU_LOPEZ_NAMES or isinstance(self.muscle, TonduLopezMuscle)
+
+    def with_design(self, values: Mapping[str, float], source: str | None = None) -> "Materials":
+        """These materials with some design parameters replaced (names from
+        :data:`DESIGN_NAMES` but the strut length).  Their :meth:`graph_key` is the same,
+        so a model of them shares this one's compiled energy.
+
+        Raises
+        ------
+        ValueError
+            An unknown name, a value no law can take, a Tondu–Lopez constant of a table
+            muscle, or ``strut_length_mm`` (a module's, not the materials').
+        """
+        th, mu, st = self.thread, self.muscle, self.structure
+        for name, value in values.items():
+            check_design_value(name, value)
+            v = float(value)
+            if name == "strut_length_mm":
+                raise ValueError("strut_length_mm: the strut length is the module's "
+                                 "(params.strut_length_mm), not a materials value")
+            if not self.applies(name):
+                raise ValueError(f"{name}: the muscle is a measured table, it has no "
+                                 f"Tondu–Lopez constants")
+            if name == "thread.scale":
+                th = replace(th, scale=v)
+            elif name == "thread.natural_length_mm":
+                th = replace(th, natural_length_mm=v)
+            elif name == "muscle.passive.stiffness_n":
+                mu = replace(mu, passive=replace(mu.passive, stiffness_n=v))
+            elif name == "module.torsion_stiffness_nmm_per_rad":
+                st = replace(st, torsion_stiffness_nmm_per_rad=v)
+            else:
+                mu = replace(mu, **{name.split(".", 1)[1]: v})
+        if isinstance(mu, TonduLopezMuscle) and not mu.a > mu.b:
+            raise ValueError(f"muscle.a: must be > muscle.b ({mu.b:g}) so that a pressurised "
+                             f"muscle pulls, got {mu.a:g}")
+        return replace(self, thread=th, muscle=mu, structure=st,
+                       source=self.source if source is None else source)
+
+    def graph_key(self) -> tuple:
+        """What these materials make a *constant* of an energy graph (the rest are design
+        parameters): equal keys, one compiled energy."""
+        mu = self.muscle
+        if isinstance(mu, TonduLopezMuscle):
+            muscle = ("tondu_lopez",)
+        else:
+            muscle = ("table", mu.pressures_mpa, mu.contraction, mu.tension_n)
+        return (("thread", self.thread.fit), muscle,
+                ("passive", mu.passive.braid_angle_deg, mu.passive.lock_stiffness_n))
+
+
+def design_block(materials: Materials, strut_length: float, design=None) -> np.ndarray:
+    """The design block of a model of ``materials`` built for ``strut_length`` (mm):
+    the materials' values with ``design`` (name -> value) on top.
+
+    Raises
+    ------
+    ValueError
+        An unknown name, a value no law can take, a Tondu–Lopez constant of a table
+        muscle, or a strut length other than the model's (build a model for that
+        length: it shares the compiled energy).
+    """
+    values = materials.design_values(strut_length)
+    for name, value in (design or {}).items():
+        check_design_value(name, value)
+        if name == "strut_length_mm" and float(value) != float(strut_length):
+            raise ValueError(f"strut_length_mm: this model is built for {strut_length:g} mm; "
+                             f"build one for {float(value):g} mm (it loads the same compiled "
+                             f"energy)")
+        if not materials.applies(name):
+            raise ValueError(f"{name}: the muscle is a measured table, it has no Tondu–Lopez "
+                             f"constants")
+        values[DESIGN_NAMES.index(name)] = float(value)
+    a, b = values[DESIGN_NAMES.index("muscle.a")], values[DESIGN_NAMES.index("muscle.b")]
+    if not a > b:
+        raise ValueError(f"muscle.a: must be > muscle.b ({b:g}) so that a pressurised muscle "
+                         f"pulls, got {a:g}")
+    return values

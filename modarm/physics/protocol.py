@@ -92,7 +92,11 @@ class ModuleModel(Protocol):
     rest_coords : ndarray
         The rest shape in this model's coordinates.
     layout : ParamLayout
-        Its parameter vector (pressures per group, loads, gravity, contact, extras).
+        Its parameter vector (pressures per group, loads, gravity, contact, the design
+        block, extras).  The ``design`` block holds
+        :data:`~modarm.physics.materials.DESIGN_NAMES` in that order, the same in every
+        family: strut length, thread scale and natural length, Tondu–Lopez constants,
+        idle-tube and added torsional stiffness.
     fgh : casadi.Function
         (q, p) -> (U, ∇U, ∇²U), compiled.
     interface : mapping
@@ -114,7 +118,8 @@ class ModuleModel(Protocol):
         """(q, p) -> U, symbolic (the IPOPT fallback, tests)."""
 
     def params(self, pressure=0.0, **loads) -> np.ndarray:
-        """Parameter vector from named values."""
+        """Parameter vector from named values; ``design={name: value}`` changes design
+        parameters (default: the model's materials and strut length)."""
 
     def vertices(self, q: np.ndarray) -> np.ndarray:
         """(12, 3) vertices in the module frame, mm."""

@@ -7,7 +7,11 @@ Muscles are C3 orbits (three muscles each); in a C3 shape the three threads, mus
 and strut pairs of an orbit have equal lengths, so each orbit is evaluated once and
 counted three times.  Pressures, loads, gravity and which orbits are installed are
 parameters: one graph over the 18 possible orbits serves all 27 arrangements of the
-study.
+study.  So are the design quantities (the ``design`` block,
+:data:`~modarm.physics.materials.DESIGN_NAMES`: strut length, thread scale and natural
+length, Tondu–Lopez constants, idle-tube and added torsional stiffness): a model of other
+materials or another strut length shares the compiled energy of this one whenever
+:meth:`~modarm.physics.materials.Materials.graph_key` is the same.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ import numpy as np
 from .. import contact
 from ..arrangements import Orbit
 from ..compiled import Buffered, cache_key, compiled, source_digest
-from ..materials import Materials
+from ..materials import DESIGN_NAMES, LawValues, Materials, design_block
 from ..newton import GatedFGH, Problem
 from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout
 from ..topology import (STRUT_INDEX, STRUT_PAIR_ORBITS, THREAD_ORBITS, VERTEX_INDEX, RestShape)
@@ -59,7 +63,14 @@ class C3Model:
     tube), ``torque`` (τ on the top triangle, N·mm), ``axial`` (W, N, pushing the top
     down), ``weight`` (w, N per strut along +z: positive when the module hangs from its
     bottom triangle), ``contact_mm`` and ``contact_stiffness`` (N/mm; 0 = no contact
-    model), then the extra terms' parameters in declaration order.
+    model), ``design`` (:data:`~modarm.physics.materials.DESIGN_NAMES`: its defaults come
+    from ``materials`` and ``strut_length``; :meth:`params` ``design=`` changes them), then
+    the extra terms' parameters in declaration order.
+
+    The strut length is a graph parameter too, but the numeric side of a model (rest
+    shape, coordinate scales, strut distances) is built for ``strut_length``: another
+    length is another ``C3Model``, which loads the same compiled energy (no graph build,
+    no compilation) in well under a millisecond.
     """
 
     family = "c3"
@@ -84,14 +95,18 @@ class C3Model:
         self.rest = RestShape(self.L)
         self.rest_coords = self.rest.q
         rest_v = vertices(self.rest.q, self.L)
-        self.rest_lengths = np.array([
-            2 * self.L + float(np.linalg.norm(rest_v[VERTEX_INDEX[o.muscles[0][0]]]
-                                              - rest_v[VERTEX_INDEX[o.muscles[0][1]]]))
+        #: |αβ| / L of each orbit's A-muscle at rest (the rest shape scales with L)
+        self.rest_span = np.array([
+            float(np.linalg.norm(rest_v[VERTEX_INDEX[o.muscles[0][0]]]
+                                 - rest_v[VERTEX_INDEX[o.muscles[0][1]]])) / self.L
             for o in self.orbits])
+        self.rest_lengths = self.L * (2.0 + self.rest_span)
+        # design right after the contact pair: (contact_mm, contact_stiffness, L) is one
+        # slice, the input of the length-free contact function
         self.layout = ParamLayout([
             ("pressure", self.n_groups), ("installed", len(self.orbits)),
             ("torque", 1), ("axial", 1), ("weight", 1), ("contact_mm", 1), ("contact_stiffness", 1),
-            ("extra", len(extra.names))])
+            ("design", len(DESIGN_NAMES)), ("extra", len(extra.names))])
         self.scale = np.where(LENGTH_COORDS, self.L, 1.0)
         self.default_params = self.params()
         self.n = len(COORD_NAMES)
@@ -100,7 +115,8 @@ class C3Model:
     # ------------------------------------------------------------------ identity
     @functools.cached_property
     def _key(self) -> str:
-        return cache_key("c3", self.L, self.materials, self.orbits, self.groups, self.extra.key,
+        # the design values (strut length included) are parameters: not in the key
+        return cache_key("c3", self.materials.graph_key(), self.orbits, self.groups, self.extra.key,
                          self.extra.names, source_digest(self.extra.sources))
 
     @property
@@ -108,40 +124,50 @@ class C3Model:
         return _ident(self.extra.label)
 
     # ------------------------------------------------------------------ graph
-    def muscle_lengths(self, V):
+    def muscle_lengths(self, V, L=None):
         """Length (mm) of the A-muscle of each orbit, routed over both struts
-        (physics.md §4): 2L + |αβ|.  ``V`` numeric or symbolic 12×3."""
+        (physics.md §4): 2L + |αβ|.  ``V`` numeric or symbolic 12×3; ``L`` the strut
+        length (float or symbol, default the model's)."""
+        L = self.L if L is None else L
         out = []
         for o in self.orbits:
             a, b = (VERTEX_INDEX[v] for v in o.muscles[0])
             d = V[a, :] - V[b, :]
-            out.append(2 * self.L + (ca.sqrt(ca.sumsqr(d)) if isinstance(V, ca.SX)
-                                     else float(np.linalg.norm(d))))
+            out.append(2 * L + (ca.sqrt(ca.sumsqr(d)) if isinstance(V, ca.SX)
+                                else float(np.linalg.norm(d))))
         return out
+
+    def law_values(self, p) -> LawValues:
+        """The design block of a parameter vector (numeric or symbolic) as law values."""
+        return LawValues.of(p[self.layout.slices["design"]])
 
     def expression(self, q, p, V=None):
         """U as a CasADi expression of symbols ``q`` (8) and ``p`` (layout.size)."""
-        V = vertices(q, self.L) if V is None else V
+        V = vertices(q, self.law_values(p).strut_length) if V is None else V
         return self.core_expression(q, p, V) + self.contact_expression(q, p, V)
 
     def core_expression(self, q, p, V=None):
         """U without the strut-contact penalty (zero unless two struts are within the
         contact distance: it is a piece of its own, evaluated only then)."""
         lay = self.layout
-        V = vertices(q, self.L) if V is None else V
+        law = self.law_values(p)
+        L = law.strut_length
+        V = vertices(q, L) if V is None else V
         th = self.materials.thread
         U = 0
         for a, b in THREAD_ORBITS:
             d = V[a, :] - V[b, :]
-            U += 3 * th.energy(ca.sqrt(ca.sumsqr(d)))
+            U += 3 * th.energy(ca.sqrt(ca.sumsqr(d)), law)
         pres = p[lay.slices["pressure"]]
         inst = p[lay.slices["installed"]]
         muscle = self.materials.muscle
-        for k, (o, l_m) in enumerate(zip(self.orbits, self.muscle_lengths(V))):
+        for k, (o, l_m) in enumerate(zip(self.orbits, self.muscle_lengths(V, L))):
             if o.degenerate:
                 continue  # length is 3L whatever q is: constant energy, no force
-            U += 3 * inst[k] * muscle.energy(l_m, self.rest_lengths[k], pres[self.groups[k]])
+            rest = L * (2.0 + float(self.rest_span[k]))
+            U += 3 * inst[k] * muscle.energy(l_m, rest, pres[self.groups[k]], law)
         U += -p[lay.slices["torque"]][0] * q[PSI] + p[lay.slices["axial"]][0] * q[H]
+        U += 0.5 * law.torsion_stiffness * q[PSI] ** 2
         z_mid = [0.5 * (V[i, 2] + V[j, 2]) for i, j in STRUT_INDEX]
         U += -p[lay.slices["weight"]][0] * sum(z_mid)
         if self.extra.energy is not None:
@@ -155,8 +181,8 @@ class C3Model:
         lay = self.layout
         return self._contact(q, p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0], V)
 
-    def _contact(self, q, d_c, k_c, V=None):
-        V = vertices(q, self.L) if V is None else V
+    def _contact(self, q, d_c, k_c, V=None, L=None):
+        V = vertices(q, self.L if L is None else L) if V is None else V
         U = 0
         for d in contact.strut_distances_sx(V, STRUT_PAIR_ORBITS):
             U += 3 * contact.penalty(d, d_c, k_c)
@@ -177,7 +203,7 @@ class C3Model:
     def _symbols(self):
         q = ca.SX.sym("q", 8)
         p = ca.SX.sym("p", self.layout.size)
-        V = vertices(q, self.L)
+        V = vertices(q, self.law_values(p).strut_length)
         return q, p, self.core_expression(q, p, V), self.contact_expression(q, p, V)
 
     def energy_function(self) -> ca.Function:
@@ -226,7 +252,8 @@ class C3Model:
         closest struts are nearer than the contact distance (mm)."""
         lay = self.layout
         d_c, k_c = p[lay.slices["contact_mm"]][0], p[lay.slices["contact_stiffness"]][0]
-        d = ca.vertcat(*contact.strut_distances_sx(vertices(q, self.L), STRUT_PAIR_ORBITS))
+        V = vertices(q, self.law_values(p).strut_length)
+        d = ca.vertcat(*contact.strut_distances_sx(V, STRUT_PAIR_ORBITS))
         return ca.if_else(k_c > 0, d_c - ca.mmin(d), -1)
 
     @functools.cached_property
@@ -251,24 +278,47 @@ class C3Model:
                                ["q", "pc"], ["U", "grad", "hess"])
         return compiled(name, cache_key("c3-contact", self.L), build)
 
+    @functools.cached_property
+    def contact_design_fgh(self) -> ca.Function:
+        """(q, (contact_mm, contact_stiffness, L)) -> (U, ∇U, ∇²U) of the contact penalty
+        with the strut length a parameter: one compiled function for every length (the
+        module alone, :attr:`problem`, uses it)."""
+        name = "c3_contact_L_fgh"
+
+        def build():
+            q = ca.SX.sym("q", 8)
+            pc = ca.SX.sym("pc", 3)
+            U = self._contact(q, pc[0], pc[1], L=pc[2])
+            return ca.Function(name, [q, pc], [U, ca.densify(ca.gradient(U, q)),
+                                              ca.densify(ca.hessian(U, q)[0])],
+                               ["q", "pc"], ["U", "grad", "hess"])
+        return compiled(name, cache_key("c3-contact-L"), build)
+
     @property
     def contact_params(self) -> slice:
         """Where (contact_mm, contact_stiffness) sit in the parameter vector."""
         return slice(self.layout.slices["contact_mm"].start, self.layout.slices["contact_stiffness"].stop)
 
+    @property
+    def contact_design_params(self) -> slice:
+        """Where (contact_mm, contact_stiffness, strut length) sit: the input of
+        :attr:`contact_design_fgh`."""
+        return slice(self.layout.slices["contact_mm"].start, self.layout.slices["design"].start + 1)
+
     @functools.cached_property
     def problem(self) -> Problem:
         """The module alone (A11 fixed, as in the paper's statics) as a solver Problem."""
-        return Problem(GatedFGH(self.fgh, self.contact_fgh, self.contact_params), self.scale, self.L,
-                       lambda: self.f, fgh=self.fgh)
+        return Problem(GatedFGH(self.fgh, self.contact_design_fgh, self.contact_design_params),
+                       self.scale, self.L, lambda: self.f, fgh=self.fgh)
 
     # ------------------------------------------------------------------ parameters
     def params(self, pressure: Sequence[float] | float = 0.0, *, installed=None, torque: float = 0.0,
                axial: float = 0.0, weight: float = 0.0, contact_mm: float = 9.0,
-               contact_stiffness: float = 0.0, extra=None) -> np.ndarray:
+               contact_stiffness: float = 0.0, extra=None, design=None) -> np.ndarray:
         """Parameter vector (pressure MPa per group, τ N·mm, W N, w N per strut,
         contact distance mm and penalty stiffness N/mm; 0 = no contact model; extra
-        parameters by name, default as declared)."""
+        parameters by name, default as declared; design parameters by name
+        (:data:`~modarm.physics.materials.DESIGN_NAMES`), default the materials')."""
         pr = np.broadcast_to(np.asarray(pressure, float), (self.n_groups,))
         inst = np.ones(len(self.orbits)) if installed is None else installed
         ex = np.array(self.extra.defaults, float)
@@ -276,7 +326,8 @@ class C3Model:
             ex[self.extra.names.index(name)] = value
         return self.layout.pack(pressure=pr, installed=inst, torque=torque, axial=axial,
                                 weight=weight, contact_mm=contact_mm,
-                                contact_stiffness=contact_stiffness, extra=ex)
+                                contact_stiffness=contact_stiffness, extra=ex,
+                                design=design_block(self.materials, self.L, design))
 
     # ------------------------------------------------------------------ numbers
     def vertices(self, q: np.ndarray) -> np.ndarray:

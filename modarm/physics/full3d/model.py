@@ -7,6 +7,11 @@ The laws are the C3 model's (:mod:`~modarm.physics.materials`,
 strut pair is evaluated on its own instead of once per C3 orbit, and gravity is a
 vector, so the module can bend, tilt and shear.
 
+The design quantities (strut length, thread scale and natural length, Tondu–Lopez
+constants, idle-tube and added torsional stiffness) are the ``design`` block of the
+parameter vector, the same block as the C3 model's
+(:data:`~modarm.physics.materials.DESIGN_NAMES`), evaluated by the same laws.
+
 Muscles come as *sets* (the unit the ``installed`` parameter switches): the three
 muscles of a C3 orbit, or single muscles for a module type whose muscles are not
 C3-symmetric (such a type exists only in 3D).
@@ -22,7 +27,7 @@ import numpy as np
 
 from .. import contact
 from ..compiled import Buffered, cache_key, compiled, source_digest
-from ..materials import Materials
+from ..materials import DESIGN_NAMES, LawValues, Materials, design_block
 from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout
 from ..topology import (STRUT_INDEX, STRUT_PAIRS, THREAD_INDEX, VERTEX_INDEX, RestShape,
                         strut_partner)
@@ -31,6 +36,7 @@ from . import geometry as g
 #: gauge penalty on each direction's length, N·mm: its scaled eigenvalue k_g/L² = 100 N/mm
 #: is far above any stiffness of the structure (0.1 N/mm per module, 20 N/mm contact)
 GAUGE_PER_L2 = 100.0
+_TORSION = DESIGN_NAMES.index("module.torsion_stiffness_nmm_per_rad")
 
 
 @dataclass(frozen=True)
@@ -64,7 +70,10 @@ class Full3DModel:
     -----
     Parameter vector (:attr:`layout`): ``pressure`` (n_groups, MPa), ``installed`` (per
     set, 0/1), ``weight`` (3: N per strut, the strut's weight as a vector in the base
-    frame), ``contact_mm``, ``contact_stiffness`` (N/mm), then ``extra``.
+    frame), ``contact_mm``, ``contact_stiffness`` (N/mm), ``design``
+    (:data:`~modarm.physics.materials.DESIGN_NAMES`, defaults from ``materials`` and
+    ``strut_length``), then ``extra``.  As in the C3 model, another strut length is
+    another model that loads the same compiled energy.
     """
 
     family = "full3d"
@@ -83,11 +92,13 @@ class Full3DModel:
         self.rest = RestShape(self.L)
         self.rest_coords = self.coords_of_c3(self.rest.q)
         rest_v = self.vertices(self.rest_coords)
-        self.rest_lengths = [[2 * self.L + float(np.linalg.norm(rest_v[VERTEX_INDEX[a]] - rest_v[VERTEX_INDEX[b]]))
-                              for a, b in s.muscles] for s in self.sets]
+        #: |ab| / L of every muscle at rest (the rest shape scales with L)
+        self.rest_span = [[float(np.linalg.norm(rest_v[VERTEX_INDEX[a]] - rest_v[VERTEX_INDEX[b]])) / self.L
+                           for a, b in s.muscles] for s in self.sets]
+        self.rest_lengths = [[self.L * (2.0 + r) for r in row] for row in self.rest_span]
         self.layout = ParamLayout([("pressure", self.n_groups), ("installed", len(self.sets)),
                                    ("weight", 3), ("contact_mm", 1), ("contact_stiffness", 1),
-                                   ("extra", len(extra.names))])
+                                   ("design", len(DESIGN_NAMES)), ("extra", len(extra.names))])
         self.scale = np.where(g.DIRECTION_COORDS, 1.0, self.L)
         self.n = g.N_COORDS
         self.n_params = self.layout.size
@@ -95,39 +106,59 @@ class Full3DModel:
 
     @functools.cached_property
     def _key(self) -> str:
-        return cache_key("full3d", self.L, self.materials, self.sets, self.extra.key,
-                         self.extra.names, source_digest(self.extra.sources))
+        # the design values (strut length included) are parameters: not in the key
+        return cache_key("full3d", self.materials.graph_key(), self.torsion_spring, self.sets,
+                         self.extra.key, self.extra.names, source_digest(self.extra.sources))
 
     @property
     def label(self) -> str:
         return _ident(self.extra.label)
 
     # ------------------------------------------------------------------ graph
+    def law_values(self, p) -> LawValues:
+        """The design block of a parameter vector (numeric or symbolic) as law values."""
+        return LawValues.of(p[self.layout.slices["design"]])
+
     def core_expression(self, q, p, V):
         lay = self.layout
+        law = self.law_values(p)
+        L = law.strut_length
         th = self.materials.thread
         U = 0
         for a, b in THREAD_INDEX:
-            U += th.energy(ca.norm_2(V[a, :] - V[b, :]))
+            U += th.energy(ca.norm_2(V[a, :] - V[b, :]), law)
         pres, inst = p[lay.slices["pressure"]], p[lay.slices["installed"]]
         muscle = self.materials.muscle
         for k, s in enumerate(self.sets):
-            for (a, b), l_rest in zip(s.muscles, self.rest_lengths[k]):
+            for (a, b), span in zip(s.muscles, self.rest_span[k]):
                 if strut_partner(a) == b:
                     continue  # both ends of one strut: constant length, no force
-                l_m = 2 * self.L + ca.norm_2(V[VERTEX_INDEX[a], :] - V[VERTEX_INDEX[b], :])
-                U += inst[k] * muscle.energy(l_m, l_rest, pres[s.group])
+                l_m = 2 * L + ca.norm_2(V[VERTEX_INDEX[a], :] - V[VERTEX_INDEX[b], :])
+                U += inst[k] * muscle.energy(l_m, L * (2.0 + span), pres[s.group], law)
         w = p[lay.slices["weight"]]
         for i, j in STRUT_INDEX:
             U += -ca.dot(w, 0.5 * (V[i, :] + V[j, :]).T)
+        k_gauge = GAUGE_PER_L2 * L ** 2
         for sl in (g.V1, g.V2):
             for k in range(3):
                 v = q[sl.start + 3 * k:sl.start + 3 * k + 3]
-                U += 0.5 * self.k_gauge * (ca.norm_2(v) - 1) ** 2
+                U += 0.5 * k_gauge * (ca.norm_2(v) - 1) ** 2
+        Vf = None
         if self.extra.energy is not None:
             Vf = g.in_frame_sx(V)
             U += self.extra.energy(g.measured_c3_sx(Vf), Vf, self._extra_syms(p))
+        if self.torsion_spring:
+            Vf = g.in_frame_sx(V) if Vf is None else Vf
+            U += 0.5 * law.torsion_stiffness * g.measured_c3_sx(Vf)[7] ** 2
         return U
+
+    @property
+    def torsion_spring(self) -> bool:
+        """Whether the graph has the added torsional spring (materials that ask for it:
+        measuring ψ from the vertices is most of a 3D module's graph, so the term is
+        left out where its stiffness is zero; the C3 model always has it, ψ is a
+        coordinate there)."""
+        return self.materials.structure.torsion_stiffness_nmm_per_rad > 0
 
     def contact_expression(self, q, p, V):
         lay = self.layout
@@ -151,7 +182,7 @@ class Full3DModel:
     def _symbols(self):
         q = ca.SX.sym("q", g.N_COORDS)
         p = ca.SX.sym("p", self.layout.size)
-        V = g.vertices_sx(q, self.L)
+        V = g.vertices_sx(q, self.law_values(p).strut_length)
         return q, p, V, self.core_expression(q, p, V), self.contact_expression(q, p, V)
 
     def _fgh(self, name: str, which: int, gate: bool = False) -> ca.Function:
@@ -193,14 +224,22 @@ class Full3DModel:
 
     # ------------------------------------------------------------------ parameters
     def params(self, pressure: Sequence[float] | float = 0.0, *, installed=None, weight=(0.0, 0.0, 0.0),
-               contact_mm: float = 9.0, contact_stiffness: float = 0.0, extra=None) -> np.ndarray:
+               contact_mm: float = 9.0, contact_stiffness: float = 0.0, extra=None,
+               design=None) -> np.ndarray:
+        """Parameter vector; ``design`` (name -> value, names of
+        :data:`~modarm.physics.materials.DESIGN_NAMES`) on top of the materials'."""
         pr = np.broadcast_to(np.asarray(pressure, float), (self.n_groups,))
         inst = np.ones(len(self.sets)) if installed is None else installed
         ex = np.array(self.extra.defaults, float)
         for name, value in (extra or {}).items():
             ex[self.extra.names.index(name)] = value
+        block = design_block(self.materials, self.L, design)
+        if not self.torsion_spring and block[_TORSION] != 0:
+            raise ValueError("module.torsion_stiffness_nmm_per_rad: this 3D model has no torsional "
+                             "spring (its materials' stiffness is 0); build it from materials "
+                             "with a stiffness > 0")
         return self.layout.pack(pressure=pr, installed=inst, weight=weight, contact_mm=contact_mm,
-                                contact_stiffness=contact_stiffness, extra=ex)
+                                contact_stiffness=contact_stiffness, extra=ex, design=block)
 
     # ------------------------------------------------------------------ numbers
     @functools.cached_property
