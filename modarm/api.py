@@ -175,5 +175,88 @@ def predict(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: fl
     return _predict(arm, pressures, torque_nmm, force_n, gravity)
 
 
+def load_design_spec(path: str | Path):
+    """Read and check a design sweep's SPEC file (``modarm explore``, docs/explore.md);
+    a name that is not a file may be a shipped SPEC (``thread_length.yaml``).
+
+    Returns
+    -------
+    Sweep
+        ``sweep.designs`` are the designs in order, each with its id.
+
+    Raises
+    ------
+    ConfigError
+        ``file:line: field: message`` for anything wrong, a design the model cannot take
+        included.
+    """
+    from .explore.spec import find_spec, load_spec
+    return load_spec(find_spec(str(path)))
+
+
+def explore(spec, *, out: str | Path | None = None, workers: int | None = None, scheduler=None,
+            resume: bool = False, limit: int | None = None, batch: int | None = None,
+            csv: str | Path | None = None, json_path: str | Path | None = None,
+            plots: str | Path | None = None, progress: bool | None = None,
+            scheduler_timeout: float = 10.0):
+    """A design sweep (``modarm explore``): every design's study on this process, a local
+    pool of processes or a Dask cluster; rows written as they arrive.
+
+    Parameters
+    ----------
+    spec : path or Sweep
+        The SPEC file (:func:`load_design_spec`), or a loaded one.
+    out : path, optional
+        The results file, Parquet (default ``<spec name>.parquet``).
+    workers : int, optional
+        Local worker processes (default: the usable cores; 1: in this process).
+    scheduler : str or distributed.Client, optional
+        A Dask scheduler address (``tcp://host:8786``) or a client (``modarm[cluster]``).
+    resume : bool
+        Keep the rows of an interrupted run of the same SPEC and compute the rest.
+    limit, batch : int, optional
+        Only the first ``limit`` designs; designs per task.
+    csv, json_path, plots : path, optional
+        The rows as CSV; the summary (best design per criterion, Pareto set) as JSON;
+        the figures' folder (matplotlib).
+    progress : bool, optional
+        A tqdm bar on stderr (default: when stderr is a terminal).
+
+    Returns
+    -------
+    ExploreResult
+        ``rows`` (one dict per design × arrangement), ``out``, counts and timing;
+        :func:`modarm.explore.summary` of it is the JSON summary.
+
+    Raises
+    ------
+    ConfigError
+        A bad SPEC or option.
+    Interrupted
+        Ctrl-C or a failed worker: the rows done are kept; ``resume=True`` continues.
+    """
+    import json
+
+    from .explore import explore as _explore
+    from .explore import summary
+    from .explore.spec import Sweep
+    sweep = spec if isinstance(spec, Sweep) else load_design_spec(spec)
+    for option, path in (("--json", json_path),):
+        if path is not None and not Path(path).parent.is_dir():
+            raise ConfigError(f"folder '{Path(path).parent}' does not exist (for {path})", field=option)
+    with single_threaded():
+        res = _explore(sweep, out if out is not None else f"{sweep.name}.parquet", workers=workers,
+                       scheduler=scheduler, resume=resume, limit=limit, batch=batch, csv=csv,
+                       progress=progress, scheduler_timeout=scheduler_timeout)
+    if json_path is not None:
+        with open(json_path, "w") as fh:
+            json.dump(summary(res), fh, indent=1)
+            fh.write("\n")
+    if plots is not None:
+        from .explore.plots import explore_figures
+        explore_figures(res.sweep, res.rows, plots)
+    return res
+
+
 __all__ = ["load_arm", "load_sequence", "run_sequence", "run_study", "predict", "make_sim_backend",
-           "make_serial_backend", "check_tick"]
+           "make_serial_backend", "check_tick", "load_design_spec", "explore"]

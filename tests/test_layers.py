@@ -32,15 +32,16 @@ ALLOWED: dict[str, set[str]] = {
     "module": BASE | {"physics", "plugins"},
     "arm": BASE | {"physics", "module", "telemetry"},
     "study": BASE | {"physics", "plots"},
+    "explore": BASE | {"physics", "module", "arm", "config", "study", "plots", "shipped"},
     "plots": BASE,
     "tasks": BASE | {"plugins", "telemetry"},
     "config": BASE | {"physics", "module", "arm", "plan", "tasks", "plugins"},
     "run": BASE | {"plan", "telemetry", "arm", "tasks"},
     "hw": BASE | {"plan", "telemetry", "run", "plugins"},
     "api": BASE | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
-                   "plugins", "telemetry"},
+                   "plugins", "telemetry", "explore"},
     "cli": BASE | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
-                   "plugins", "telemetry", "api", "shipped", "plots"},
+                   "plugins", "telemetry", "api", "shipped", "plots", "explore"},
 }
 PLUGINS = {"modarm_modules", "modarm_tasks"}
 ALL_BUT_CLI = set(ALLOWED) - {"cli"}

@@ -1,4 +1,4 @@
-"""Command line: ``modarm study | arm | run | demo | ports | emulate``.
+"""Command line: ``modarm study | explore | arm | run | demo | ports | emulate``.
 
 Every deliberate error is a :class:`~modarm.errors.ModarmError` and ends as one line on
 stderr with exit status 2 (bad input) or 1 (a failed run); no tracebacks for users.
@@ -23,8 +23,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="modarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     from ..hw.cli import add_subcommands as add_hardware
-    from . import arm, run, study
+    from . import arm, explore, run, study
     study.add(sub)
+    explore.add(sub)
     arm.add(sub)
     run.add(sub)
     add_hardware(sub)

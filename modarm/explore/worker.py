@@ -1,0 +1,90 @@
+"""What runs on a worker: a batch of designs in, their rows out.
+
+The same function serves the plain loop, the local process pool and a Dask cluster.
+Graphs (and so compiled Functions) are kept per worker thread across tasks
+(:func:`_state`), so a worker builds each graph once however many batches it gets.
+A design whose study fails gives one row with the error; the batch goes on.
+"""
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import dataclass, replace
+
+from ..errors import ModarmError
+from ..physics import blas
+from .design import GraphCache, _interpreted, design_study
+from .outcomes import arm_columns, error_rows, study_rows
+from .spec import Design, Sweep
+
+
+@dataclass(frozen=True)
+class Job:
+    """What every batch of one sweep shares: the sweep without its list of designs
+    (a worker needs only its batch's) and which graphs are compiled."""
+
+    sweep: Sweep
+    compile_keys: frozenset[str]
+
+    @classmethod
+    def of(cls, sweep: Sweep, compile_keys: frozenset[str]) -> "Job":
+        return cls(replace(sweep, designs=()), compile_keys)
+
+
+_LOCAL = threading.local()
+
+
+def _state() -> GraphCache:
+    cache = getattr(_LOCAL, "graphs", None)
+    if cache is None:
+        blas.set_threads(1)   # small dense solves: BLAS threads only compete (physics/blas.py)
+        cache = _LOCAL.graphs = GraphCache()
+    return cache
+
+
+def graphs_built() -> int:
+    """How many study graphs this worker thread has built (tests, benchmarks)."""
+    return _state().built
+
+
+def run_design(job: Job, design: Design) -> list[dict]:
+    """The rows of one design (never raises for a design that cannot be solved)."""
+    sweep = job.sweep
+    try:
+        res, E, orbits, inputs = design_study(sweep, design, _state(), job.compile_keys)
+        rows = study_rows(sweep, design, res, E, orbits)
+    except (ModarmError, ArithmeticError, ValueError, RuntimeError) as exc:
+        # SolverError (the rest shape does not stand), CasADi's RuntimeError, a singular
+        # matrix (LinAlgError is a ValueError): the design's row says so
+        return error_rows(sweep, design, f"{type(exc).__name__}: {exc}")
+    if "arm" in sweep.outcomes:
+        with _interpreted(inputs.graph_key not in job.compile_keys):
+            extra = arm_columns(sweep, inputs.materials, inputs.config.strut_length_mm)
+        for row in rows:
+            row.update(extra)
+    return rows
+
+
+def run_batch(job: Job, designs: tuple[Design, ...]) -> list[list[dict]]:
+    """The rows of each design of a batch, in the batch's order."""
+    return [run_design(job, d) for d in designs]
+
+
+def worker_identity() -> tuple[str, str]:
+    """(modarm version, physics digest) of this process: a cluster's workers must run
+    the same physics as the client, or their rows would not be the ones asked for."""
+    from .. import __version__
+    from ..physics.compiled import physics_digest
+    return __version__, physics_digest()[:16]
+
+
+def _pool_initializer() -> None:
+    """A local pool's worker: Ctrl-C is the parent's to handle (it stops the pool and
+    keeps what is done); one BLAS thread."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    blas.set_threads(1)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+__all__ = ["Job", "run_design", "run_batch", "worker_identity", "graphs_built"]
