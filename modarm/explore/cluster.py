@@ -92,7 +92,7 @@ class DaskEngine:
             key = "modarm-explore-" + hashlib.sha256(",".join(d.id for d in b).encode()).hexdigest()[:16]
             futures[client.submit(run_batch, shared, b, key=key, pure=False, retries=1)] = b
         try:
-            for fut in as_completed(list(futures)):
+            for fut in as_completed(list(futures), loop=client.loop):
                 try:
                     rows = fut.result()
                 except ModarmError:
