@@ -18,10 +18,24 @@ sweep resumes where it stopped and ends with the same file.
 """
 from __future__ import annotations
 
-from .results import read_rows, write_csv
-from .runner import ExploreResult, Interrupted, explore
-from .spec import Design, Sweep, load_spec
-from .summary import criteria, pareto, summary
+import importlib
 
-__all__ = ["load_spec", "explore", "ExploreResult", "Interrupted", "Sweep", "Design",
-           "read_rows", "write_csv", "criteria", "pareto", "summary"]
+# imported on first use: a worker process needs spec, design, outcomes and worker only
+# (not pyarrow, which the results need: ~0.15 s of every worker's start-up)
+_EXPORTS = {
+    "load_spec": "spec", "Sweep": "spec", "Design": "spec",
+    "explore": "runner", "ExploreResult": "runner", "Interrupted": "runner",
+    "read_rows": "results", "write_csv": "results",
+    "criteria": "summary", "pareto": "summary", "summary": "summary",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'modarm.explore' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
