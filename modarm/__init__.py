@@ -20,6 +20,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "load_arm": "modarm.api", "load_sequence": "modarm.api", "run_sequence": "modarm.api",
     "run_study": "modarm.api", "predict": "modarm.api",
+    "explore": "modarm.api", "load_design_spec": "modarm.api",
     "Arm": "modarm.arm", "ArmState": "modarm.arm", "build_arm": "modarm.arm",
     "ModarmError": "modarm.errors", "ConfigError": "modarm.errors",
     "SolverError": "modarm.errors", "HardwareError": "modarm.errors",

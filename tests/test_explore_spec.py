@@ -193,3 +193,15 @@ def test_cli_unreachable_scheduler_is_exit_1_one_line(tmp_path, capsys, monkeypa
     assert err == (f"modarm: --scheduler: cannot reach the Dask scheduler at tcp://127.0.0.1:{port} "
                    f"within 1 s (OSError)\n"), err
     assert not any(p.suffix in (".parquet", ".partial") for p in tmp_path.iterdir())
+
+
+def test_the_shipped_example_is_found_by_name():
+    """designs/ is package data (modarm.shipped.designs): `modarm explore thread_length.yaml`
+    works from any folder; the SPEC asks 7 thread stiffnesses x 45 natural lengths."""
+    from modarm.explore.spec import find_spec
+    for name in ("thread_length.yaml", "thread_length"):
+        path = find_spec(name)
+        assert path.endswith("thread_length.yaml") and "designs" in path
+    sw = load_spec(find_spec("thread_length"))
+    assert len(sw.designs) == 7 * 45 and sw.axis_names == ("thread.scale", "thread.natural_length_mm")
+    assert find_spec("no_such_spec.yaml") == "no_such_spec.yaml"
