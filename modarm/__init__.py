@@ -21,6 +21,7 @@ _EXPORTS = {
     "load_arm": "modarm.api", "load_sequence": "modarm.api", "run_sequence": "modarm.api",
     "run_study": "modarm.api", "predict": "modarm.api",
     "explore": "modarm.api", "load_design_spec": "modarm.api",
+    "load_recording": "modarm.api", "analyse_recording": "modarm.api", "calibrate": "modarm.api",
     "Arm": "modarm.arm", "ArmState": "modarm.arm", "build_arm": "modarm.arm",
     "ModarmError": "modarm.errors", "ConfigError": "modarm.errors",
     "SolverError": "modarm.errors", "HardwareError": "modarm.errors",

@@ -260,3 +260,50 @@ def explore(spec, *, out: str | Path | None = None, workers: int | None = None, 
 
 __all__ = ["load_arm", "load_sequence", "run_sequence", "run_study", "predict", "make_sim_backend",
            "make_serial_backend", "check_tick", "load_design_spec", "explore"]
+
+
+# ---------------------------------------------------------------- experiments (issue 10)
+def load_recording(path: str | Path, fmt: str | None = None, mapping: str | Path | None = None):
+    """A motion-capture recording (generic CSV, Motive CSV or C3D; ``fmt`` csv | motive |
+    c3d, default from the file) as a :class:`modarm.experiments.recording.Recording`,
+    markers mapped to vertices by ``mapping`` (a YAML file) where the format needs it."""
+    from .experiments.recording import read_recording
+    return read_recording(path, fmt, mapping)
+
+
+def analyse_recording(recording, settings=None, *, arrangement=None, materials=None, progress=None):
+    """Torsion and height per frame of a recording (``modarm mocap``): a
+    :class:`modarm.experiments.mocap.MocapResult`.  ``arrangement`` (a name or an
+    Arrangement) adds the model's curve; ``materials`` a path, a Materials or None."""
+    from .experiments.mocap import MocapSettings, analyse
+    from .experiments.module import arrangement_arg
+    arr = arrangement_arg(arrangement) if isinstance(arrangement, str) else arrangement
+    with single_threaded():
+        return analyse(recording, settings or MocapSettings(), arrangement=arr,
+                       materials=_materials(materials), progress=progress)
+
+
+def calibrate(data, arrangement, fit, *, materials=None, strut_length_mm: float = 130.0,
+              progress=None):
+    """Fit design parameters (``fit``: names such as ``thread.scale``, ``muscle.a``) to
+    measured points (``data``: paths of ``modarm mocap`` JSON or CSV
+    ``pressure_mpa, psi_deg, height_ratio[, branch]`` files, or loaded data sets) with
+    one CasADi NLP (``modarm calibrate``): a :class:`modarm.experiments.calibrate.Fit`."""
+    from .experiments.calibrate import calibrate as run, load_dataset
+    from .experiments.module import arrangement_arg
+    arr = arrangement_arg(arrangement) if isinstance(arrangement, str) else arrangement
+    sets = [load_dataset(d, arr) if isinstance(d, (str, Path)) else d for d in data]
+    with single_threaded():
+        return run(sets, list(fit), _materials(materials), strut_length_mm=strut_length_mm,
+                   progress=progress)
+
+
+def _materials(materials):
+    from .config.materials import default_materials, load_materials
+    from .physics.materials import Materials
+    if materials is None:
+        return default_materials()
+    return materials if isinstance(materials, Materials) else load_materials(materials)
+
+
+__all__ += ["load_recording", "analyse_recording", "calibrate"]

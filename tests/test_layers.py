@@ -34,14 +34,15 @@ ALLOWED: dict[str, set[str]] = {
     "study": BASE | {"physics", "plots"},
     "explore": BASE | {"physics", "module", "arm", "config", "study", "plots", "shipped"},
     "plots": BASE,
+    "experiments": BASE | {"physics", "module", "config", "run", "telemetry"},
     "tasks": BASE | {"plugins", "telemetry"},
     "config": BASE | {"physics", "module", "arm", "plan", "tasks", "plugins"},
     "run": BASE | {"plan", "telemetry", "arm", "tasks"},
     "hw": BASE | {"plan", "telemetry", "run", "plugins"},
     "api": BASE | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
-                   "plugins", "telemetry", "explore"},
+                   "plugins", "telemetry", "explore", "experiments"},
     "cli": BASE | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
-                   "plugins", "telemetry", "api", "shipped", "plots", "explore"},
+                   "plugins", "telemetry", "api", "shipped", "plots", "explore", "experiments"},
 }
 PLUGINS = {"modarm_modules", "modarm_tasks"}
 ALL_BUT_CLI = set(ALLOWED) - {"cli"}

@@ -28,6 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
     explore.add(sub)
     arm.add(sub)
     run.add(sub)
+    from . import calibrate, mocap
+    mocap.add(sub)
+    calibrate.add(sub)
     add_hardware(sub)
     p = sub.add_parser("demo", help="the main job on the embedded default: the simulated cap opening")
     p.add_argument("--out", default="out", metavar="DIR")

@@ -386,3 +386,79 @@ def load_materials(path: str | os.PathLike | None = None) -> Materials:
 def default_materials() -> Materials:
     """The packaged default materials (cached; the result is immutable)."""
     return load_materials(None)
+
+
+# ---------------------------------------------------------------- writing
+
+
+def write_materials(path: str | os.PathLike, design: dict[str, float], base: str | os.PathLike | None = None,
+                    header: str = "") -> str:
+    """Write a materials file: ``base`` (a materials YAML, None = the packaged defaults)
+    with the design parameters ``design`` (names of
+    :data:`~modarm.physics.materials.DESIGN_NAMES`) replaced.  Table paths are written
+    relative to the new file (``default`` stays the packaged table), so the file is
+    accepted as it is by every command (``--materials``, ``materials:``).
+
+    Returns the text written.
+    """
+    base_path = default_materials_path() if base is None else Path(base)
+    spec = load_file(base_path, MaterialsFile)
+    out = Path(path)
+    values = {"thread.natural_length_mm": spec.thread.natural_length_mm, "thread.scale": spec.thread.scale,
+              "muscle.r0_mm": spec.muscle.r0_mm, "muscle.a": spec.muscle.a, "muscle.b": spec.muscle.b,
+              "muscle.k": spec.muscle.k, "muscle.passive.stiffness_n": spec.muscle.passive.stiffness_n,
+              "module.torsion_stiffness_nmm_per_rad": spec.module.torsion_stiffness_nmm_per_rad}
+    for name, value in design.items():
+        if name not in values:
+            raise ValueError(f"{name}: not a value of the materials file")
+        values[name] = float(value)
+
+    def table(name: str | None, allow_default: bool) -> str:
+        if name is None:
+            return "null"
+        if allow_default and name == "default":
+            return "default"
+        p = Path(name).expanduser()
+        p = p if p.is_absolute() else (base_path.parent / p)
+        if base is None and p.resolve() == default_thread_table_path().resolve():
+            return "default"
+        try:
+            rel = os.path.relpath(p.resolve(), out.resolve().parent)
+        except ValueError:    # another drive
+            rel = str(p.resolve())
+        return _quote(rel)
+
+    th, mu = spec.thread, spec.muscle
+    lines = [f"# {h}" for h in header.splitlines()] if header else []
+    lines += [
+        "thread:",
+        f"  natural_length_mm: {values['thread.natural_length_mm']!r}",
+        f"  table: {table(th.table, True)}",
+        f"  branch: {th.branch}",
+        f"  max_order: {th.max_order}",
+        f"  tolerance: {th.tolerance!r}",
+        f"  scale: {values['thread.scale']!r}",
+        "muscle:",
+        f"  model: {mu.model}",
+        f"  r0_mm: {values['muscle.r0_mm']!r}",
+        f"  a: {values['muscle.a']!r}",
+        f"  b: {values['muscle.b']!r}",
+        f"  k: {values['muscle.k']!r}",
+        f"  table: {table(mu.table, False)}",
+        "  passive:",
+        f"    stiffness_n: {values['muscle.passive.stiffness_n']!r}",
+        f"    braid_angle_deg: {mu.passive.braid_angle_deg!r}",
+        f"    lock_stiffness_n: {mu.passive.lock_stiffness_n!r}",
+        "module:",
+        f"  torsion_stiffness_nmm_per_rad: {values['module.torsion_stiffness_nmm_per_rad']!r}",
+    ]
+    text = "\n".join(lines) + "\n"
+    out.write_text(text)
+    return text
+
+
+def _quote(text: str) -> str:
+    return "'" + text.replace("'", "''") + "'"
+
+
+__all__ += ["write_materials"]

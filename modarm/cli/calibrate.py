@@ -1,0 +1,91 @@
+"""``modarm calibrate``: fit the materials' design parameters to measurements."""
+from __future__ import annotations
+
+import sys
+import time
+
+from ..errors import ConfigError
+from .common import positive, write_json, writable
+
+
+def cmd_calibrate(args) -> int:
+    from ..config.materials import load_materials, write_materials
+    from ..experiments import calibrate as cal
+    from ..experiments.module import arrangement_arg
+    if not args.arrangement:
+        raise ConfigError("required: the arrangement of the measured module (once for all DATA, or "
+                          "once per DATA file)", field="--arrangement")
+    arrs = [arrangement_arg(a) for a in args.arrangement]
+    if len(arrs) not in (1, len(args.data)):
+        raise ConfigError(f"give it once (for every DATA file) or once per DATA file ({len(args.data)}), "
+                          f"got {len(arrs)}", field="--arrangement")
+    if len(arrs) == 1:
+        arrs = arrs * len(args.data)
+    for option, path in (("--out", args.out), ("--json", args.json)):
+        if path:
+            writable(path, option)
+    strut = positive("--strut-length", "mm")(args.strut_length)
+    fit_names = [n for item in args.fit for n in item.split(",") if n]
+    materials = load_materials(args.materials)
+    sets = [cal.load_dataset(path, a) for path, a in zip(args.data, arrs)]
+    t0 = time.perf_counter()
+    progress = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(total=2, desc="calibrating", file=sys.stderr, leave=False)
+
+        def progress(done, total):
+            bar.update(done - bar.n)
+            if done >= total:
+                bar.close()
+    fit = cal.calibrate(sets, fit_names, materials, strut_length_mm=strut, progress=progress)
+    wall = time.perf_counter() - t0
+    n_points = sum(len(ds.pressure_mpa) for ds in sets)
+    print(f"calibrated {', '.join(fit.names)} on {n_points} points of {len(sets)} data set(s) "
+          f"({fit.iterations} IPOPT iterations, {wall:.2f} s; every point re-solved: verified minima)")
+    print(f"{'parameter':<38} {'start':>10} {'fitted':>12} {'std error':>11}")
+    for n in fit.names:
+        se = fit.std_errors[n]
+        print(f"{n:<38} {fit.start[n]:>10.5g} {fit.values[n]:>12.6g} "
+              f"{'—' if se is None else f'{se:.3g}':>11}")
+    if fit.identifiable and len(fit.names) > 1:
+        print("correlations: " + "; ".join(
+            f"{fit.names[i]}/{fit.names[j]} {fit.correlations[i, j]:+.3f}"
+            for i in range(len(fit.names)) for j in range(i + 1, len(fit.names))))
+    print(cal.residual_table(fit))
+    for w in fit.warnings:
+        print(f"modarm: warning: {w}", file=sys.stderr)
+    if args.json:
+        write_json(args.json, fit.to_json())
+        print(f"wrote {args.json}")
+    if args.out:
+        header = (f"written by modarm calibrate from {', '.join(args.data)}\n"
+                  f"base: {args.materials or 'the packaged defaults'}; fitted: " +
+                  ", ".join(f"{n} = {fit.values[n]:.6g}" for n in fit.names) +
+                  ("" if fit.identifiable else "\nWARNING: " + "; ".join(fit.warnings)))
+        write_materials(args.out, fit.values, args.materials, header)
+        print(f"wrote {args.out}")
+    if args.plots:
+        from ..experiments.outputs import calibration_figures
+        for path in calibration_figures(fit, args.plots):
+            print(f"wrote {path}")
+    return 0
+
+
+def add(sub) -> None:
+    p = sub.add_parser("calibrate", help="fit materials parameters to measured torsion and height",
+                       description="One CasADi NLP (IPOPT) over every data point: equilibria as "
+                                   "constraints, standard errors and correlations from the Jacobian.")
+    p.add_argument("data", nargs="+", metavar="DATA",
+                   help="modarm mocap JSON, or CSV pressure_mpa, psi_deg, height_ratio[, branch]")
+    p.add_argument("--arrangement", action="append", metavar="NAME",
+                   help="the measured module's pressurised arrangement (once, or once per DATA)")
+    p.add_argument("--fit", action="append", required=True, metavar="PARAM",
+                   help="a parameter by its path in the materials file, e.g. thread.scale, "
+                        "muscle.k (repeatable, or comma-separated)")
+    p.add_argument("--materials", metavar="BASE", help="the materials to start from (default: packaged)")
+    p.add_argument("--strut-length", default="130", metavar="MM")
+    p.add_argument("--out", metavar="FITTED.yaml", help="write the fitted materials file")
+    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--plots", metavar="DIR", help="measured against fitted, per data set (matplotlib)")
+    p.set_defaults(func=cmd_calibrate)

@@ -1,0 +1,14 @@
+"""Experiments: measurements held against the model.
+
+* :mod:`.recording` reads motion-capture recordings (the generic CSV, OptiTrack Motive
+  CSV exports, C3D through ezc3d) and mapping files into one :class:`~.recording.Recording`;
+* :mod:`.mocap` turns a recording into torsion and height per frame (paper §II-D,
+  physics.md §9), estimating missing markers from the module's energy
+  (:mod:`.estimate`), telling loading from unloading, and comparing with the model;
+* :mod:`.calibrate` fits design parameters of the materials to measured points with one
+  CasADi NLP (IPOPT);
+* :mod:`.synthetic` makes recordings from the model itself (tests, benchmarks);
+* :mod:`.paper` the paper's measured numbers, with their sources.
+
+Units: mm, MPa, deg at every interface.
+"""

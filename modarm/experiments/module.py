@@ -1,0 +1,115 @@
+"""The measured module as a model: which muscles it carries and its ψ(P), h(P).
+
+The paper measured a torsion module (§II-D): the arrangement under test is pressurised
+and its mirror is installed idle (12 muscles, physics.md §5); a self-mirror arrangement
+carries only its own six.  :func:`measured_module` builds that C3 model (group 0 the
+pressurised muscles, group 1 the idle ones), :func:`sweep` follows its equilibrium
+along a recording's pressure path, warm-started state to state (quasi-static), with the
+thread's hysteresis when the materials have it (:mod:`modarm.physics.hysteresis`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError, SolverError
+from ..physics.arrangements import Arrangement, lookup
+from ..physics.c3 import C3Model
+from ..physics.materials import Materials
+from ..physics.newton import solve
+
+
+def arrangement_arg(name: str, option: str = "--arrangement") -> Arrangement:
+    try:
+        return lookup(name)
+    except ConfigError as exc:
+        raise ConfigError(exc.detail, field=option) from None
+
+
+def measured_module(arrangement: Arrangement, materials: Materials, strut_length_mm: float = 130.0,
+                    idle_mirror: bool = True) -> C3Model:
+    """The C3 model of a module carrying ``arrangement`` (pressure group 0) and, unless
+    self-mirror or ``idle_mirror`` is false, its mirror idle (group 1)."""
+    if arrangement.degenerate:
+        raise ConfigError(f"{arrangement.name} has an orbit joining the two ends of one strut: "
+                          f"it cannot act", field="--arrangement")
+    orbits, groups = list(arrangement.orbits), [0] * len(arrangement.orbits)
+    if idle_mirror and not arrangement.self_mirror:
+        orbits += list(arrangement.mirror().orbits)
+        groups += [1] * len(arrangement.mirror().orbits)
+    return C3Model(strut_length_mm, materials, orbits, groups)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """The model along a pressure path.
+
+    Attributes
+    ----------
+    pressure_mpa : (N,) ndarray
+    q : (N, 8) ndarray
+        Equilibria (NaN rows where none was verified).
+    psi_deg, height_mm : (N,) ndarray
+        C3 ψ and h.
+    ok : (N,) bool
+    """
+
+    pressure_mpa: np.ndarray
+    q: np.ndarray
+    psi_deg: np.ndarray
+    height_mm: np.ndarray
+    ok: np.ndarray
+
+
+def module_params(model: C3Model, pressure: float, design=None, **loads) -> np.ndarray:
+    """Group 0 at ``pressure``, the idle group vented."""
+    pr = [pressure] + [0.0] * (model.n_groups - 1)
+    return model.params(pr, design=design, **loads)
+
+
+def sweep(model: C3Model, pressures, design=None, q0=None, history=None) -> Sweep:
+    """Equilibria along ``pressures`` in order, each warm-started from the last
+    (steps larger than 0.02 MPa are subdivided); ``history`` (a
+    :class:`~modarm.physics.hysteresis.ThreadHistory`) makes the threads follow their
+    loading or unloading curve by the direction they move."""
+    P = np.asarray(pressures, float)
+    q = np.array(model.rest.q if q0 is None else q0, float)
+    out = np.full((len(P), 8), np.nan)
+    ok = np.zeros(len(P), bool)
+    last_p = 0.0 if q0 is None else None
+    problem = model.problem
+    for k, p in enumerate(P):
+        if k > 0 and p == P[k - 1] and ok[k - 1]:
+            out[k], ok[k] = out[k - 1], True
+            continue
+        start = last_p if last_p is not None else p
+        n = max(1, int(math.ceil(abs(p - start) / 0.02)))
+        good = True
+        for s in range(1, n + 1):
+            ps = start + (p - start) * s / n
+            par = module_params(model, ps, design)
+            if history is not None:
+                par = history.params(par)
+            eq = solve(problem, q, par)
+            if not eq.ok:
+                good = False
+                break
+            q = eq.x
+            if history is not None:
+                history.advance(q, par)
+        last_p = p
+        if good:
+            out[k], ok[k] = q, True
+    return Sweep(P, out, np.degrees(out[:, 7]), out[:, 6], ok)
+
+
+def rest_height(model: C3Model, design=None) -> tuple[np.ndarray, float]:
+    eq = solve(model.problem, model.rest.q, module_params(model, 0.0, design))
+    if not eq.ok:
+        raise SolverError(f"the unpressurised module is not a stable equilibrium: {eq.message}")
+    return eq.x, float(eq.x[6])
+
+
+__all__ = ["measured_module", "sweep", "Sweep", "module_params", "rest_height", "arrangement_arg"]
