@@ -16,7 +16,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 BENCHES = ("study_bench.py", "sim_bench.py", "rerun_sink_bench.py", "serial_latency.py",
-           "architecture_bench.py", "explore_bench.py")
+           "architecture_bench.py", "explore_bench.py", "experiments_bench.py")
 
 
 def main() -> int:

@@ -273,44 +273,27 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
             points.append((d, i, model))
             q_start.append(sw.q[i])
     N = len(points)
-    # symbolic pieces, one gradient Function per model
-    grads = {}
-    for key, model in pb.models.items():
-        q = ca.SX.sym("q", 8)
-        p = ca.SX.sym("p", model.layout.size)
-        U = model.core_expression(q, p)
-        grads[key] = ca.Function("grad", [q, p], [ca.gradient(U, q)])
-    X = ca.SX.sym("theta", k)
-    Q = ca.SX.sym("Q", 8, N)
-    cons, res = [], []
     w_psi, w_h = 1.0 / sigma_psi_deg, 1.0 / sigma_ratio
+    groups = {}
     for j, (d, i, model) in enumerate(points):
-        ds = datasets[d]
-        base = pb.params(model, float(ds.pressure_mpa[i]))
-        sl = model.layout.slices["design"]
-        pj = ca.SX(base)
-        for m, di in enumerate(pb.idx):
-            pj[sl.start + di] = X[m] * pb.scale[m]
-        qj = Q[:, j]
-        # gradient in N (lengths scaled by L, angles by 1): a well-scaled constraint
-        scale = np.where([True, False, False, True, False, False, True, False], model.L, 1.0)
-        cons.append(grads[ds.arrangement.name](qj, pj) * scale / model.L)
-        h0 = model.rest.height
-        if np.isfinite(ds.psi_deg[i]):
-            res.append(w_psi * (qj[7] * 180.0 / math.pi - ds.psi_deg[i]))
-        if np.isfinite(ds.height_ratio[i]):
-            res.append(w_h * (qj[6] / h0 - ds.height_ratio[i]))
-    r = ca.vertcat(*res)
-    nlp = {"x": ca.vertcat(X, ca.vec(Q)), "f": 0.5 * ca.sumsqr(r), "g": ca.vertcat(*cons)}
-    solver = ca.nlpsol("calibration", "ipopt", nlp, {
-        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
-        "ipopt.max_iter": 500})
+        groups.setdefault(datasets[d].arrangement.name, []).append(j)
+    solver, layout = _nlp(pb, groups, k)
+    par = []
+    for key, cols in groups.items():
+        model = pb.models[key]
+        P = np.array([datasets[points[j][0]].pressure_mpa[points[j][1]] for j in cols])
+        psi = np.array([datasets[points[j][0]].psi_deg[points[j][1]] for j in cols])
+        ratio = np.array([datasets[points[j][0]].height_ratio[points[j][1]] for j in cols])
+        par += [pb.params(model, 0.0), P, np.nan_to_num(psi), np.nan_to_num(ratio),
+                w_psi * np.isfinite(psi), w_h * np.isfinite(ratio), [model.rest.height]]
+    par.append(pb.scale)
+    par = np.concatenate([np.ravel(np.asarray(v, float)) for v in par])
     lbx = np.concatenate([np.where(x0 > 0, 0.02, 0.0), np.full(8 * N, -np.inf)])
     ubx = np.concatenate([np.full(k, 50.0), np.full(8 * N, np.inf)])
     z0 = np.concatenate([x0, np.concatenate(q_start)])
     if progress:
         progress(0, 2)
-    sol = solver(x0=z0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+    sol = solver(x0=z0, p=par, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
     stats = solver.stats()
     status = str(stats.get("return_status"))
     # a direction the data cannot see leaves IPOPT on a flat valley floor: its search
@@ -340,6 +323,69 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
     return Fit(tuple(names), {n: pb.start[n] for n in names}, design, std, corr, ok, tuple(warnings),
                fitted, tuple(datasets), residuals, cost, verified, str(stats.get("return_status")),
                int(stats.get("iter_count", 0)))
+
+
+_SOLVERS: dict = {}
+
+
+def _nlp(pb: "_Problem", groups: dict, k: int):
+    """The calibration NLP for these models, point counts and fitted names, built once per
+    process (the data, the start values and the scales are its parameters): every
+    point's equilibrium ∇_q U = 0 through one mapped gradient Function per model (its
+    derivatives, the Lagrangian's Hessian included, are those of one point, mapped)."""
+    key = (tuple((name, pb.models[name]._key, pb.models[name].layout.size, len(cols))
+                 for name, cols in groups.items()), pb.names)
+    if key in _SOLVERS:
+        return _SOLVERS[key]
+    N = sum(len(c) for c in groups.values())
+    X = ca.MX.sym("theta", k)
+    Q = ca.MX.sym("Q", 8, N)
+    pars, cons, res = [], [None] * N, []
+    n_par = 0
+    blocks = []
+    for name, cols in groups.items():
+        model = pb.models[name]
+        n = len(cols)
+        q = ca.SX.sym("q", 8)
+        p = ca.SX.sym("p", model.layout.size)
+        scale = np.where([True, False, False, True, False, False, True, False], model.L, 1.0)
+        # the gradient in N (lengths by L, angles by 1): a well-scaled constraint
+        grad = ca.Function("grad", [q, p], [ca.gradient(model.core_expression(q, p), q) * scale / model.L])
+        base = ca.MX.sym("base", model.layout.size)
+        P = ca.MX.sym("P", 1, n)
+        psi, ratio = ca.MX.sym("psi", 1, n), ca.MX.sym("ratio", 1, n)
+        wp, wh = ca.MX.sym("wpsi", 1, n), ca.MX.sym("wh", 1, n)
+        h0 = ca.MX.sym("h0")
+        pars += [base, ca.vec(P), ca.vec(psi), ca.vec(ratio), ca.vec(wp), ca.vec(wh), h0]
+        blocks.append((model, cols, base, P, psi, ratio, wp, wh, h0, grad))
+    sc = ca.MX.sym("scale", k)
+    pars.append(sc)
+    for model, cols, base, P, psi, ratio, wp, wh, h0, grad in blocks:
+        n = len(cols)
+        sl = model.layout.slices["design"]
+        e_p = np.zeros(model.layout.size)
+        e_p[model.layout.slices["pressure"].start] = 1.0
+        rows = [base[r] for r in range(model.layout.size)]
+        for m, di in enumerate(pb.idx):
+            rows[sl.start + di] = X[m] * sc[m]
+        fixed = ca.vertcat(*rows)
+        Pm = ca.repmat(fixed, 1, n) + ca.mtimes(ca.DM(e_p), P)
+        Qg = Q[:, cols]
+        G = grad.map(n)(Qg, Pm)
+        for c, col in enumerate(cols):
+            cons[col] = G[:, c]
+        res.append(ca.vec(wp * (Qg[7, :] * (180.0 / math.pi) - psi)))
+        res.append(ca.vec(wh * (Qg[6, :] / h0 - ratio)))
+    r = ca.vertcat(*res)
+    nlp = {"x": ca.vertcat(X, ca.vec(Q)), "p": ca.vertcat(*pars), "f": 0.5 * ca.sumsqr(r),
+           "g": ca.vertcat(*cons)}
+    solver = ca.nlpsol("calibration", "ipopt", nlp, {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
+        "ipopt.max_iter": 500})
+    _SOLVERS[key] = (solver, None)
+    if len(_SOLVERS) > 16:
+        _SOLVERS.pop(next(iter(_SOLVERS)))
+    return solver, None
 
 
 def _verify_and_jacobian(pb, datasets, points, Qf, x, w_psi, w_h):
