@@ -65,11 +65,12 @@ class ThreadSpec:
 
     natural_length_mm: float = field(metadata={"check": positive()})
     table: str
-    branch: Literal["loading", "unloading", "mean"] = "loading"
+    branch: Literal["loading", "unloading", "mean", "hysteresis"] = "loading"
     max_order: int = field(default=12, metadata={"check": in_range(1, 12)})
     tolerance: float = field(default=0.01, metadata={"check": check(lambda v: 0 < v < 1,
                                                                      "must be in (0, 1)")})
     scale: float = field(default=1.0, metadata={"check": positive()})
+    reversal_stiffness_n: float = field(default=200.0, metadata={"check": positive()})
 
 
 @dataclass(frozen=True)
@@ -351,16 +352,24 @@ def load_materials(path: str | os.PathLike | None = None) -> Materials:
     spec = load_file(yaml_path, MaterialsFile)
     th = spec.thread
     table = _resolve_table(th, "table", th.table, yaml_path, allow_default=True)
-    lam, load = read_thread_table(table, th.branch)
-    keep = lam >= 1.0  # slack-noise rows carry no information for the fit
-    try:
-        fit = ThreadFit.fit(lam[keep], load[keep], max_order=th.max_order,
-                            tolerance=th.tolerance)
-    except ValueError as err:
-        raise error_at(th, "tolerance", f"{err} (table '{table.name}', branch '{th.branch}'; "
-                                        f"raise max_order or tolerance, or check the data)"
-                       ) from None
-    thread = RubberThread(th.natural_length_mm, fit, th.scale)
+
+    def fitted(branch):
+        lam, load = read_thread_table(table, branch)
+        keep = lam >= 1.0  # slack-noise rows carry no information for the fit
+        try:
+            return ThreadFit.fit(lam[keep], load[keep], max_order=th.max_order,
+                                 tolerance=th.tolerance)
+        except ValueError as err:
+            raise error_at(th, "tolerance", f"{err} (table '{table.name}', branch '{branch}'; "
+                                            f"raise max_order or tolerance, or check the data)"
+                           ) from None
+    if th.branch == "hysteresis":
+        fit, unloading = fitted("loading"), fitted("unloading")
+        _check_reversal(th, fit, unloading)
+        thread = RubberThread(th.natural_length_mm, fit, th.scale, unloading, th.reversal_stiffness_n)
+    else:
+        fit = fitted(th.branch)
+        thread = RubberThread(th.natural_length_mm, fit, th.scale)
 
     mu = spec.muscle
     passive = PassiveTube(mu.passive.stiffness_n, mu.passive.braid_angle_deg,
@@ -389,6 +398,16 @@ def default_materials() -> Materials:
 
 
 # ---------------------------------------------------------------- writing
+
+
+def _check_reversal(th, fit_l: ThreadFit, fit_u: ThreadFit) -> None:
+    """The reversal stiffness must exceed both curves' slopes (the law stays increasing)."""
+    lam = np.linspace(1.0, max(fit_l.lambda_max, fit_u.lambda_max) + 0.5, 401)
+    slope = max(float(np.max(np.diff(f.load(lam)) / np.diff(lam))) for f in (fit_l, fit_u))
+    if not th.reversal_stiffness_n > slope:
+        raise error_at(th, "reversal_stiffness_n", f"must exceed the thread curves' steepest slope "
+                                                   f"({slope:.3g} N per unit length), got "
+                                                   f"{th.reversal_stiffness_n:g}")
 
 
 def write_materials(path: str | os.PathLike, design: dict[str, float], base: str | os.PathLike | None = None,
@@ -438,6 +457,7 @@ def write_materials(path: str | os.PathLike, design: dict[str, float], base: str
         f"  max_order: {th.max_order}",
         f"  tolerance: {th.tolerance!r}",
         f"  scale: {values['thread.scale']!r}",
+        f"  reversal_stiffness_n: {th.reversal_stiffness_n!r}",
         "muscle:",
         f"  model: {mu.model}",
         f"  r0_mm: {values['muscle.r0_mm']!r}",

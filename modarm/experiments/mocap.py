@@ -269,7 +269,8 @@ def _with_model(res: MocapResult, model: C3Model, arrangement, materials) -> Moc
     """The model's ψ and height at the recording's pressures, along its path."""
     rec = res.recording
     keep = ~res.skipped
-    history = None
+    from ..physics.hysteresis import history_for
+    history = history_for(model)
     sw = sweep(model, rec.pressure_mpa, history=history)
     q_ref = sw.q[res.reference]
     psi_m = sw.psi_deg - math.degrees(q_ref[7])

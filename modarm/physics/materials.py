@@ -213,6 +213,12 @@ class RubberThread:
     natural_length_mm: float
     fit: ThreadFit
     scale: float = 1.0
+    #: the unloading curve when the thread is hysteretic (:mod:`modarm.physics.hysteresis`:
+    #: ``fit`` then is the loading curve), else None
+    unloading: ThreadFit | None = None
+    #: reversal stiffness K, N per unit normalised length: how steeply the tension moves
+    #: from one curve to the other when the thread turns (an assumption)
+    reversal_n: float = 200.0
 
     def tension(self, length, law: LawValues | None = None):
         l0, s = self._values(law)
@@ -488,7 +494,9 @@ class Materials:
             muscle = ("tondu_lopez",)
         else:
             muscle = ("table", mu.pressures_mpa, mu.contraction, mu.tension_n)
-        return (("thread", self.thread.fit), muscle,
+        th = self.thread
+        hyst = () if th.unloading is None else ("hysteresis", th.unloading, th.reversal_n)
+        return (("thread", th.fit) + hyst, muscle,
                 ("passive", mu.passive.braid_angle_deg, mu.passive.lock_stiffness_n))
 
 

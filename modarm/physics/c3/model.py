@@ -103,10 +103,15 @@ class C3Model:
         self.rest_lengths = self.L * (2.0 + self.rest_span)
         # design right after the contact pair: (contact_mm, contact_stiffness, L) is one
         # slice, the input of the length-free contact function
+        #: threads with hysteresis (materials with an unloading curve): a history block
+        #: per thread orbit, :mod:`modarm.physics.hysteresis`
+        self.hysteretic = materials.thread.unloading is not None
         self.layout = ParamLayout([
             ("pressure", self.n_groups), ("installed", len(self.orbits)),
             ("torque", 1), ("axial", 1), ("weight", 1), ("contact_mm", 1), ("contact_stiffness", 1),
-            ("design", len(DESIGN_NAMES)), ("extra", len(extra.names))])
+            ("design", len(DESIGN_NAMES)),
+            ("history", len(THREAD_ORBITS) * 4 if self.hysteretic else 0),
+            ("extra", len(extra.names))])
         self.scale = np.where(LENGTH_COORDS, self.L, 1.0)
         self.default_params = self.params()
         self.n = len(COORD_NAMES)
@@ -155,9 +160,18 @@ class C3Model:
         V = vertices(q, L) if V is None else V
         th = self.materials.thread
         U = 0
-        for a, b in THREAD_ORBITS:
-            d = V[a, :] - V[b, :]
-            U += 3 * th.energy(ca.sqrt(ca.sumsqr(d)), law)
+        if self.hysteretic:
+            from ..hysteresis import law_energy
+            hist = p[lay.slices["history"]]
+            for k, (a, b) in enumerate(THREAD_ORBITS):
+                lam = ca.sqrt(ca.sumsqr(V[a, :] - V[b, :])) / law.natural_length
+                anchor = [hist[4 * k + j] for j in range(4)]
+                U += 3 * law.thread_scale * law.natural_length * law_energy(
+                    th.fit, th.unloading, th.reversal_n, lam, anchor)
+        else:
+            for a, b in THREAD_ORBITS:
+                d = V[a, :] - V[b, :]
+                U += 3 * th.energy(ca.sqrt(ca.sumsqr(d)), law)
         pres = p[lay.slices["pressure"]]
         inst = p[lay.slices["installed"]]
         muscle = self.materials.muscle
@@ -324,10 +338,27 @@ class C3Model:
         ex = np.array(self.extra.defaults, float)
         for name, value in (extra or {}).items():
             ex[self.extra.names.index(name)] = value
+        block = design_block(self.materials, self.L, design)
+        history = self.rest_history(block) if self.hysteretic else np.zeros(0)
         return self.layout.pack(pressure=pr, installed=inst, torque=torque, axial=axial,
                                 weight=weight, contact_mm=contact_mm,
                                 contact_stiffness=contact_stiffness, extra=ex,
-                                design=design_block(self.materials, self.L, design))
+                                design=block, history=history)
+
+    def thread_orbit_lengths(self, q: np.ndarray) -> np.ndarray:
+        """(8,) length of one thread of each orbit at ``q``, mm."""
+        V = self.vertices(q)
+        return np.array([np.linalg.norm(V[a] - V[b]) for a, b in THREAD_ORBITS])
+
+    def rest_history(self, design_values) -> np.ndarray:
+        """The history block of threads loaded to the rest shape (anchors on the loading
+        curve at the rest stretch)."""
+        from ..hysteresis import crossings
+        th = self.materials.thread
+        lam = self.thread_orbit_lengths(self.rest.q) / float(design_values[DESIGN_NAMES.index("thread.natural_length_mm")])
+        fa = th.fit.load(lam)
+        ldn, lup = crossings(th.fit, th.unloading, th.reversal_n, lam, fa)
+        return np.column_stack([lam, fa, ldn, lup]).ravel()
 
     # ------------------------------------------------------------------ numbers
     def vertices(self, q: np.ndarray) -> np.ndarray:

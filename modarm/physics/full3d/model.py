@@ -84,6 +84,9 @@ class Full3DModel:
                  extra: ExtraTerms = NO_EXTRA):
         if not strut_length > 0:
             raise ValueError(f"strut length must be > 0 mm, got {strut_length}")
+        if materials.thread.unloading is not None:
+            raise ValueError("thread hysteresis (branch: hysteresis) is modelled in the C3 model "
+                             "only; use branch loading, unloading or mean for the 3D model")
         self.L = self.strut_length = float(strut_length)
         self.materials = materials
         self.sets = tuple(sets)
