@@ -109,6 +109,12 @@ def run(code: str, *args) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _rows_without_ids(path: str) -> list:
+    import pyarrow.parquet as pq
+    rows = pq.read_table(path).to_pylist()
+    return [{k: v for k, v in r.items() if k != "design_id"} for r in rows]
+
+
 def machine() -> str:
     load = os.getloadavg()[0]
     note = "  (load > 1: other work on the machine, timings pessimistic)" if load > 1 else ""
@@ -142,8 +148,11 @@ def main(argv=None) -> int:
         print(f"  round {k + 1}: plain {n / plain[-1]:.1f}/s, explore 1 worker "
               f"{n / one[-1]['wall_s']:.1f}/s, 2 workers {n / two[-1]['wall_s']:.1f}/s   "
               f"[{machine()}]", flush=True)
-    same = all(open(os.path.join(tmp, f"one{k}.parquet"), "rb").read()
-               == open(os.path.join(tmp, f"two{k}.parquet"), "rb").read() for k in range(args.rounds))
+    same, rows_same = [], []
+    for k in range(args.rounds):
+        a, b = (os.path.join(tmp, f"{w}{k}.parquet") for w in ("one", "two"))
+        same.append(open(a, "rb").read() == open(b, "rb").read())
+        rows_same.append(_rows_without_ids(a) == _rows_without_ids(b))
     med = statistics.median
     r_plain = n / med(plain)
     r_one = n / med(r["wall_s"] for r in one)
@@ -164,7 +173,10 @@ def main(argv=None) -> int:
     scaling = r_two / r_one
     print(f"  2 workers / 1 worker: {scaling:.2f}x (target >= {TARGET_SCALING:g}x): "
           f"{'PASS' if scaling >= TARGET_SCALING else 'MISS'}")
-    print(f"  files of 1 and 2 workers byte-identical in every round: {same}")
+    print(f"  files of 1 and 2 workers byte-identical: {sum(same)} of {len(same)} rounds; "
+          f"same numbers: {sum(rows_same)} of {len(rows_same)}"
+          + ("" if all(same) or not all(rows_same) else
+             " (the design ids hash modarm's physics sources: they were edited during the run)"))
     print("\n[what limits the scaling]")
     print(f"  pool start-up (2 spawned processes importing modarm): {t_start:.2f} s of "
           f"{med(r['wall_s'] for r in two):.2f} s")

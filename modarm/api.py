@@ -238,7 +238,7 @@ def explore(spec, *, out: str | Path | None = None, workers: int | None = None, 
     import json
 
     from .explore import explore as _explore
-    from .explore import summary
+    from .explore.summary import summary
     from .explore.spec import Sweep
     sweep = spec if isinstance(spec, Sweep) else load_design_spec(spec)
     for option, path in (("--json", json_path),):

@@ -48,7 +48,8 @@ def _describe(sweep, row) -> str:
 
 def cmd_explore(args) -> int:
     from .. import api
-    from ..explore import load_spec, summary
+    from ..explore.spec import load_spec
+    from ..explore.summary import summary
     from ..explore.runner import default_workers
     # parsed here, not by argparse: its errors would be a usage block, not one line
     args.workers = None if args.workers is None else _count("--workers")(args.workers)

@@ -21,12 +21,13 @@ from __future__ import annotations
 import importlib
 
 # imported on first use: a worker process needs spec, design, outcomes and worker only
-# (not pyarrow, which the results need: ~0.15 s of every worker's start-up)
+# (not pyarrow, which the results need: ~0.15 s of every worker's start-up).  The JSON
+# summary is modarm.explore.summary.summary (the submodule's name would shadow it here)
 _EXPORTS = {
     "load_spec": "spec", "Sweep": "spec", "Design": "spec",
     "explore": "runner", "ExploreResult": "runner", "Interrupted": "runner",
     "read_rows": "results", "write_csv": "results",
-    "criteria": "summary", "pareto": "summary", "summary": "summary",
+    "criteria": "summary", "pareto": "summary",
 }
 
 __all__ = sorted(_EXPORTS)

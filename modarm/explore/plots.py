@@ -55,7 +55,7 @@ def _pareto(plt, sweep, rows, path):
         if best is not None:
             ax.plot([100 * best["height_change_max"]], [best["psi_deg"]], "*", color="black", ms=14,
                     label=f"paper rule: {best['arrangement']}, design {best['design_index']}")
-        ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="best", fontsize=8)
     ax.set_xlabel("largest height change along the branch, %")
     ax.set_ylabel("twist ψ at the branch end, deg")
     ax.set_title(f"{sweep.name}: {len({r['design_id'] for r in tw})} designs, twisting rows")
