@@ -446,3 +446,22 @@ def test_thread_scale_and_module_torsion_from_the_file(tmp_path):
                          "module:\n  torsion_stiffness_nmm_per_rad: -1\n")
     with raises(f"{q['yaml']}:7: module.torsion_stiffness_nmm_per_rad: must be >= 0, got -1"):
         load_materials(q["yaml"])
+
+
+def test_the_paper_presets_and_measurements():
+    """`paper`: thread.scale fitted to Fig. 11 (±52.7 / −52.6 deg at 0.4 MPa); every measured
+    number carries its source."""
+    from modarm.experiments.module import measured_module, sweep
+    from modarm.experiments.paper import measurements
+    from modarm.physics.arrangements import lookup
+    paper = load_materials("paper")
+    assert paper.thread.scale == pytest.approx(1.238)
+    assert load_materials("paper_passive").structure.torsion_stiffness_nmm_per_rad == 3500.0
+    data = measurements()
+    for name in ("(A11 A21, A12 C22)", "(A11 B21, A12 A22)"):
+        target = data[f"module.psi_at_0_4_mpa_deg.{name}"]
+        assert "Fig. 11" in target["source"]
+        sw = sweep(measured_module(lookup(name), paper), [0.0, 0.4])
+        assert sw.psi_deg[1] == pytest.approx(target["value"], abs=0.1)
+    assert data["arm.mass_g"]["value"] == 339 and "§III-A" in data["arm.mass_g"]["source"]
+    assert all(set(v) == {"value", "source"} and v["source"] for v in data.values())

@@ -130,6 +130,16 @@ class MaterialsFile:
 
 # ---------------------------------------------------------------- paths
 
+#: packaged materials presets by name (``--materials paper``, ``materials: paper``): a file
+#: of that name, where it exists, takes precedence
+PRESETS = {"paper": "materials_paper.yaml", "paper_passive": "materials_paper_passive.yaml"}
+
+
+def preset_path(name: str) -> Path:
+    """The packaged file of preset ``name`` (:data:`PRESETS`)."""
+    return Path(str(resources.files("modarm") / "data" / PRESETS[name]))
+
+
 
 def default_materials_path() -> Path:
     """The packaged ``modarm/data/materials.yaml``."""
@@ -349,6 +359,8 @@ def load_materials(path: str | os.PathLike | None = None) -> Materials:
     """
     packaged = path is None
     yaml_path = default_materials_path() if packaged else Path(path)
+    if not packaged and not yaml_path.exists() and yaml_path.name in PRESETS:
+        yaml_path = preset_path(yaml_path.name)   # `materials: paper` names a packaged preset
     spec = load_file(yaml_path, MaterialsFile)
     th = spec.thread
     table = _resolve_table(th, "table", th.table, yaml_path, allow_default=True)
@@ -481,4 +493,4 @@ def _quote(text: str) -> str:
     return "'" + text.replace("'", "''") + "'"
 
 
-__all__ += ["write_materials"]
+__all__ += ["write_materials", "PRESETS", "preset_path"]
