@@ -71,12 +71,13 @@ EXPLORE = textwrap.dedent("""
             from modarm.explore.worker import Job, run_design
             from modarm.explore.design import compile_plan
             run_design(Job.of(sweep, compile_plan(sweep)), sweep.designs[0])
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = explore(sweep, out=out, workers=workers, progress=False)
-        wall = time.perf_counter() - t
-        cpu = os.times()
+        wall, own_cpu = time.perf_counter() - t, time.process_time() - c
+        cpu = os.times()               # the pool's workers are joined: their CPU is counted
         print(json.dumps({"wall_s": wall, "computed": res.computed, "batch": res.batch,
-                          "parent_cpu_s": cpu.user + cpu.system}))
+                          "parent_cpu_s": cpu.user + cpu.system, "own_cpu_s": own_cpu,
+                          "workers_cpu_s": cpu.children_user + cpu.children_system}))
 """)
 
 STARTUP = textwrap.dedent("""
@@ -184,6 +185,15 @@ def main(argv=None) -> int:
           f"-> at best {n / ideal:.2f} designs/s ({n / ideal / r_one:.2f}x)")
     print(f"  tasks of {batch} designs ({-(-n // batch)} tasks for 2 workers); parent process CPU "
           f"{med(r['parent_cpu_s'] for r in two):.2f} s (it only waits and writes parts)")
+    used = med(r["workers_cpu_s"] / r["wall_s"] for r in two)
+    used1 = med(r["own_cpu_s"] / r["wall_s"] for r in one)
+    print(f"  cores the work got: 1 worker {used1:.2f} of 1, 2 workers {used:.2f} of 2 (CPU time / "
+          f"wall time; what is missing went to the machine's other work)")
+    per_cpu1 = med(n / r["own_cpu_s"] for r in one)
+    per_cpu2 = med(n / r["workers_cpu_s"] for r in two)
+    print(f"  designs per CPU-second: 1 worker {per_cpu1:.2f}, 2 workers {per_cpu2:.2f} (start-up "
+          f"imports included): on two free cores 2 workers would do ~{2 * per_cpu2 * 0.98:.1f}/s, "
+          f"{2 * per_cpu2 * 0.98 / r_one:.2f}x the measured 1 worker")
     return 0
 
 
