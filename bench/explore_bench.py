@@ -192,8 +192,8 @@ def main(argv=None) -> int:
     per_cpu1 = med(n / r["own_cpu_s"] for r in one)
     per_cpu2 = med(n / r["workers_cpu_s"] for r in two)
     print(f"  designs per CPU-second: 1 worker {per_cpu1:.2f}, 2 workers {per_cpu2:.2f} (start-up "
-          f"imports included): on two free cores 2 workers would do ~{2 * per_cpu2 * 0.98:.1f}/s, "
-          f"{2 * per_cpu2 * 0.98 / r_one:.2f}x the measured 1 worker")
+          f"imports included): on two free cores 2 workers would do ~{2 * per_cpu2:.1f}/s, "
+          f"{2 * per_cpu2 / per_cpu1:.2f}x one worker on a free core")
     return 0
 
 
