@@ -35,6 +35,18 @@ class SolverError(ModarmError, RuntimeError):
     """The equilibrium solver could not verify a stable equilibrium."""
 
 
+class LoadPathError(SolverError):
+    """Loads applied quasi-statically reach no stable equilibrium part of the way.
+
+    ``fraction`` is how far along the load path the last verified state is (0..1), and
+    ``last`` that state (an ArmState), for a caller that wants to say what happens there.
+    """
+
+    def __init__(self, message: str, *, fraction: float, last=None):
+        self.fraction, self.last, self.detail = fraction, last, message
+        super().__init__(message)
+
+
 class HardwareError(ModarmError, RuntimeError):
     """A backend or device failed (lost link, missing replies, refused command)."""
 

@@ -176,8 +176,17 @@ def _build(family: str, module: ModuleType) -> ModuleModel:
                        module.extra_terms())
     from .physics.full3d import Full3DModel, MuscleSet, sets_from_orbits
     if module.c3_symmetric:
+        from .physics.full3d.check import extra_symmetry_defect
         orbits, groups = module.orbits()
         sets = sets_from_orbits(orbits, groups)
+        defect = extra_symmetry_defect(module.extra_terms(), module.strut_length)
+        if defect is not None:
+            raise ConfigError(
+                f"module type '{module.type_name}' ({type(module).__module__}): its extra_energy "
+                f"changes when the letters A, B, C of a shape are renamed ({defect[0]:.6g} vs "
+                f"{defect[1]:.6g} N·mm): exact in the C3 model, it would act on one side only in "
+                f"the 3D model; write each of the three elements (a finger per strut) as its own "
+                f"term (docs/arm-format.md, 'Writing your own module type')")
     else:
         sets = [MuscleSet(((a, b),), int(gr), f"{a} {b}") for a, b, gr in module.muscles()]
     return Full3DModel(module.strut_length, module.materials, sets, module.extra_terms())

@@ -4,7 +4,7 @@ Both arrangements at equal pressure cancel their twists and draw the top triangl
 rubber fingers are fixed to the top-layer strut ends (A22, B22, C22): each leaves its
 strut bent towards the axis by ``finger_bend_deg`` (90°: square to the strut), with
 length ``finger_length_mm``, so the fingertips follow the struts as they tilt.  The
-aperture is the diameter of the circle through the three fingertips.  Holding a cylinder of diameter D, each finger bends by δ = D/2 − ρ (ρ the
+aperture is twice the fingertips' mean distance from the axis.  Holding a cylinder of diameter D, each finger bends by δ = D/2 − ρ (ρ the
 fingertip's distance from the axis as if the finger were rigid) and pushes on it with
 k_f δ: that bending energy ½ k_f δ² is part of the module's energy, so gripping an
 object also resists the closing.
@@ -61,10 +61,12 @@ class GripperModule(ModuleType):
         plus = parse(self.params.arrangement)
         return list(plus.orbits) + list(plus.mirror().orbits), [0, 0, 0, 0]
 
-    def _tip_radius(self, V):
-        """Distance (mm) of the A-fingertip from the module axis, rigid finger, as a
-        CasADi expression of the symbolic vertices ``V`` (12×3)."""
-        i, j = _TIPS[0]
+    def _tip_radius(self, V, k: int):
+        """Distance (mm) of finger k's tip (k = 0, 1, 2: on A22, B22, C22) from the module
+        axis, rigid finger, as a CasADi expression of the symbolic vertices ``V`` (12×3).
+        Each finger is its own expression, so the terms are C3-symmetric as a whole and
+        act on every finger in the 3D model (where the three may differ)."""
+        i, j = _TIPS[k]
         top = V[j, :]
         u = (top - V[i, :]) / self.strut_length                      # strut direction
         c = (V[VERTEX_INDEX["A11"], :] + V[VERTEX_INDEX["B11"], :] + V[VERTEX_INDEX["C11"], :]) / 3
@@ -77,20 +79,28 @@ class GripperModule(ModuleType):
         d = tip - c
         return ca.sqrt(d[0] ** 2 + d[1] ** 2)
 
-    def extra_energy(self, q, V, extra):
+    def _fingers(self, V, extra):
+        """(tip radius, bending δ) of each finger."""
         D = extra["object_diameter_mm"]
-        rho = self._tip_radius(V)
-        delta = ca.if_else(D > 0, ca.fmax(D / 2 - rho, 0), 0)
-        return 3 * 0.5 * self.params.finger_stiffness_n_per_mm * delta ** 2
+        out = []
+        for k in range(3):
+            rho = self._tip_radius(V, k)
+            out.append((rho, ca.if_else(D > 0, ca.fmax(D / 2 - rho, 0), 0)))
+        return out
+
+    def extra_energy(self, q, V, extra):
+        k_f = self.params.finger_stiffness_n_per_mm
+        return sum(0.5 * k_f * delta ** 2 for _, delta in self._fingers(V, extra))
 
     def output_expressions(self, q, V, extra):
         """Aperture, grip force and holding torque: the same fingertip geometry as the
         energy's, compiled with the model (the simulator asks for them at every tick)."""
         D = extra["object_diameter_mm"]
-        rho = self._tip_radius(V)
-        delta = ca.if_else(D > 0, ca.fmax(D / 2 - rho, 0), 0)
-        grip = 3 * self.params.finger_stiffness_n_per_mm * delta
-        return {"aperture_mm": ca.if_else(delta > 0, D, 2 * rho), "free_aperture_mm": 2 * rho,
+        fingers = self._fingers(V, extra)
+        rho = sum(r for r, _ in fingers) / 3
+        touching = sum(d for _, d in fingers)
+        grip = self.params.finger_stiffness_n_per_mm * touching        # sum over the fingers
+        return {"aperture_mm": ca.if_else(touching > 0, D, 2 * rho), "free_aperture_mm": 2 * rho,
                 "grip_force_n": grip,
-                # Coulomb friction of three fingers on a cylinder of radius D/2
+                # Coulomb friction of the fingers on a cylinder of radius D/2
                 "max_torque_nmm": self.params.friction * grip * D / 2}

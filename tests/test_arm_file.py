@@ -112,7 +112,7 @@ ERRORS = [
      "mounting: unknown mounting 'sideways' (known: hanging, standing, horizontal, or {axis: [x, y, z], angle_deg: a})"),
     ("unknown_module_type", "{name: lift, type: contraction}", "{name: lift, type: lifter}",
      "{name: lift, type: lifter}",
-     "modules[2].type: unknown module type 'lifter' (available: contraction, gripper, torsion)"),
+     "modules[2].type: unknown module type 'lifter' (available: bending, contraction, gripper, torsion)"),
     ("unknown_group", "[torsion_1.twist+, torsion_2.twist+]", "[torsion_1.twist, torsion_2.twist+]",
      "V1:", "valves.V1.groups[0]: module 'torsion_1' (torsion) has no group 'twist' "
      "(groups: twist+, twist-)"),

@@ -66,9 +66,12 @@ def stability_report(arm: Arm, state: ArmState) -> dict:
     the 3D check of the state and, when it is unstable, the nearest 3D minimum (its tip,
     modules' bends) or null with the reason."""
     from ..errors import SolverError
-    from .stability import settle, stability
+    from .stability import lateral_stiffness, settle, stability
     check = stability(arm, state)
     out = {"stability": check.as_dict()}
+    lat = lateral_stiffness(arm, state, check)
+    out["stability"]["lateral_stiffness_n_per_mm"] = (
+        None if lat["x_n_per_mm"] is None else [lat["x_n_per_mm"], lat["y_n_per_mm"]])
     if not check.stable_3d:
         try:
             s3 = settle(arm, state, check)
@@ -77,9 +80,7 @@ def stability_report(arm: Arm, state: ArmState) -> dict:
             lay = arm.model.layout
             tau = state.params[lay.slices["axis_torque"].start]
             held = state.params[lay.slices["hold_lateral"].start]
-            why = (": with the tip free, a torque about the fixed axis swings it off the axis and "
-                   "around it (a cap on a bottle holds it there: --hold-axis)"
-                   if tau and not held else "")
+            why = f": {AXIS_HINT}" if tau and not held else ""
             out["settle_note"] = f"{exc}{why}"
         else:
             arm3 = s3.arm
@@ -90,6 +91,32 @@ def stability_report(arm: Arm, state: ArmState) -> dict:
                 "bend_deg": [math.degrees(b) for b, _ in arm3.model.kinematics.bends(s3.x)],
                 "min_eigenvalue": stability(arm3, s3).min_eigenvalue}
     return out
+
+
+AXIS_HINT = ("with the tip free, a torque about the fixed axis swings it off the axis and "
+             "around it (a cap on a bottle holds it there: --hold-axis)")
+
+
+def lost_on_the_way(arm: Arm, rest: ArmState, target: np.ndarray, exc) -> str:
+    """One line for a :class:`~modarm.errors.LoadPathError`: how far the loads got and
+    what the last stable state's softest 3D mode is."""
+    from .stability import stability
+    last = exc.last
+    if last is None:
+        return exc.detail
+    lay = arm.model.layout
+    keep = np.ones(lay.size, bool)
+    keep[lay.slices["rotation_ref"]] = False
+    d = (target - rest.params)[keep]
+    frac = float((last.params - rest.params)[keep] @ d / (d @ d)) if d @ d > 0 else 1.0
+    tau = float(last.params[lay.slices["axis_torque"].start])
+    held = float(last.params[lay.slices["hold_lateral"].start])
+    at = f"{frac:.0%} of the way" + (f" (tip torque {tau:.0f} N·mm)" if tau else "")
+    c = stability(arm, last)
+    mode = c.mode
+    why = f"; {AXIS_HINT}" if tau and not held and mode["kind"] != "twist/stretch" else ""
+    return (f"{exc.detail}; the last stable state, at {at}, has its softest 3D mode "
+            f"{mode['kind']}, mostly in {mode['module']} (eigenvalue {c.min_eigenvalue:.3g} N/mm){why}")
 
 
 def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
@@ -121,6 +148,11 @@ def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
         soft = f"softest mode {mode['kind']}, mostly in {mode['module']}"
         if st["stable_3d"]:
             lines.append(f"  stable in 3D: smallest eigenvalue {st['min_eigenvalue']:.3g} N/mm ({soft})")
+            lat = st.get("lateral_stiffness_n_per_mm")
+            if lat is not None and math.isfinite(min(lat)):
+                k = min(lat)
+                lines.append(f"  lateral tip stiffness {k:.3g} N/mm (a 1 N side force moves the tip "
+                             f"about {1 / k:.0f} mm)")
         else:
             lines.append(f"  UNSTABLE in 3D: smallest eigenvalue {st['min_eigenvalue']:.3g} N/mm ({soft})")
             to = report.get("settles_to")
@@ -133,4 +165,4 @@ def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
     return lines
 
 
-__all__ = ["arm_report", "stability_report", "summary_lines"]
+__all__ = ["arm_report", "stability_report", "summary_lines", "lost_on_the_way"]

@@ -196,28 +196,23 @@ def settle(arm: Arm, state: ArmState, check: Stability | None = None) -> ArmStat
     raise SolverError(f"no stable 3D state near this one ({why})")
 
 
-def lateral_stiffness(arm: Arm, state: ArmState) -> dict:
-    """The tip's lateral stiffness at a state (N/mm), from the 3D Hessian: a unit side
-    force at the tip centroid along base x and y, the tip's deflection from H⁻¹ f."""
-    check = stability(arm, state)
-    arm3 = arm.in_family("3d")
-    model = arm3.model
+def lateral_stiffness(arm: Arm, state: ArmState, check: Stability | None = None) -> dict:
+    """The tip's lateral stiffness at a stable state (N/mm), from the 3D Hessian: the
+    tip's deflection under a unit side force at its centroid along base x and y, from
+    H⁻¹ f (``inf`` where the tip is held; not defined at an unstable state: None)."""
+    check = check or stability(arm, state)
+    if not check.stable_3d:
+        return {"x_n_per_mm": None, "y_n_per_mm": None}
+    model = arm.in_family("3d").model
     _, _, H = model.assembly(check.x3, check.p)
-    out = {}
-    for axis, name in ((0, "x"), (1, "y")):
-        f = np.zeros(3)
-        f[axis] = 1.0
-        # generalised force of a dead tip force: -∂U/∂x of U = −f·c (finite differences of
-        # the tip centroid, which is affine in the coordinates)
-        c0 = model.kinematics.tip(check.x3, check.p)[1]
-        Jf = np.zeros(model.n)
-        for k in range(model.n):
-            e = np.zeros(model.n)
-            e[k] = 1.0
-            Jf[k] = (model.kinematics.tip(check.x3 + e, check.p)[1] - c0) @ f
-        defl = float(Jf @ np.linalg.solve(H, Jf))   # the centroid is affine in the coordinates
-        out[name] = 1.0 / defl if defl > 0 else float("inf")
-    return {"x_n_per_mm": out["x"], "y_n_per_mm": out["y"]}
+    J = _tip_jacobian(model, model.n)
+    out = []
+    for axis in (0, 1):
+        # a dead force f at the tip centroid: generalised force Jᵀf, deflection f·J H⁻¹ Jᵀ f
+        Jf = J[axis]
+        defl = float(Jf @ np.linalg.solve(H, Jf))
+        out.append(1.0 / defl if defl > 0 else float("inf"))
+    return {"x_n_per_mm": out[0], "y_n_per_mm": out[1]}
 
 
 __all__ = ["Stability", "stability", "describe_mode", "settle", "lateral_stiffness", "in_3d"]

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from ..errors import SolverError
+from ..errors import LoadPathError, SolverError
 from ..physics.continuation import QUASI_STATIC, drive, trace
 from ..physics.newton import Equilibrium, newton, solve
 
@@ -220,7 +220,20 @@ def follow(arm: Arm, start: ArmState, target: np.ndarray, guess: np.ndarray | No
     target = np.asarray(target, float)
     if not arm.model.lateral_loads:
         return _follow(arm, start, start.params, target, guess, keep_previous)
-    return _follow_turning(arm, start, target, guess, keep_previous, 0)
+    try:
+        return _follow_turning(arm, start, target, guess, keep_previous, 0)
+    except LoadPathError as exc:
+        if exc.last is None:
+            raise
+        # pieces of the path were followed separately: say how far along the whole one
+        ref = arm.model.layout.slices["rotation_ref"].start
+        keep = np.ones(len(target), bool)
+        keep[ref] = False
+        d = (target - start.params)[keep]
+        f = float((exc.last.params - start.params)[keep] @ d / (d @ d)) if d @ d > 0 else 1.0
+        raise LoadPathError(f"no stable arm equilibrium beyond {f:.3f} of the way to the "
+                            f"requested loads" if exc.detail.startswith("no stable") else exc.detail,
+                            fraction=f, last=exc.last) from None
 
 
 #: the most a 3D tip may turn in one continuation: its rotation is unwrapped about the
@@ -238,7 +251,16 @@ def _follow_turning(arm: Arm, start: ArmState, target: np.ndarray, guess, keep_p
     r = math.radians(start.tip_rotation_abs_deg)
     target, p0 = target.copy(), start.params.copy()
     target[ref] = p0[ref] = r
-    state = _follow(arm, start, p0, target, guess, keep_previous)
+    try:
+        state = _follow(arm, start, p0, target, guess, keep_previous)
+    except LoadPathError as exc:
+        # stuck where the tip has turned far from the reference (the rotation's wrap is
+        # half a turn away): go on from the last good state with a new reference
+        last = exc.last
+        if last is None or depth >= 16 or \
+                abs(sum(last.psi_deg) - sum(start.psi_deg)) <= 0.5 * MAX_TURN_DEG:
+            raise
+        return _follow_turning(arm, last, target, None, keep_previous, depth + 1)
     turn = sum(state.psi_deg) - sum(start.psi_deg)
     if abs(turn) <= MAX_TURN_DEG or depth >= 8:
         return state
@@ -268,12 +290,20 @@ def _follow(arm: Arm, start: ArmState, p0: np.ndarray, target: np.ndarray, guess
                                   QUASI_STATIC, first_guess=guess, admissible=kin.admissible),
                    first=first)
     end = branch.end
-    if branch.end_reason == "failed":
-        raise SolverError(f"no stable arm equilibrium at {end.s:.4f} of the way to the requested "
-                          f"loads: {end.eq.message}")
-    if branch.end_reason == "inadmissible":
-        raise SolverError(kin.inadmissible_message(end.eq.x, f"at {end.s:.3f} of the way to the "
-                                                              f"requested loads"))
+    if branch.end_reason in ("failed", "inadmissible"):
+        last = branch.last
+        where = (None if last is None or last.s <= 0.0
+                 else ArmState(arm, last.eq.x, p0 + last.s * delta, last.eq, start.snaps + branch.snaps))
+        fraction = 0.0 if last is None else last.s
+        if branch.end_reason == "failed":
+            raise LoadPathError(
+                f"no stable arm equilibrium beyond {fraction:.3f} of the way to the requested loads"
+                if where is not None else
+                f"no stable arm equilibrium at {end.s:.4f} of the way to the requested loads: "
+                f"{end.eq.message}", fraction=fraction, last=where)
+        raise LoadPathError(kin.inadmissible_message(end.eq.x, f"at {end.s:.3f} of the way to the "
+                                                               f"requested loads"),
+                            fraction=fraction, last=where)
     return ArmState(arm, end.eq.x, target, end.eq, start.snaps + branch.snaps,
                     start.without_history() if keep_previous else None)
 

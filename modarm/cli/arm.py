@@ -48,7 +48,15 @@ def cmd_arm(args) -> int:
     if args.hold_axis:
         from ..physics.full3d.arm import HELD_LATERAL_STIFFNESS
         loads["hold_lateral"] = HELD_LATERAL_STIFFNESS
-    rest, state = predict(arm, pressures, torque, force, gravity, **loads)
+    from ..arm.report import lost_on_the_way
+    from ..arm.statics import resting
+    from ..errors import LoadPathError, SolverError
+    try:
+        rest, state = predict(arm, pressures, torque, force, gravity, **loads)
+    except LoadPathError as exc:
+        rest = resting(arm, gravity)
+        target = arm.params(pressures, torque, force, gravity, **loads)
+        raise SolverError(lost_on_the_way(arm, rest, target, exc)) from None
     report = arm_report(arm, rest, state, pressures=pressures, torque_nmm=torque, force_n=force,
                         gravity=gravity, loads=loads)
     report["arm"] = loaded.spec.name
@@ -89,9 +97,10 @@ def add(sub) -> None:
     p.add_argument("--force", metavar="N|FX,FY,FZ", default="0",
                    help="a number: axial tip force, N, positive pulling away from the base; "
                         "three numbers: a dead force at the tip, base frame (3D model)")
-    p.add_argument("--model", choices=("c3", "3d"), default="c3",
+    p.add_argument("--model", choices=("c3", "3d"),
                    help="c3: C3-symmetric modules (fast; twist and stretch only), 3d: every "
-                        "vertex free (bending, side loads, any mounting)")
+                        "vertex free (bending, side loads, any mounting); default c3, or 3d "
+                        "for an arm that needs it")
     p.add_argument("--mounting", choices=("hanging", "standing", "horizontal"),
                    help="override the arm file's mounting")
     p.add_argument("--hold-axis", action="store_true",

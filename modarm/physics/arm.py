@@ -199,6 +199,8 @@ class _PairSetEvaluator:
         # per pair: where its 12 coordinates come from (for the scatter)
         self.cols = [np.flatnonzero(np.abs(m.dense(n)).sum(axis=0)) for m in ps.maps]
         self.J = [self.A[12 * j:12 * j + 12][:, c] for j, c in enumerate(self.cols)]
+        # where a pair's Hessian block goes in the flat n×n Hessian (distinct entries)
+        self.flat = [(c[:, None] * n + c[None, :]).ravel() for c in self.cols]
         self.last_active: list[int] = []
 
     def __call__(self, x, p, G, H):
@@ -223,7 +225,7 @@ class _PairSetEvaluator:
             U += float(Uj[0])
             J, c = self.J[j], self.cols[j]
             G[c] += J.T @ gj
-            H[np.ix_(c, c)] += J.T @ Hj.reshape(12, 12) @ J
+            H.flat[self.flat[j]] += (J.T @ Hj.reshape(12, 12) @ J).ravel()
         return U
 
     def energy(self, x, p):
@@ -377,6 +379,17 @@ class Assembly:
         return ca.Function("arm_U", [x, p], [U], ["x", "p"], ["U"])
 
 
+def unit_directions(idx: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """x -> x with the coordinate triples ``idx`` (k, 3) scaled to unit length."""
+    idx = np.asarray(idx, int)
+
+    def retract(x: np.ndarray) -> np.ndarray:
+        V = x[idx]
+        x[idx] = V / np.sqrt(np.einsum("ij,ij->i", V, V))[:, None]
+        return x
+    return retract
+
+
 class ArmKinematics:
     """What a model family tells about an arm state x (see ``c3/arm.py``)."""
 
@@ -453,6 +466,9 @@ class ArmModel:
     lateral_loads: bool
     gauge: Callable[[np.ndarray], np.ndarray] | None = None
     info: Mapping[str, object] = field(default_factory=dict)
+    #: (k, 3) indices of coordinates that are unit vectors up to a gauge (3D strut
+    #: directions): Newton's trial points are normalised there (Problem.retract)
+    directions: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -462,8 +478,14 @@ class ArmModel:
     def problem(self) -> Problem:
         # stopping at half the verification bound leaves the arm within ~1e-9 rad and
         # ~1e-6 mm of the exact equilibrium and saves an evaluation on most ticks
-        return Problem(self.assembly, self.scale, self.length_ref, self.assembly.energy_function,
-                       stop_tol=0.5 * GRAD_TOL, gauge=self.gauge)
+        # The IPOPT fallback needs the whole energy as one CasADi graph; for a 3D arm
+        # (~110 coordinates, every strut pair) building it takes ~6 s and a solve ~1 s
+        # (measured), where a longer Newton run (with its Hessian shift it is a
+        # minimiser too) does the same job: no IPOPT there.
+        energy = None if self.family == "full3d" else self.assembly.energy_function
+        return Problem(self.assembly, self.scale, self.length_ref, energy,
+                       stop_tol=0.5 * GRAD_TOL, gauge=self.gauge,
+                       retract=None if self.directions is None else unit_directions(self.directions))
 
     def module_params(self, k: int, p: np.ndarray) -> np.ndarray:
         """Module k's own parameter vector for arm parameters ``p``."""

@@ -96,6 +96,8 @@ class Branch:
     solves: int = 0
     notes: tuple[str, ...] = field(default_factory=tuple)
     snaps: int = 0
+    #: for a 'failed' or 'inadmissible' branch: the last verified state before the end
+    last: BranchPoint | None = None
 
 
 @dataclass(frozen=True)
@@ -179,10 +181,11 @@ def trace(problem: Problem, x0: np.ndarray, params_at: Callable[[float], np.ndar
                 if not eq.ok:
                     return Branch(tuple(points), BranchPoint(target, eq), "failed", solves,
                                   (f"no stable equilibrium at {target:.4f} of the path: {eq.message}",),
-                                  snaps)
+                                  snaps, last=cur)
                 snaps += 1
             if admissible is not None and not admissible(eq.x):
-                return Branch(tuple(points), BranchPoint(target, eq), "inadmissible", solves, (), snaps)
+                return Branch(tuple(points), BranchPoint(target, eq), "inadmissible", solves, (), snaps,
+                              last=cur)
         new = BranchPoint(target, eq, value(eq.x))
         if event is not None and new.event_value <= event.threshold:
             located, n, note = yield from _locate(problem, cur, new, params_at, event)

@@ -98,6 +98,12 @@ class Problem:
         out of the stability test.
     fgh : casadi.Function or None
         The compiled Function behind ``evaluate`` when there is one (benchmarks).
+    retract : callable or None
+        x -> x: puts a point back on the coordinates' natural manifold without changing
+        the physical state (the 3D model's strut directions scaled to unit length).
+        Applied to every Newton trial point: a linear step turns a direction a little
+        off the unit sphere, which the stiff gauge then has to undo over several
+        iterations (measured on the 3D cap opening: a third fewer evaluations).
     """
 
     evaluate: Evaluate
@@ -107,6 +113,7 @@ class Problem:
     stop_tol: float = GRAD_TOL * 0.01
     gauge: Callable[[np.ndarray], np.ndarray] | None = None
     fgh: ca.Function | None = None
+    retract: Callable[[np.ndarray], np.ndarray] | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
@@ -254,8 +261,9 @@ def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
 def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
     s, ss, _, _ = problem._scaling
     evaluate = problem.evaluate
+    retract = problem.retract
     stop = problem.stop_tol * problem.length_ref
-    x = np.array(x0, float)
+    x = np.array(x0, float) if retract is None else retract(np.array(x0, float))
     U, g, H = evaluate(x, p)
     for it in range(1, max_iter + 1):
         gs = g * s
@@ -266,7 +274,7 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
         slack = 1e-12 * max(1.0, abs(U))
         t = 1.0
         for _ in range(30):
-            xt = x + t * dx
+            xt = x + t * dx if retract is None else retract(x + t * dx)
             Ut, gt, Ht = evaluate(xt, p)
             if Ut <= U + 1e-4 * t * slope + slack:   # False for NaN too
                 break
@@ -275,6 +283,10 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
             return _verify(problem, x, U, g, H, it, "newton", "line search failed")
         x, U, g, H = xt, Ut, gt, Ht
     return _verify(problem, x, U, g, H, max_iter, "newton", f"no convergence in {max_iter} iterations")
+
+
+#: iterations of the fallback Newton run of a problem without an IPOPT energy
+LONG_NEWTON_ITER = 400
 
 
 def ipopt(problem: Problem, x0, p) -> Equilibrium:
@@ -327,6 +339,9 @@ def _after_newton(problem: Problem, res: Equilibrium, x0, p, fallback: bool,
         pushed = newton(problem, start, p)
         if pushed.ok:
             return pushed
+    if problem.energy is None:      # no IPOPT for this problem: a longer Newton run instead
+        longer = newton(problem, start, p, max_iter=LONG_NEWTON_ITER)
+        return longer if longer.ok else res
     return ipopt(problem, start, p)
 
 

@@ -274,13 +274,18 @@ class Full3DKinematics(ArmKinematics):
     def admissible(self, x):
         """Every module's top triangle on the far side of its bottom one, and the first
         bottom triangle facing away from the base (a module pushed through itself, or
-        through its base, would turn inside out: a collapse, not a state)."""
-        for k, (m, q) in enumerate(zip(self.models, self.module_coords(x))):
-            V = m.vertices(q)
-            nb = np.cross(V[BOTTOM[1]] - V[BOTTOM[0]], V[BOTTOM[2]] - V[BOTTOM[0]])
+        through its base, would turn inside out: a collapse, not a state).  Both
+        triangles are plain coordinates (X11, X22): no vertex needs computing."""
+        for k, q in enumerate(self.module_coords(x)):
+            b = q[0:9].reshape(3, 3)
+            t = q[18:27].reshape(3, 3)
+            e1, e2 = b[1] - b[0], b[2] - b[0]
+            nb = (e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
+                  e1[0] * e2[1] - e1[1] * e2[0])
             if k == 0 and nb[2] <= 0:
                 return False
-            if (V[list(TOP)].mean(axis=0) - V[list(BOTTOM)].mean(axis=0)) @ nb <= 0:
+            d = (t[0] + t[1] + t[2] - b[0] - b[1] - b[2]) / 3
+            if d[0] * nb[0] + d[1] * nb[1] + d[2] * nb[2] <= 0:
                 return False
         return True
 
@@ -417,7 +422,9 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
     return ArmModel("full3d", tuple(s.name for s in slots), tuple(names), np.array(scale),
                     np.array(x_rest), layout, group_names, extra_names, extra_defaults, assembly,
                     kin, tuple(models), tuple(module_pieces),
-                    float(np.mean([m.L for m in models])), lateral_loads=True)
+                    float(np.mean([m.L for m in models])), lateral_loads=True,
+                    directions=np.array([[k, k + 1, k + 2] for k, nm in enumerate(names)
+                                         if (".v1" in nm or ".v2" in nm) and nm.endswith(".x")]))
 
 
 def _frame_of(V: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..compiled import Buffered
+from ..newton import Problem
 from . import geometry as g
 from .model import Full3DModel
 
@@ -87,6 +88,8 @@ class ModuleCheck:
         s = np.concatenate([[L] * 3, model.scale[9:]])
         self._Ts = T * s[None, :] / L          # scaled reduced coordinates -> 36, per L
         self._T = T
+        self._s = s
+        self._bottom = g.rest_bottom(model.rest.side).ravel()
         self._fgh = Buffered(model.fgh)
         # orthonormal bases of the C3-symmetric motions and of the rest: both sectors are
         # invariant under the rotation, so the Hessian and the metric are block-diagonal
@@ -109,6 +112,41 @@ class ModuleCheck:
                 dst = 3 + 9 * block + 3 * ((k + 1) % 3)
                 G[dst:dst + 3, src:src + 3] = R
         return (np.eye(n) + G + G @ G) / 3.0
+
+    # ------------------------------------------------------------------ the module in 3D
+    def full(self, x: np.ndarray) -> np.ndarray:
+        """The 36 coordinates of the reduced ones (ρ_A, ρ_B, ρ_C, then q[9:36])."""
+        q = np.empty(g.N_COORDS)
+        q[0:9] = self._bottom + self._T[0:9, 0:3] @ x[0:3]
+        q[9:] = x[3:]
+        return q
+
+    def reduced(self, q: np.ndarray) -> np.ndarray:
+        """The reduced coordinates of a 36-vector whose base is where the free base keeps it."""
+        r0 = float(np.linalg.norm(self._bottom[0:2]))
+        rho = [float(np.linalg.norm(q[3 * k:3 * k + 2])) - r0 for k in range(3)]
+        return np.concatenate([rho, q[9:]])
+
+    def _evaluate(self, x, p):
+        b = self._fgh
+        b.inputs[0][:] = self.full(x)
+        b.inputs[1][:] = p
+        U, grad, hess = b()
+        n, T = g.N_COORDS, self._T
+        return float(U[0]), T.T @ grad, T.T @ hess.reshape(n, n) @ T
+
+    @property
+    def problem(self) -> Problem:
+        """The module alone in 3D on its free base, in the reduced coordinates (30), for
+        :func:`~modarm.physics.newton.solve` (energy without strut contact)."""
+        if "_problem" not in self.__dict__:
+            from ..arm import unit_directions
+            # reduced coordinates: ρ (3), v1 (9), X22 (9), v2 (9)
+            dirs = np.array([[3 + 3 * k, 4 + 3 * k, 5 + 3 * k] for k in range(3)]
+                            + [[21 + 3 * k, 22 + 3 * k, 23 + 3 * k] for k in range(3)])
+            self.__dict__["_problem"] = Problem(self._evaluate, self._s, self.model.L,
+                                                retract=unit_directions(dirs))
+        return self.__dict__["_problem"]
 
     def check(self, q8: np.ndarray, p: np.ndarray) -> ModuleStability:
         """The 3D check of the C3 state ``q8`` under the 3D model's parameters ``p``."""
@@ -143,6 +181,38 @@ class ModuleCheck:
         return out
 
 
+def extra_symmetry_defect(extra, L: float) -> tuple[float, float] | None:
+    """Does a C3-orbit module type's own energy treat the three letters alike?
+
+    Its energy is evaluated (as the 3D model does: module-frame vertices, C3 coordinates
+    measured on the A struts) on a deliberately non-symmetric shape and on the same shape
+    with its letters renamed A→B→C; a C3-symmetric law gives the same number.  One that
+    does not (e.g. a finger computed for A only and counted three times) is exact in the
+    C3 model but acts on one side only in 3D.  Probed with the parameters' defaults and
+    with every parameter at 10 and at 50.  Returns the first (U, U renamed) that differ
+    by more than 1e-9 relative, or None."""
+    import casadi as ca
+    from ..c3.geometry import vertices as c3_vertices
+    from ..topology import RestShape, VERTEX_NAMES
+    if extra.energy is None:
+        return None
+    W = ca.SX.sym("W", 12, 3)
+    p = ca.SX.sym("p", len(extra.names))
+    Vf = g.in_frame_sx(W)
+    U = extra.energy(g.measured_c3_sx(Vf), Vf, {n: p[k] for k, n in enumerate(extra.names)})
+    f = ca.Function("extra_probe", [W, p], [U])
+    rng = np.random.default_rng(7)
+    W0 = c3_vertices(RestShape(L).q, L) + rng.normal(0.0, 0.03 * L, (12, 3))
+    shift = {"A": "B", "B": "C", "C": "A"}
+    perm = [VERTEX_NAMES.index(shift[v[0]] + v[1:]) for v in VERTEX_NAMES]
+    W1 = W0[perm]                     # vertex X of the renamed shape is vertex σ(X) of W0
+    for probe in (extra.defaults, (10.0,) * len(extra.names), (50.0,) * len(extra.names)):
+        u0, u1 = float(f(W0, probe)), float(f(W1, probe))
+        if abs(u0 - u1) > 1e-9 * max(1.0, abs(u0), abs(u1)):
+            return u0, u1
+    return None
+
+
 def _sector_eigvalsh(H: np.ndarray, M: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Eigenvalues (ascending, per stacked problem) of H against M on the invariant
     subspace spanned by the orthonormal columns of B."""
@@ -153,4 +223,4 @@ def _sector_eigvalsh(H: np.ndarray, M: np.ndarray, B: np.ndarray) -> np.ndarray:
     return np.linalg.eigvalsh(0.5 * (A + np.swapaxes(A, -1, -2)))
 
 
-__all__ = ["ModuleCheck", "ModuleStability"]
+__all__ = ["ModuleCheck", "ModuleStability", "extra_symmetry_defect"]
