@@ -13,8 +13,9 @@ from .physics.blas import single_threaded
 from .plan import check_plan
 
 
-def load_arm(path: str | Path, model: str = "c3"):
-    """Read an arm YAML file and assemble it in ``model`` (``"c3"``).
+def load_arm(path: str | Path, model: str | None = None):
+    """Read an arm YAML file and assemble it in ``model`` (``"c3"`` or ``"3d"``; None:
+    C3 unless a module type exists only in 3D or the mounting is not along the axis).
 
     Returns
     -------
@@ -37,10 +38,12 @@ def load_sequence(path: str | Path, arm: str | Path | None = None):
     return _load(str(path), None if arm is None else str(arm))
 
 
-def make_sim_backend(seq, arm=None, tick_hz: float = 100.0, geometry: bool = True):
-    """The simulated arm of a loaded sequence, with its task (a fresh task state)."""
+def make_sim_backend(seq, arm=None, tick_hz: float = 100.0, geometry: bool = True,
+                     model: str | None = None):
+    """The simulated arm of a loaded sequence, with its task (a fresh task state), in
+    ``model`` (``"c3"``, ``"3d"``; None: as :func:`load_arm` chooses)."""
     from .run.sim import SimBackend
-    arm = arm if arm is not None else seq.arm.build()
+    arm = arm if arm is not None else seq.arm.build(model)
     task = None
     if seq.task is not None:
         task = type(seq.task)(seq.task.params)   # every run starts from the task's rest
@@ -84,7 +87,7 @@ def check_tick(seq, tick_hz: float, backend=None) -> None:
 def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str | None = None,
         spawn: bool = False, connect: str | None = None, json_path: str | None = None,
         port: str | None = None, protocol: str | None = None, baud: int | None = None,
-        tick_hz: float = 100.0, arm=None, sinks=()):
+        tick_hz: float = 100.0, arm=None, sinks=(), model: str | None = None):
     """Run a loaded sequence; return its :class:`~modarm.run.runlog.RunLog`.
 
     Parameters
@@ -100,6 +103,8 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
         Where the run log is written (also on abort).
     sinks : sequence
         More observers (:class:`~modarm.run.backend.RunSink`).
+    model : {"c3", "3d"}, optional
+        The simulated arm's model (default: as :func:`load_arm` chooses).
 
     Raises
     ------
@@ -119,7 +124,7 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
     # Build the backend first: a bad port or arm fails before any file is opened, and
     # compiling the arm's energies (first run on a machine) is not counted as run time.
     if backend == "sim":
-        be = make_sim_backend(seq, arm=arm, tick_hz=tick_hz)
+        be = make_sim_backend(seq, arm=arm, tick_hz=tick_hz, model=model)
     elif backend == "serial":
         be = make_serial_backend(seq, port, protocol, baud)
         be.check_config(seq.valves, seq.arm.spec.supply_mpa)   # before any file is opened
@@ -148,11 +153,12 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
 
 
 def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: float = 9.0,
-          pmax_mpa: float = 0.4, dp_mpa: float = 0.05, progress=None):
+          pmax_mpa: float = 0.4, dp_mpa: float = 0.05, progress=None, check_3d: bool = True):
     """The paper's study of the 27 arrangements (:func:`modarm.study.run_study`).
 
     ``materials`` is a path to a materials YAML file, a Materials, or None (the packaged
-    defaults)."""
+    defaults); ``check_3d``: check every state for stability in 3D (``modarm study``
+    without ``--no-stability``)."""
     from .config.materials import default_materials, load_materials
     from .physics.materials import Materials
     from .study import StudyConfig, run_study
@@ -164,7 +170,7 @@ def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: flo
         mats = load_materials(materials)
     with single_threaded():
         return run_study(StudyConfig(mats, strut_length_mm, contact_mm, pmax_mpa, dp_mpa),
-                         progress=progress)
+                         progress=progress, check_3d=check_3d)
 
 
 def predict(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: float = 0.0,

@@ -73,6 +73,9 @@ class ArmTopology:
     muscle_groups : tuple of str
         ``module.group`` of each muscle.
     module_of_vertex : (V,) int
+    base_to_world : (3, 3) ndarray or None
+        The mounting: world = base_to_world @ base (world z up); None: the base frame is
+        the world frame.
     """
 
     module_names: tuple[str, ...]
@@ -81,12 +84,14 @@ class ArmTopology:
     muscles: np.ndarray
     muscle_groups: tuple[str, ...]
     module_of_vertex: np.ndarray
+    base_to_world: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
 class ArmDrawing:
-    """The arm's shape at one tick: vertices in the world frame (mm) and the pressure of
-    each muscle (MPa, for colouring); the topology is shared by every frame of a run."""
+    """The arm's shape at one tick: vertices in the base frame (mm; the topology's
+    ``base_to_world`` places them) and the pressure of each muscle (MPa, for colouring);
+    the topology is shared by every frame of a run."""
 
     topology: ArmTopology
     vertices: np.ndarray
@@ -134,9 +139,9 @@ class Telemetry:
     tip_rotation_deg : float or None
         Rotation of the tip about the arm axis relative to the rest pose.
     tip_position_mm : (3,) ndarray or None
-        Tip (centroid of the last top triangle), world frame.
+        Tip (centroid of the last top triangle), base frame.
     tip_orientation : (3, 3) ndarray or None
-        Rotation matrix of the tip frame in the world frame (columns: its axes).
+        Rotation of the tip frame from its rest orientation, base frame.
     drawing : ArmDrawing or None
         The 3D shape, decimated by the backend.
     task : TaskTelemetry or None

@@ -53,7 +53,8 @@ def synthetic_geometry(n_modules: int, rng: np.random.Generator) -> dict[str, np
            "base_vertices": rng.normal(scale=40.0, size=(12 * n_modules, 3))
            + np.repeat(np.arange(n_modules) * 110.0, 12)[:, None] * [0, 0, 1]}
     out["topology"] = ArmTopology(MODULES[:n_modules], out["struts"], out["threads"], out["muscles"],
-                                  ("g",) * len(out["muscles"]), out["module_of_vertex"])
+                                  ("g",) * len(out["muscles"]), out["module_of_vertex"],
+                                  base_to_world=np.diag([1.0, -1.0, -1.0]))     # hanging
     return out
 
 
@@ -126,7 +127,7 @@ def rerun_exe() -> str:
 
 def test_entities_and_archetypes(rrd: Path) -> None:
     found = read_chunks(rrd)
-    expected = {"arm": "ViewCoordinates", "arm/base": "LineStrips3D",
+    expected = {"": "ViewCoordinates", "arm": "Transform3D", "arm/base": "LineStrips3D",
                 "arm/tip": "Transform3D", "events/steps": "TextLog",
                 "events/messages": "TextLog", "events/io": "TextLog",
                 "plots/tip_rotation": "Scalars", "plots/cap_angle": "Scalars",

@@ -294,13 +294,22 @@ class Arm:
         return cache[family]
 
 
+def default_family(modules: Sequence[ModuleType], mounting="hanging") -> str:
+    """The model an arm is built in when none is asked for: the C3 model (fast), unless
+    a module type exists only in 3D or gravity is not along the arm's axis."""
+    if any(not m.c3_symmetric for m in modules):
+        return "full3d"
+    down = mounting_rotation(mounting).T @ np.array([0.0, 0.0, -1.0])
+    return "c3" if abs(down[0]) < 1e-12 and abs(down[1]) < 1e-12 else "full3d"
+
+
 def build_arm(modules: Sequence[ModuleType], interfaces: Sequence[str] | None = None, *,
               mounting="hanging", base: str = "free", payload_kg: float = 0.0,
               contact_mm: float = 9.0, contact_stiffness: float = 20.0,
-              limits_mpa: Mapping[str, float] | None = None, family: str = "c3",
+              limits_mpa: Mapping[str, float] | None = None, family: str | None = None,
               name: str = "arm") -> Arm:
     """Assemble module types (base to tip) into an :class:`Arm` in model ``family``
-    (``c3``; ``full3d`` or ``3d``).
+    (``c3``; ``full3d`` or ``3d``; None: :func:`default_family`).
 
     Raises
     ------
@@ -314,6 +323,8 @@ def build_arm(modules: Sequence[ModuleType], interfaces: Sequence[str] | None = 
         raise ConfigError(f"expected {len(modules) - 1} interfaces (one between each pair of "
                           f"modules), got {len(interfaces)}")
     mounting_rotation(mounting)
+    if family is None:
+        family = default_family(modules, mounting)
     fam = FAMILY_NAMES.get(family)
     if fam is None:
         raise ConfigError(f"unknown model '{family}' (known: c3, 3d)")
@@ -332,4 +343,4 @@ def build_arm(modules: Sequence[ModuleType], interfaces: Sequence[str] | None = 
     return arm
 
 
-__all__ = ["Arm", "build_arm", "MOUNTINGS", "mounting_rotation", "rotation"]
+__all__ = ["Arm", "build_arm", "default_family", "MOUNTINGS", "mounting_rotation", "rotation"]

@@ -30,15 +30,13 @@ def topology(arm: Arm) -> ArmTopology:
         off = 12 * i
         struts.append(STRUT_INDEX + off)
         threads.append(THREAD_INDEX + off)
-        for k, orbit in enumerate(model.orbits):
-            if orbit.degenerate:
-                continue
-            for a, b in orbit.muscles:
-                muscles.append([off + VERTEX_INDEX[v] for v in (strut_partner(a), a, b, strut_partner(b))])
-                groups.append(f"{m.name}.{m.groups[model.groups[k]]}")
+        for a, b, group in model.muscle_list():      # every muscle that can act, any family
+            muscles.append([off + VERTEX_INDEX[v] for v in (strut_partner(a), a, b, strut_partner(b))])
+            groups.append(f"{m.name}.{m.groups[group]}")
         owner += [i] * 12
     topo = ArmTopology(tuple(m.name for m in arm.modules), np.vstack(struts), np.vstack(threads),
-                       np.array(muscles, dtype=int).reshape(-1, 4), tuple(groups), np.array(owner))
+                       np.array(muscles, dtype=int).reshape(-1, 4), tuple(groups), np.array(owner),
+                       base_to_world=np.array(arm.R_mount, float))
     _TOPOLOGIES[arm] = topo
     return topo
 

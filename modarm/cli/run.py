@@ -32,6 +32,9 @@ def add(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--protocol", choices=plugins.names(plugins.LINKS))
     p.add_argument("--baud", type=int)
     p.add_argument("--tick-hz", type=float, default=100.0)
+    p.add_argument("--model", choices=("c3", "3d"),
+                   help="the simulated arm's model (default: c3, or 3d for an arm that "
+                        "needs it: a 3D-only module type or a mounting off the axis)")
     p.set_defaults(func=cmd_run, mode=None)
 
 
@@ -49,7 +52,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     mode = args.mode or ("fast" if args.backend == "sim" else "realtime")
     log = run_sequence(seq, backend=args.backend, mode=mode, rrd=args.rrd, spawn=args.spawn,
               connect=args.connect, json_path=args.json, port=args.port,
-              protocol=args.protocol, baud=args.baud, tick_hz=args.tick_hz)
+              protocol=args.protocol, baud=args.baud, tick_hz=args.tick_hz, model=args.model)
     print(summary(log, seq.duration_s))
     return 0
 

@@ -144,9 +144,10 @@ class LoadedArm:
         out.update({g: self.spec.valves[v].limit_mpa for g, v in self.group_valve.items()})
         return out
 
-    def build(self, family: str = "c3", mounting=None) -> Arm:
-        """The :class:`~modarm.arm.Arm` of this file in model ``family`` (``c3`` or ``3d``),
-        optionally with another ``mounting``."""
+    def build(self, family: str | None = None, mounting=None) -> Arm:
+        """The :class:`~modarm.arm.Arm` of this file in model ``family`` (``c3`` or ``3d``;
+        None: C3 unless a module exists only in 3D or the mounting is not along the
+        axis), optionally with another ``mounting``."""
         s = self.spec
         return build_arm(self.modules, self.interfaces, mounting=mounting or s.mounting, base=s.base,
                          payload_kg=s.payload_g / 1000.0, contact_mm=s.contact_mm,

@@ -21,7 +21,8 @@ once each.
 
 Entity tree (``<m>`` is a module name from the arm YAML)::
 
-    arm                      ViewCoordinates (right-handed, z up = along the arm), static
+    /                        ViewCoordinates (right-handed, world: z up), static
+    arm                      Transform3D: the mounting (base frame -> world), static
     arm/base                 base ring (LineStrips3D), static
     arm/<m>/struts           LineStrips3D, 2 points per strut
     arm/<m>/threads          LineStrips3D, 2 points per thread
@@ -35,7 +36,8 @@ Entity tree (``<m>`` is a module name from the arm YAML)::
     plots/tip_rotation       Scalars, deg
     plots/<key>              Scalars: a task's scalars (the bottle cap: cap_angle deg,
                              grip_force N) and any other scalar the backend reports
-    task/...                 a task's shapes (LineStrips3D / Points3D), e.g. task/cap
+    task/...                 a task's shapes (LineStrips3D / Points3D), e.g. task/cap;
+                             ``task`` carries the mounting's Transform3D too
     events/steps             TextLog
     events/messages          TextLog
     events/io                TextLog (bytes as hex)
@@ -486,6 +488,12 @@ class RerunSink:
                             muscle_rows=np.flatnonzero(owner[muscles[:, 1]] == i))
             for i in range(n_modules)]
         self._topology_key = arm
+        if arm.base_to_world is not None:
+            # everything below arm/ and task/ is drawn in the base frame; the viewer
+            # places it in the world (z up) by the mounting
+            mount = rr.Transform3D(mat3x3=np.asarray(arm.base_to_world, float))
+            self._rec.log("arm", mount, static=True)
+            self._rec.log("task", mount, static=True)
         self._geometry = [_GeometryBuffer() for _ in range(n_modules)]
         for name in self._module_names:
             self._log_module_style(name)
@@ -538,7 +546,7 @@ class RerunSink:
 
     def _log_static(self) -> None:
         log = self._rec.log
-        log("arm", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         angle = np.linspace(0.0, 2.0 * np.pi, 49)
         ring = np.column_stack([self.base_radius_mm * np.cos(angle),
                                 self.base_radius_mm * np.sin(angle), np.zeros_like(angle)])

@@ -28,12 +28,13 @@ from typing import Mapping
 
 from modarm.arm import Arm
 from modarm.arm.drawing import drawing
+from modarm.arm.stability import stability
 from modarm.arm.statics import ArmState, follow, resting
 from modarm.errors import ConfigError, HardwareError
 from modarm.plan import EPS_MPA, ValveCommand, ValveSpec
 from modarm.run.backend import RunSink
 from modarm.tasks import Task
-from modarm.telemetry import ModuleTelemetry, Telemetry
+from modarm.telemetry import ModuleTelemetry, Scalar, Telemetry
 
 #: muscle filling time constant through an energised valve, s (an assumption)
 FILL_TAU_S = 0.08
@@ -72,13 +73,21 @@ class SimBackend:
         Put the arm's 3D drawing in the telemetry (for the rerun sink).
     geometry_hz : float, Hz
         ... at most this often (the rerun sink draws 3D at 25 Hz by default).
+    stability_hz : float, Hz
+        How often a 3D arm's softest mode is computed and reported as the scalar
+        ``stability/min_eigenvalue`` (N/mm; one eigensolve of the whole arm, a few ms);
+        0: never.  Not for the C3 model (its check needs the 3D model: ``modarm arm``).
     """
 
     def __init__(self, arm: Arm, group_valve: Mapping[str, str], task: Task | None = None,
-                 tick_hz: float = 100.0, geometry: bool = True, geometry_hz: float = 25.0) -> None:
+                 tick_hz: float = 100.0, geometry: bool = True, geometry_hz: float = 25.0,
+                 stability_hz: float = 5.0) -> None:
         self.arm, self.group_valve, self.task, self.tick_hz = arm, dict(group_valve), task, tick_hz
         self.geometry, self.geometry_hz = geometry, geometry_hz
+        self.stability_hz = stability_hz if arm.family == "full3d" else 0.0
         self._next_geometry_s = 0.0
+        self._next_stability_s = 0.0
+        self._softest: tuple[Scalar, ...] = ()
         self.valves: dict[str, _Valve] = {}
         self.specs: dict[str, ValveSpec] = {}
         self.supply_mpa = 0.0
@@ -95,7 +104,8 @@ class SimBackend:
         self.specs = {v.valve: v for v in valves}
         self.valves = {v.valve: _Valve() for v in valves}
         self.supply_mpa, self.log = float(supply_mpa), log
-        self._next_geometry_s = 0.0
+        self._next_geometry_s = self._next_stability_s = 0.0
+        self._softest = ()
         self._solved = None
         self.last = self.solve({})
         if self.task is not None:
@@ -170,8 +180,18 @@ class SimBackend:
     # ---------------------------------------------------------------- telemetry
     def _telemetry(self, t_s: float, state: ArmState, valve_p: Mapping[str, float],
                    groups: Mapping[str, float]) -> Telemetry:
-        modules = tuple(ModuleTelemetry(m.name, float(p), float(h))
-                        for m, p, h in zip(self.arm.modules, state.psi_deg, state.height_mm))
+        if self.arm.family == "full3d":
+            bends = [math.degrees(b) for b, _ in self.arm.model.kinematics.bends(state.x)]
+            modules = tuple(ModuleTelemetry(m.name, float(p), float(h), b) for m, p, h, b in
+                            zip(self.arm.modules, state.psi_deg, state.height_mm, bends))
+        else:
+            modules = tuple(ModuleTelemetry(m.name, float(p), float(h))
+                            for m, p, h in zip(self.arm.modules, state.psi_deg, state.height_mm))
+        if self.stability_hz and t_s >= self._next_stability_s - 1e-9:
+            # between two checks the last value stands (a plot, not a safety check)
+            self._softest = (Scalar("stability/min_eigenvalue", "softest 3D mode (N/mm)",
+                                    stability(self.arm, state).min_eigenvalue),)
+            self._next_stability_s = t_s + 1.0 / self.stability_hz
         shape, task = None, None
         if self.task is not None:
             task = self.task.telemetry(t_s, state)
@@ -184,7 +204,8 @@ class SimBackend:
         return Telemetry(pressures_mpa=dict(valve_p), modules=modules,
                          tip_rotation_deg=float(state.tip_rotation_abs_deg),
                          tip_position_mm=state.tip_position_mm,
-                         tip_orientation=state.tip_orientation, drawing=shape, task=task)
+                         tip_orientation=state.tip_orientation, drawing=shape, task=task,
+                         scalars=self._softest)
 
 
 __all__ = ["SimBackend", "FILL_TAU_S", "VENT_TAU_S"]
