@@ -195,6 +195,8 @@ BIG = ("description: 200 designs; the longest threads are slack at rest (the mod
 
 @pytest.mark.slow
 def test_200_designs_same_file_on_every_engine_and_after_a_kill(cluster, tmp_path):
+    from modarm.physics.compiled import physics_digest
+    start = physics_digest()
     spec = tmp_path / "big.yaml"
     spec.write_text(BIG)
     sweep = load_spec(spec)
@@ -221,7 +223,22 @@ def test_200_designs_same_file_on_every_engine_and_after_a_kill(cluster, tmp_pat
     assert 100 <= len(done) < 200
     status = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=600)
     assert status.returncode == 0, status.stderr
-    assert out.read_bytes() == data
-    assert f"{len(done)} resumed" in status.stdout
+    if _physics_edited_since(start):
+        # a shared work tree: someone edited modarm/physics while this ran; the design ids
+        # hash those sources (rows of other physics are never taken for done ones), so
+        # only the numbers can be compared
+        assert _without_ids(read_rows(out)) == _without_ids(pool.rows)
+    else:
+        assert out.read_bytes() == data
+        assert f"{len(done)} resumed" in status.stdout
     assert math.isfinite(pool.wall_s)
     os.remove(out)
+
+
+def _without_ids(rows):
+    return [{k: v for k, v in r.items() if k != "design_id"} for r in rows]
+
+
+def _physics_edited_since(digest: str) -> bool:
+    from modarm.physics.compiled import physics_digest
+    return physics_digest.__wrapped__() != digest
