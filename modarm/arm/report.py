@@ -47,6 +47,7 @@ def arm_report(arm: Arm, rest: ArmState, state: ArmState, *, pressures: Mapping[
         "tip": {"rotation_deg": state.tip_rotation_abs_deg - rest.tip_rotation_abs_deg,
                 "rotation_abs_deg": state.tip_rotation_abs_deg,
                 "rest_rotation_deg": rest.tip_rotation_abs_deg,
+                "twist_deg": state.tip_twist_deg - rest.tip_twist_deg,
                 "position_mm": [float(v) for v in state.tip_position_mm],
                 "rest_position_mm": [float(v) for v in rest.tip_position_mm],
                 "position_world_mm": [float(v) for v in arm.to_world(state.tip_position_mm)],
@@ -142,6 +143,9 @@ def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
              else f"tip at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm")
     lines.append(f"  tip rotation {tip['rotation_deg']:+.2f} deg from the resting pose "
                  f"({tip['rotation_abs_deg']:+.2f} deg absolute), {where}")
+    if abs(tip["twist_deg"] - tip["rotation_deg"]) > 0.01:
+        lines.append(f"  (off the axis: that is its turn about the arm axis; about its own "
+                     f"normal it turned {tip['twist_deg']:+.2f} deg)")
     if "stability" in report:
         st = report["stability"]
         mode = st["mode"]

@@ -45,9 +45,11 @@ class ArmState:
     psi_deg, height_mm : list of float
         Per module: twist ψ (C3 coordinate, from the analytic rest shape) and height.
     tip_rotation_abs_deg : float
-        Σψ: the tip's rotation about the arm axis from the *analytic* rest shape (the
-        CLI reports rotations from the *resting pose* under gravity instead:
-        ``modarm arm``'s ``tip.rotation_deg`` is the difference of two of these).
+        The tip's rotation about the fixed arm axis from the *analytic* rest shape (Σψ
+        in the C3 model; the CLI reports rotations from the *resting pose* under gravity
+        instead: ``modarm arm``'s ``tip.rotation_deg`` is the difference of two of these).
+    tip_twist_deg : float
+        The tip's turn about its own normal (the same while the tip is on the axis).
     tip_position_mm : (3,) ndarray
         Centroid of the last module's top triangle, base frame (base centroid at 0, z
         along the arm from the base).
@@ -100,6 +102,13 @@ class ArmState:
     @property
     def tip_rotation_abs_deg(self) -> float:
         return self._get("rot", lambda: math.degrees(self.arm.model.kinematics.tip_rotation(self.x, self.params)))
+
+    @property
+    def tip_twist_deg(self) -> float:
+        """The tip's turn about its own normal (deg, from the analytic rest shape): the
+        twist part of its orientation; equal to :attr:`tip_rotation_abs_deg` while the
+        tip is on the arm axis (always in the C3 model)."""
+        return self._get("twist", lambda: math.degrees(self.arm.model.kinematics.tip_twist(self.x, self.params)))
 
     @property
     def tip_position_mm(self) -> np.ndarray:

@@ -401,8 +401,14 @@ class ArmKinematics:
         raise NotImplementedError
 
     def tip_rotation(self, x: np.ndarray, p: np.ndarray | None = None) -> float:
-        """Tip rotation about the arm axis, rad."""
+        """Tip rotation about the (fixed) arm axis, rad: what a torque about that axis
+        works through."""
         return self.tip(x, p)[0]
+
+    def tip_twist(self, x: np.ndarray, p: np.ndarray | None = None) -> float:
+        """The tip's turn about its own normal, rad (the twist part of its orientation;
+        the same as :meth:`tip_rotation` for a tip on the axis)."""
+        return self.tip_rotation(x, p)
 
     def tip(self, x: np.ndarray, p: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
         """Tip rotation about the arm axis (rad), position (3,) mm and orientation (3, 3),

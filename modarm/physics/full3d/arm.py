@@ -246,8 +246,10 @@ class Full3DKinematics(ArmKinematics):
         return [m.measure(q) for m, q in zip(self.models, self.module_coords(x))]
 
     def psi_height(self, x):
-        meas = [mm.measure(q)["c3"] for mm, q in zip(self.models, self.module_coords(x))]
-        return np.array([c[7] for c in meas]), np.array([c[6] for c in meas])
+        """Per module ψ and height, measured symmetrically in A, B, C (equal to the C3
+        coordinates in a C3-symmetric shape)."""
+        meas = [mm.measure(q) for mm, q in zip(self.models, self.module_coords(x))]
+        return np.array([m["psi"] for m in meas]), np.array([m["height"] for m in meas])
 
     def bends(self, x) -> list[tuple[float, np.ndarray]]:
         return [(d["bend"], d["lean"]) for d in self.measures(x)]
@@ -261,6 +263,16 @@ class Full3DKinematics(ArmKinematics):
         F = np.column_stack([ex, np.cross(ez, ex), ez])
         R = F @ self.F_rest.T
         return self.tip_rotation(x, p), (a + b + c3) / 3, R
+
+    def tip_twist(self, x, p=None):
+        """The twist of the tip's orientation about the rest normal (swing-twist
+        decomposition: what is left after tipping the normal straight), unwrapped about
+        the rotation about the arm axis (equal for a tip on the axis)."""
+        rot, _, R = self.tip(x, p)
+        w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+        qz = (R[1, 0] - R[0, 1]) / (4 * w) if w > 1e-9 else 1.0   # a half-turn tilt: no twist part
+        twist = 2 * math.atan2(qz, w)
+        return twist + 2 * math.pi * round((rot - twist) / (2 * math.pi))
 
     def tip_rotation(self, x, p=None):
         b = self._rotation

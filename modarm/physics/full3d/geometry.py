@@ -138,6 +138,26 @@ def measured_c3_sx(Vf):
     return ca.vertcat(r1, t1, f1, r2, t2, f2, a22[2], psi)
 
 
+def twist_height_sx(Vf):
+    """(ψ, h) of vertices in the module frame, symmetric in A, B, C: ψ the mean turn of
+    the three top vertices about the top centroid (each from where it sits in a C3
+    shape turned by 0: A22 at 30°, B22 at 150°, C22 at 270°), h the distance between
+    the bottom and top centroids (physics.md §9's height).  Both equal the C3
+    coordinates ψ and h in a C3-symmetric shape; unlike the A-strut projection of
+    :func:`measured_c3_sx` they do not depend on which side a module bends to."""
+    i = VERTEX_INDEX
+    top = [Vf[i[f"{x}22"], :] for x in LETTERS]
+    bottom = [Vf[i[f"{x}11"], :] for x in LETTERS]
+    ct = (top[0] + top[1] + top[2]) / 3
+    cb = (bottom[0] + bottom[1] + bottom[2]) / 3
+    a0 = ca.atan2(top[0][1] - ct[1], top[0][0] - ct[0]) - math.pi / 6
+    total = a0
+    for k, x in ((1, top[1]), (2, top[2])):
+        a = ca.atan2(x[1] - ct[1], x[0] - ct[0]) - math.pi / 6 - k * 2 * math.pi / 3
+        total += a0 + ca.atan2(ca.sin(a - a0), ca.cos(a - a0))     # unwrapped about A's
+    return total / 3, ca.norm_2(ct - cb)
+
+
 def bend_sx(V):
     """(angle rad, lean direction (3,) unit, in the base frame): how far the top
     triangle's normal is tilted from the bottom one's, and towards where."""
@@ -189,5 +209,5 @@ def cayley(w) -> Any:
 
 
 __all__ = ["N_COORDS", "P1", "V1", "P4", "V2", "COORD_NAMES", "DIRECTION_COORDS", "vertices_sx",
-           "coords_from_vertices", "vertex_metric", "frame_sx", "in_frame_sx", "measured_c3_sx", "bend_sx",
+           "coords_from_vertices", "vertex_metric", "frame_sx", "in_frame_sx", "measured_c3_sx", "twist_height_sx", "bend_sx",
            "rest_bottom", "free_base_map", "cayley"]

@@ -248,23 +248,28 @@ class Full3DModel:
     @functools.cached_property
     def _measure(self) -> Buffered:
         """q -> vertices (36, base frame), measured C3 coordinates (8), bend angle (1),
-        lean direction (3), module-frame rotation (9): one call."""
+        lean direction (3), module-frame rotation (9), symmetric twist and height (2):
+        one call."""
         q = ca.SX.sym("q", g.N_COORDS)
         V = g.vertices_sx(q, self.L)
         Vf = g.in_frame_sx(V)
         R, _ = g.frame_sx(V)
         ang, lean = g.bend_sx(V)
-        out = ca.vertcat(ca.vec(V), g.measured_c3_sx(Vf), ang, lean.T, ca.vec(R))
+        psi, h = g.twist_height_sx(Vf)
+        out = ca.vertcat(ca.vec(V), g.measured_c3_sx(Vf), ang, lean.T, ca.vec(R), psi, h)
         return Buffered(ca.Function("f3_measure", [q], [out]))
 
     def measure(self, q: np.ndarray) -> dict:
-        """Vertices (12, 3), C3 coordinates measured (8), bend (rad), lean (3,), frame (3, 3)."""
+        """Vertices (12, 3), C3 coordinates measured on the A struts (8), bend (rad),
+        lean (3,), frame (3, 3), and the twist ψ (rad) and height (mm) measured
+        symmetrically (:func:`~modarm.physics.full3d.geometry.twist_height_sx`)."""
         b = self._measure
         b.inputs[0][:] = q
         out = b()[0]
         return {"vertices": out[:36].reshape(3, 12).T.copy(), "c3": out[36:44].copy(),
                 "bend": float(out[44]), "lean": out[45:48].copy(),
-                "frame": out[48:57].reshape(3, 3).T.copy()}
+                "frame": out[48:57].reshape(3, 3).T.copy(),
+                "psi": float(out[57]), "height": float(out[58])}
 
     def vertices(self, q: np.ndarray) -> np.ndarray:
         """(12, 3) vertices in the base frame, mm."""
