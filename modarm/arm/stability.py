@@ -90,6 +90,18 @@ def stability(arm: Arm, state: ArmState) -> Stability:
     return Stability(bool(w[0] > 0 and gn < 1e-6), float(w[0]), gn, mode, x3, p, Z[:, 0])
 
 
+def min_eigenvalue(arm: Arm, state: ArmState) -> float:
+    """Only the smallest 3D eigenvalue of :func:`stability` (N/mm): no eigenvectors, no
+    mode description (a simulator plots it a few times a second)."""
+    arm3, x3, p = in_3d(arm, state)
+    model = arm3.model
+    H = model.assembly(x3, p)[2]
+    C = np.linalg.cholesky(model.kinematics.metric(x3))
+    Ci = np.linalg.inv(C)
+    A = Ci @ H @ Ci.T
+    return float(np.linalg.eigvalsh(0.5 * (A + A.T))[0])
+
+
 def softest_modes(model, x3: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues (ascending, N/mm) and modes (columns, 1 mm of vertex motion) of the 3D
     Hessian ``H`` at ``x3`` against the vertex metric.
@@ -215,4 +227,4 @@ def lateral_stiffness(arm: Arm, state: ArmState, check: Stability | None = None)
     return {"x_n_per_mm": out[0], "y_n_per_mm": out[1]}
 
 
-__all__ = ["Stability", "stability", "describe_mode", "settle", "lateral_stiffness", "in_3d"]
+__all__ = ["Stability", "stability", "min_eigenvalue", "describe_mode", "settle", "lateral_stiffness", "in_3d"]

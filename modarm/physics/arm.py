@@ -187,11 +187,13 @@ class _PairSetEvaluator:
         f, fgh, dist = _pair_functions()
         self.A = np.vstack([m.dense(n) for m in ps.maps]) if k else np.zeros((0, n))
         self.c = np.concatenate([m.const for m in ps.maps]) if k else np.zeros(0)
+        # the same map as a gather (a few entries per row: far cheaper than A @ x)
+        self._g_rows = np.concatenate([m.rows + 12 * j for j, m in enumerate(ps.maps)]) if k else np.zeros(0, int)
+        self._g_cols = np.concatenate([m.cols for m in ps.maps]) if k else np.zeros(0, int)
+        self._g_coef = np.concatenate([m.coef for m in ps.maps]) if k else np.zeros(0)
         self.P = ps.params.dense(n_params)
         self.Pc = ps.params.const
-        width = 1
-        while width < max(k, 1):
-            width *= 2
+        width = max(k, 1)          # fixed for the arm: mapped over exactly its pairs
         self._dist = Buffered(dist.map(width) if width > 1 else dist)
         self.width = width
         self._dist.inputs[1].reshape(width, 2)[:k] = ps.lengths
@@ -199,8 +201,13 @@ class _PairSetEvaluator:
         # per pair: where its 12 coordinates come from (for the scatter)
         self.cols = [np.flatnonzero(np.abs(m.dense(n)).sum(axis=0)) for m in ps.maps]
         self.J = [self.A[12 * j:12 * j + 12][:, c] for j, c in enumerate(self.cols)]
-        # where a pair's Hessian block goes in the flat n×n Hessian (distinct entries)
-        self.flat = [(c[:, None] * n + c[None, :]).ravel() for c in self.cols]
+        # per pair: its gradient and Hessian entries scattered into the arm's (bincount)
+        self._scatter = []
+        for m in ps.maps:
+            r, c, w = m.rows, m.cols, m.coef
+            ri, rj = np.meshgrid(np.arange(len(r)), np.arange(len(r)), indexing="ij")
+            ri, rj = ri.ravel(), rj.ravel()
+            self._scatter.append((r, c, w, r[ri] * 12 + r[rj], c[ri] * n + c[rj], w[ri] * w[rj]))
         self.last_active: list[int] = []
 
     def __call__(self, x, p, G, H):
@@ -211,21 +218,36 @@ class _PairSetEvaluator:
         if not kc > 0:
             self.last_active = []
             return 0.0
-        Z = (self.A @ x + self.c).reshape(k, 12)
+        Z = (self.c + np.bincount(self._g_rows, self._g_coef * x[self._g_cols],
+                                  minlength=12 * k)).reshape(k, 12)
         self._dist.inputs[0].reshape(self.width, 12)[:k] = Z
         D = self._dist()[0][:k]
         active = np.flatnonzero(D < dc)
         self.last_active = active.tolist()
+        if not len(active):
+            return 0.0
         U = 0.0
+        n = self.n
+        gz, hz, parts = [], [], []
+        b = self._fgh
         for j in active:
-            b = self._fgh
             b.inputs[0][:] = Z[j]
             b.inputs[1][:] = (self.ps.lengths[j, 0], self.ps.lengths[j, 1], dc, kc)
             Uj, gj, Hj = b()
             U += float(Uj[0])
-            J, c = self.J[j], self.cols[j]
-            G[c] += J.T @ gj
-            H.flat[self.flat[j]] += (J.T @ Hj.reshape(12, 12) @ J).ravel()
+            gz.append(gj.copy())
+            hz.append(Hj.copy())
+            parts.append(self._scatter[j])
+        # one scatter for all the active pairs (their z-gradients and Hessians stacked)
+        off = 0
+        g_w, g_c, h_w, h_to = [], [], [], []
+        for (r, c, w, hs, ht, hw), gj, Hj in zip(parts, gz, hz):
+            g_c.append(c)
+            g_w.append(w * gj[r])
+            h_to.append(ht)
+            h_w.append(hw * Hj[hs])
+        G += np.bincount(np.concatenate(g_c), np.concatenate(g_w), minlength=n)
+        H += np.bincount(np.concatenate(h_to), np.concatenate(h_w), minlength=n * n).reshape(n, n)
         return U
 
     def energy(self, x, p):

@@ -28,7 +28,7 @@ from typing import Mapping
 
 from modarm.arm import Arm
 from modarm.arm.drawing import drawing
-from modarm.arm.stability import stability
+from modarm.arm.stability import min_eigenvalue
 from modarm.arm.statics import ArmState, follow, resting
 from modarm.errors import ConfigError, HardwareError
 from modarm.plan import EPS_MPA, ValveCommand, ValveSpec
@@ -190,7 +190,7 @@ class SimBackend:
         if self.stability_hz and t_s >= self._next_stability_s - 1e-9:
             # between two checks the last value stands (a plot, not a safety check)
             self._softest = (Scalar("stability/min_eigenvalue", "softest 3D mode (N/mm)",
-                                    stability(self.arm, state).min_eigenvalue),)
+                                    min_eigenvalue(self.arm, state)),)
             self._next_stability_s = t_s + 1.0 / self.stability_hz
         shape, task = None, None
         if self.task is not None:

@@ -254,15 +254,26 @@ class Full3DKinematics(ArmKinematics):
     def bends(self, x) -> list[tuple[float, np.ndarray]]:
         return [(d["bend"], d["lean"]) for d in self.measures(x)]
 
+    def _tip_vertices(self, x) -> np.ndarray:
+        """The last top triangle (9,): rows 18..26 of the last module's map only."""
+        A = self.__dict__.get("_tip_A")
+        if A is None or A.shape[1] != len(x):
+            last = self.maps[-1]
+            A = self.__dict__["_tip_A"] = last.dense(len(x))[g.P4]
+            self.__dict__["_tip_c"] = last.const[g.P4]
+        return A @ x + self.__dict__["_tip_c"]
+
     def tip(self, x, p=None):
-        P4 = self.maps[-1](x)[g.P4]
+        P4 = self._tip_vertices(x)
         a, b, c3 = P4[0:3], P4[3:6], P4[6:9]
-        ex = (b - a) / np.linalg.norm(b - a)
-        n = np.cross(b - a, c3 - a)
-        ez = n / np.linalg.norm(n)
-        F = np.column_stack([ex, np.cross(ez, ex), ez])
-        R = F @ self.F_rest.T
-        return self.tip_rotation(x, p), (a + b + c3) / 3, R
+        u, v = b - a, c3 - a
+        ex = u / math.sqrt(u @ u)
+        n = np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+        ez = n / math.sqrt(n @ n)
+        ey = np.array([ez[1] * ex[2] - ez[2] * ex[1], ez[2] * ex[0] - ez[0] * ex[2],
+                       ez[0] * ex[1] - ez[1] * ex[0]])
+        R = np.column_stack([ex, ey, ez]) @ self.F_rest.T
+        return self._rotation_of(P4, p), (a + b + c3) / 3, R
 
     def tip_twist(self, x, p=None):
         """The twist of the tip's orientation about the rest normal (swing-twist
@@ -275,8 +286,11 @@ class Full3DKinematics(ArmKinematics):
         return twist + 2 * math.pi * round((rot - twist) / (2 * math.pi))
 
     def tip_rotation(self, x, p=None):
+        return self._rotation_of(self._tip_vertices(x), p)
+
+    def _rotation_of(self, P4, p):
         b = self._rotation
-        b.inputs[0][:] = self.maps[-1](x)[g.P4]
+        b.inputs[0][:] = P4
         b.inputs[1][0] = 0.0 if p is None else float(p[self._ref])
         return float(b()[0][0])
 
