@@ -293,3 +293,21 @@ def test_docs_example_plugin_works(install):
     plain_rest = plain.solve(gravity=False).tip_rotation_abs_deg
     plain_twist = plain.solve({"wrist.twist+": 0.3}, gravity=False).tip_rotation_abs_deg
     assert plain_twist - plain_rest > free.tip_rotation_abs_deg - rest
+
+
+def test_docs_example_plugin_in_3d(install):
+    """The documented plugin's energy is a law of ψ: the 3D model gives it ψ as every strut
+    sees it, averaged, so the law stays symmetric (the 3D build accepts it) and a C3 state
+    has the same energy in both models."""
+    import numpy as np
+
+    from modarm.arm.stability import stability
+    from modarm.arm.statics import predict
+    folder = install("labmods", _docs_block("python", "# labmods.py"),
+                     {"banded_torsion": "labmods:BandedTorsion"})
+    loaded = load_arm(str(write_arm(folder, _docs_block("yaml", "# my_arm.yaml"))))
+    c3, d3 = loaded.build("c3"), loaded.build("3d")
+    _, s = predict(c3, {"wrist.twist+": 0.3}, extra={"wrist.band_angle_deg": 10})
+    _, s3 = predict(d3, {"wrist.twist+": 0.3}, extra={"wrist.band_angle_deg": 10})
+    np.testing.assert_allclose(s3.psi_deg, s.psi_deg, atol=1e-6)
+    assert stability(c3, s).grad_norm < 1e-8          # the C3 state is a 3D equilibrium

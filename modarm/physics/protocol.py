@@ -50,7 +50,8 @@ class ExtraTerms:
         Their default values.
     energy : callable or None
         ``energy(q, V, extra) -> SX`` (N·mm): ``q`` the module's C3 reduced coordinates
-        (exact in the C3 model, measured from the vertices in the 3D model), ``V`` its
+        (exact in the C3 model; in the 3D model measured from the vertices as each strut
+        sees them and averaged, so that a law of q symmetric in C3 stays so), ``V`` its
         12×3 vertices in the module frame (bottom triangle in z = 0, axis along +z), and
         ``extra`` name -> SX.
     outputs : callable or None

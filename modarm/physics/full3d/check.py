@@ -185,7 +185,7 @@ def extra_symmetry_defect(extra, L: float) -> tuple[float, float] | None:
     """Does a C3-orbit module type's own energy treat the three letters alike?
 
     Its energy is evaluated (as the 3D model does: module-frame vertices, C3 coordinates
-    measured on the A struts) on a deliberately non-symmetric shape and on the same shape
+    measured from every strut and averaged) on a deliberately non-symmetric shape and on the same shape
     with its letters renamed A→B→C; a C3-symmetric law gives the same number.  One that
     does not (e.g. a finger computed for A only and counted three times) is exact in the
     C3 model but acts on one side only in 3D.  Probed with the parameters' defaults and
@@ -199,7 +199,7 @@ def extra_symmetry_defect(extra, L: float) -> tuple[float, float] | None:
     W = ca.SX.sym("W", 12, 3)
     p = ca.SX.sym("p", len(extra.names))
     Vf = g.in_frame_sx(W)
-    U = extra.energy(g.measured_c3_sx(Vf), Vf, {n: p[k] for k, n in enumerate(extra.names)})
+    U = extra.energy(g.symmetric_c3_sx(W), Vf, {n: p[k] for k, n in enumerate(extra.names)})
     f = ca.Function("extra_probe", [W, p], [U])
     rng = np.random.default_rng(7)
     W0 = c3_vertices(RestShape(L).q, L) + rng.normal(0.0, 0.03 * L, (12, 3))

@@ -138,6 +138,26 @@ def measured_c3_sx(Vf):
     return ca.vertcat(r1, t1, f1, r2, t2, f2, a22[2], psi)
 
 
+def _relabel(V, shift: int):
+    """The rows of V with letters renamed by ``shift`` steps A→B→C: vertex X of the result
+    is vertex σ^shift(X) of V (the same shape seen from another strut)."""
+    names = [f"{x}{j}{i}" for j in (1, 2) for i in (1, 2) for x in LETTERS]
+    order = [VERTEX_INDEX[LETTERS[(LETTERS.index(n[0]) + shift) % 3] + n[1:]] for n in names]
+    rows = [None] * 12
+    for n, src in zip(names, order):
+        rows[VERTEX_INDEX[n]] = V[src, :]
+    return ca.vertcat(*rows)
+
+
+def symmetric_c3_sx(V):
+    """The C3 coordinates of vertices V (base frame), measured from each of the three
+    struts' points of view and averaged: symmetric in A, B, C, and exact in a
+    C3-symmetric shape.  What a module type's own terms see in the 3D model (so that a
+    C3-symmetric law stays symmetric: :func:`measured_c3_sx` alone sees the A struts)."""
+    qs = [measured_c3_sx(in_frame_sx(_relabel(V, k))) for k in range(3)]
+    return (qs[0] + qs[1] + qs[2]) / 3
+
+
 def twist_height_sx(Vf):
     """(ψ, h) of vertices in the module frame, symmetric in A, B, C: ψ the mean turn of
     the three top vertices about the top centroid (each from where it sits in a C3
@@ -209,5 +229,5 @@ def cayley(w) -> Any:
 
 
 __all__ = ["N_COORDS", "P1", "V1", "P4", "V2", "COORD_NAMES", "DIRECTION_COORDS", "vertices_sx",
-           "coords_from_vertices", "vertex_metric", "frame_sx", "in_frame_sx", "measured_c3_sx", "twist_height_sx", "bend_sx",
+           "coords_from_vertices", "vertex_metric", "frame_sx", "in_frame_sx", "measured_c3_sx", "symmetric_c3_sx", "twist_height_sx", "bend_sx",
            "rest_bottom", "free_base_map", "cayley"]

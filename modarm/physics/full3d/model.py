@@ -149,10 +149,12 @@ class Full3DModel:
         Vf = None
         if self.extra.energy is not None:
             Vf = g.in_frame_sx(V)
-            U += self.extra.energy(g.measured_c3_sx(Vf), Vf, self._extra_syms(p))
+            # the C3 coordinates as every strut sees them, averaged: a symmetric law of
+            # them stays symmetric in 3D
+            U += self.extra.energy(g.symmetric_c3_sx(V), Vf, self._extra_syms(p))
         if self.torsion_spring:
             Vf = g.in_frame_sx(V) if Vf is None else Vf
-            U += 0.5 * law.torsion_stiffness * g.measured_c3_sx(Vf)[7] ** 2
+            U += 0.5 * law.torsion_stiffness * g.twist_height_sx(Vf)[0] ** 2
         return U
 
     @property
@@ -311,8 +313,9 @@ class Full3DModel:
     def _output_fn(self):
         q = ca.SX.sym("q", g.N_COORDS)
         p = ca.SX.sym("p", self.layout.size)
-        Vf = g.in_frame_sx(g.vertices_sx(q, self.L))
-        exprs = self.extra.outputs(g.measured_c3_sx(Vf), Vf, self._extra_syms(p))
+        V = g.vertices_sx(q, self.L)
+        Vf = g.in_frame_sx(V)
+        exprs = self.extra.outputs(g.symmetric_c3_sx(V), Vf, self._extra_syms(p))
         names = list(exprs)
         fn = ca.Function(f"{self.label}_outputs3", [q, p], [ca.vertcat(*[exprs[k] for k in names])])
         return Buffered(fn), names
