@@ -236,6 +236,9 @@ class Arm:
         lay = self.model.layout
         sl = lay.slices
         base = lay.pack(extra=self.model.extra_defaults)
+        if self.model.info.get("history"):
+            # threads loaded to the rest shape; the statics move the anchors along a path
+            base[sl["history"]] = self.model.info["history_rest"]
         g = self.gravity_direction * GRAVITY
         if not self.model.lateral_loads and (abs(g[0]) > 1e-12 or abs(g[1]) > 1e-12):
             raise ConfigError(f"the C3 model needs gravity along the arm axis (mounting hanging "

@@ -227,6 +227,15 @@ def follow(arm: Arm, start: ArmState, target: np.ndarray, guess: np.ndarray | No
         When no stable equilibrium is verified on the way, or the arm collapses.
     """
     target = np.asarray(target, float)
+    if arm.model.info.get("history"):
+        # hysteretic threads: the anchors move to the start state, and stay there for
+        # this move (a thread that turns inside one move is seen doing the net move)
+        hs = arm.model.layout.slices["history"]
+        h = advanced_history(arm, start)
+        start = ArmState(arm, start.x, start.params.copy(), start.eq, start.snaps, start.previous)
+        start.params[hs] = h
+        target = target.copy()
+        target[hs] = h
     if not arm.model.lateral_loads:
         return _follow(arm, start, start.params, target, guess, keep_previous)
     try:
@@ -317,6 +326,36 @@ def _follow(arm: Arm, start: ArmState, p0: np.ndarray, target: np.ndarray, guess
                     start.without_history() if keep_previous else None)
 
 
+def advanced_history(arm: Arm, state: ArmState) -> np.ndarray:
+    """The arm's thread-anchor block moved to ``state`` (physics/hysteresis.py: each
+    thread orbit's anchor goes to its stretch there, the tension unchanged)."""
+    from ..physics.hysteresis import crossings, tension
+    model = arm.model
+    hs = model.layout.slices["history"]
+    out = np.array(state.params[hs], float)
+    # modules with the same thread law in one vectorised call
+    groups: dict[int, list] = {}
+    for k, start, size in model.info["history"]:
+        mm = model.modules[k]
+        law = mm.law_values(model.module_params(k, state.params))
+        lam = mm.thread_orbit_lengths(state.q[k]) / float(law.natural_length)
+        block = state.params[start:start + size].reshape(-1, 4)
+        groups.setdefault(id(mm.materials.thread), [mm.materials.thread, []])[1].append(
+            (start - hs.start, size, lam, block[:, 0], block[:, 1]))
+    for th, parts in groups.values():
+        lam = np.concatenate([p[2] for p in parts])
+        fa = tension(th.fit, th.unloading, th.reversal_n, lam, np.concatenate([p[3] for p in parts]),
+                     np.concatenate([p[4] for p in parts]))
+        ldn, lup = crossings(th.fit, th.unloading, th.reversal_n, lam, fa)
+        rows = np.column_stack([lam, fa, ldn, lup])
+        at = 0
+        for offset, size, part_lam, _, _ in parts:
+            n = len(part_lam)
+            out[offset:offset + size] = rows[at:at + n].ravel()
+            at += n
+    return out
+
+
 def without_history(state: ArmState) -> ArmState:
     """``state`` with no link to the state before it (see :meth:`ArmState.without_history`)."""
     return state.without_history()
@@ -342,4 +381,5 @@ def predict(arm: Arm, pressures: Mapping[str, float] | None = None, torque_nmm: 
 
 
 __all__ = ["ArmState", "state_of", "solve_from", "follow", "secant_guess", "without_history",
+           "advanced_history",
            "resting", "predict"]

@@ -40,18 +40,20 @@ class ModuleSlot:
     extra_names: tuple[str, ...]     # its extra-term parameter names
 
 
-def arm_layout(group_names: Sequence[str], extra_names: Sequence[str]) -> ParamLayout:
+def arm_layout(group_names: Sequence[str], extra_names: Sequence[str], n_history: int = 0) -> ParamLayout:
     """The arm parameter vector, the same for every model family: pressures by
     ``module.group`` (MPa), extra parameters by ``module.name``, gravity (3, m/s², base
     frame), the tip force (3, N) and couple (3, N·mm), the hold spring on the tip's
     rotation (N·mm/rad, and its angle, rad), a lateral hold on the arm axis (N/mm) and the
     reference angle the tip rotation is unwrapped about (rad).  ``torque`` is a couple
     (3, N·mm); ``axis_torque`` (N·mm) turns the tip about the fixed arm axis (the scalar
-    ``--torque``; in the C3 model the two are the same thing)."""
+    ``--torque``; in the C3 model the two are the same thing).  ``history`` holds the
+    thread anchors of hysteretic modules (:mod:`modarm.physics.hysteresis`): state of the
+    path, not a load, moved by the statics after every accepted state."""
     return ParamLayout([("pressure", len(group_names)), ("extra", len(extra_names)),
                         ("gravity", 3), ("force", 3), ("torque", 3), ("axis_torque", 1),
                         ("hold_stiffness", 1), ("hold_angle", 1), ("hold_lateral", 1),
-                        ("rotation_ref", 1)])
+                        ("rotation_ref", 1), ("history", n_history)])
 
 
 @dataclass(frozen=True, eq=False)

@@ -57,22 +57,47 @@ def tension(fit_l: ThreadFit, fit_u: ThreadFit, K: float, lam, la, fa) -> np.nda
     return np.clip(fa + K * (lam - la), fit_u.load(lam), fit_l.load(lam))
 
 
+def _slope(fit: ThreadFit, lam) -> np.ndarray:
+    """d load / dλ of a fitted curve (numpy), 0 where slack."""
+    lam = np.asarray(lam, float)
+    x = (lam - 1.0) / fit.scale
+    acc = np.zeros_like(x)
+    for k, c in reversed(list(enumerate(fit.coefficients, start=1))):
+        acc = acc * np.clip(x, 0.0, 1.0) + k * c
+    # acc = Σ k c_k x^(k-1) evaluated by Horner in x (clipped to the fitted range)
+    inside = np.where(x <= 0, 0.0, acc) / fit.scale
+    return np.where(x <= 1, inside, fit._slope_at_end() / fit.scale)
+
+
 def crossings(fit_l: ThreadFit, fit_u: ThreadFit, K: float, la, fa) -> tuple[np.ndarray, np.ndarray]:
     """λ_dn ≤ λ_a ≤ λ_up where the line f_a + K (λ − λ_a) meets the unloading curve below
-    and the loading curve above (bisection, to 1e-13)."""
+    and the loading curve above: safeguarded Newton (the line is steeper than either
+    curve, so each difference is increasing and its root unique), to 1e-12 N of tension."""
     la, fa = np.asarray(la, float), np.asarray(fa, float)
-
-    def solve(fun, lo, hi):
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            neg = fun(mid) < 0
-            lo, hi = np.where(neg, mid, lo), np.where(neg, hi, mid)
-        return 0.5 * (lo + hi)
     span = 1.0 + np.maximum(fa, 0) / K
+
+    tol = 1e-12 * np.maximum(1.0, np.abs(fa))     # N: the tension's own rounding
+
+    def solve(fit, lo, hi):
+        lo, hi = lo.copy(), hi.copy()
+        x = np.clip(la, lo, hi)
+        done = np.zeros(x.shape, bool)
+        for _ in range(80):
+            g = fa + K * (x - la) - fit.load(x)
+            done |= np.abs(g) <= tol
+            if done.all():
+                break
+            neg = g < 0
+            lo, hi = np.where(neg, x, lo), np.where(neg, hi, x)
+            x_new = x - g / (K - _slope(fit, x))
+            # outside the bracket (or a flat derivative): bisect instead
+            bad = ~np.isfinite(x_new) | (x_new < lo) | (x_new > hi)
+            x = np.where(done, x, np.where(bad, 0.5 * (lo + hi), x_new))
+        return x
     # above: g = line − f_l increases (K > slope), g(λ_a) ≤ 0
-    lup = solve(lambda x: fa + K * (x - la) - fit_l.load(x), la, la + span)
-    # below: h = f_u − line decreases in λ... solve line − f_u = 0 with line − f_u ≥ 0 at λ_a
-    ldn = solve(lambda x: fa + K * (x - la) - fit_u.load(x), la - span, la)
+    lup = solve(fit_l, la, la + span)
+    # below: line − f_u, increasing, ≥ 0 at λ_a
+    ldn = solve(fit_u, la - span, la)
     return ldn, lup
 
 

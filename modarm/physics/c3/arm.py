@@ -181,7 +181,10 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
         raise ValueError("one interface between each pair of modules")
     group_names = tuple(f"{s.name}.{g}" for s in slots for g in s.groups)
     extra_names = tuple(f"{s.name}.{e}" for s in slots for e in s.extra_names)
-    layout = arm_layout(group_names, extra_names)
+    # hysteretic modules' thread anchors: a block of the arm's parameters per module
+    hist_sizes = [s.model.layout.slices["history"].stop - s.model.layout.slices["history"].start
+                  if "history" in s.model.layout.slices else 0 for s in slots]
+    layout = arm_layout(group_names, extra_names, int(sum(hist_sizes)))
     names, scale, x_rest = [], [], []
     maps: list[AffineMap] = []
     prev_top = None           # arm index of the previous module's r2 (vertex interface)
@@ -207,7 +210,8 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
         prev_top = top[0] if top else None
     n = len(names)
     pieces = []
-    g_off = e_off = 0
+    g_off = e_off = h_off = 0
+    history, history_rest = [], []
     P = layout.slices
     for i, (slot, m) in enumerate(zip(slots, maps)):
         E = slot.model
@@ -224,6 +228,13 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
         const = base_p.copy()
         const[lay.slices["pressure"]] = 0.0
         const[lay.slices["weight"]] = 0.0
+        if hist_sizes[i]:
+            hs = lay.slices["history"]
+            terms += [(hs.start + j, P["history"].start + h_off + j, 1.0) for j in range(hist_sizes[i])]
+            history.append((i, P["history"].start + h_off, hist_sizes[i]))
+            history_rest.append(const[hs].copy())
+            const[hs] = 0.0
+            h_off += hist_sizes[i]
         pmap = AffineMap.build(lay.size, terms, const)
         pieces.append(Piece(slot.name, E.fgh, (lambda E=E: E.core_f), m, pmap))
         cmap = AffineMap.build(2, [], [contact_mm, contact_stiffness])
@@ -255,7 +266,10 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
     return ArmModel("c3", tuple(s.name for s in slots), tuple(names), np.array(scale),
                     np.array(x_rest), layout, group_names, extra_names, extra_defaults, assembly,
                     kin, tuple(s.model for s in slots), tuple(range(0, 2 * k, 2)),
-                    float(np.mean([s.model.L for s in slots])), lateral_loads=False)
+                    float(np.mean([s.model.L for s in slots])), lateral_loads=False,
+                    info={"history": tuple(history),
+                          "history_rest": (np.concatenate(history_rest) if history_rest
+                                           else np.zeros(0))})
 
 
 __all__ = ["assemble", "C3Kinematics"]
