@@ -21,10 +21,12 @@ See docs/arm-format.md, "Writing your own module type".
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, ClassVar, Mapping, Sequence
 
+import casadi as ca
 import numpy as np
 
 from . import plugins
@@ -162,9 +164,53 @@ class ModuleType:
             raise KeyError(group) from None
 
 
+def _non_finite(expr) -> bool:
+    """Whether a CasADi expression (or a number) holds a NaN or infinite constant."""
+    if isinstance(expr, (int, float)):
+        return not math.isfinite(expr)
+    try:
+        e = ca.SX(expr)
+    except (NotImplementedError, TypeError, RuntimeError):
+        return False   # MX or another type: left to the solver's own checks
+    f = ca.Function("probe", [ca.vertcat(*ca.symvar(e))] if e.n_dep() or not e.is_constant()
+                    else [], [e])
+    return any(f.instruction_id(k) == ca.OP_CONST and not math.isfinite(f.instruction_constant(k))
+               for k in range(f.n_instructions()))
+
+
+def probe_terms(module: ModuleType) -> None:
+    """Call a type's :meth:`~ModuleType.extra_energy` and
+    :meth:`~ModuleType.output_expressions` once on fresh CasADi symbols and refuse a
+    result holding NaN or infinity: ``math.sqrt(x)`` on a CasADi symbol returns ``nan``
+    (it converts the symbol to a float), which would end, much later, in "line search
+    failed".  An exception inside the plugin is reported the same way, naming it."""
+    cls = type(module)
+    where = f"module type '{module.type_name}' ({cls.__module__}.{cls.__qualname__})"
+    q, V = ca.SX.sym("q", 8), ca.SX.sym("V", 12, 3)
+    extra = {n: ca.SX.sym(n) for n in module.extra_parameters}
+    for name in ("extra_energy", "output_expressions"):
+        if getattr(cls, name) is getattr(ModuleType, name):
+            continue
+        try:
+            result = getattr(module, name)(q, V, extra)
+        except Exception as exc:  # noqa: BLE001 - a plugin's bug, said in one line
+            text = (str(exc).strip().splitlines() or [""])[0]
+            raise ConfigError(f"{where}: its {name} failed on CasADi symbols: "
+                              f"{type(exc).__name__}: {text}") from None
+        parts = result.items() if isinstance(result, Mapping) else [("", result)]
+        for key, expr in parts:
+            if _non_finite(expr):
+                what = f"output '{key}'" if key else "energy"
+                raise ConfigError(
+                    f"{where}: its {name} gives a NaN or infinite {what} on CasADi symbols: "
+                    f"math.sqrt, math.sin, math.exp, ... turn a symbol into nan; use "
+                    f"casadi.sqrt, casadi.sin, casadi.exp, ... (docs/arm-format.md)")
+
+
 def _build(family: str, module: ModuleType) -> ModuleModel:
     if family not in FAMILIES:
         raise ConfigError(f"unknown model family '{family}' (known: {', '.join(FAMILIES)})")
+    probe_terms(module)
     if family == "c3":
         if not module.c3_symmetric:
             raise ConfigError(f"module '{module.name}' ({module.type_name}) declares its muscles "

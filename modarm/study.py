@@ -14,7 +14,8 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import SolverError
+from . import checks
+from .errors import ConfigError, SolverError
 from .physics.arrangements import Arrangement, all_arrangements
 from .physics.c3 import C3Model
 from .physics.continuation import Branch, drive, drive_many, study_trace
@@ -28,13 +29,42 @@ TWIST_THRESHOLD_DEG = 30.0  # physics.md §8: candidates must twist more than th
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """Inputs of the study (units: mm, MPa)."""
+    """Inputs of the study (units: mm, MPa), checked when made (:meth:`check`)."""
 
     materials: Materials
     strut_length_mm: float = 130.0
     contact_mm: float = 9.0
     pmax_mpa: float = 0.4
     dp_mpa: float = 0.05
+
+    def __post_init__(self):
+        self.check()
+
+    def check(self) -> None:
+        """The bounds of the study's settings, the same wherever they come from (the
+        CLI's flags, :func:`modarm.run_study`, a SPEC): every number finite; p_max in
+        (0, 1] MPa; at most 1000 pressure steps; the contact distance below the rest
+        strut distance L/4 (:mod:`modarm.checks`).
+
+        Raises
+        ------
+        ConfigError
+            ``field`` is the setting's name (``pmax_mpa``), the bound in the message.
+        """
+        checks.number(self.strut_length_mm, "the strut length", lo=0.0, lo_open=True,
+                      unit="mm", field="strut_length_mm")
+        checks.number(self.contact_mm, "the contact distance", lo=0.0, lo_open=True, unit="mm",
+                      field="contact_mm")
+        checks.number(self.pmax_mpa, "p_max", lo=0.0, lo_open=True, hi=checks.MAX_PRESSURE_MPA,
+                      unit="MPa", field="pmax_mpa")
+        checks.number(self.dp_mpa, "the pressure step", lo=0.0, lo_open=True, unit="MPa",
+                      field="dp_mpa")
+        why = checks.study_grid_message(self.pmax_mpa, self.dp_mpa)
+        if why:
+            raise ConfigError(why, field="dp_mpa")
+        why = checks.contact_message(self.contact_mm, self.strut_length_mm)
+        if why:
+            raise ConfigError(why, field="contact_mm")
 
 
 @dataclass(frozen=True)

@@ -155,7 +155,7 @@ ERRORS = [
     ("duplicate_channel", "channel: 5,", "channel: 4,", "V4:",
      "valves.V4.channel: channel 4 is also used by valve V3"),
     ("negative_payload", "payload_g: 0", "payload_g: -20", "payload_g: -20",
-     "payload_g: must be >= 0, got -20"),
+     "payload_g: must be >= 0 and at most 100000 g, got -20"),
     ("empty_valve", "{groups: [lift.contract],", "{groups: [],", "V3:",
      "valves.V3.groups: a valve must feed at least one group"),
 ]

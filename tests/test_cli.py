@@ -47,8 +47,9 @@ def test_study_options_change_the_physics(capsys):
     (["study", "--strut-length", "-130"], "modarm: --strut-length: must be > 0 mm, got -130"),
     (["study", "--strut-length", "abc"], "modarm: --strut-length: expected a number, got 'abc'"),
     (["study", "--pmax", "0"], "modarm: --pmax: must be > 0 MPa, got 0"),
-    (["study", "--dp", "0.5"], "modarm: --dp: must not exceed --pmax (0.4 MPa), got 0.5"),
-    (["study", "--contact-mm", "40"], "modarm: --contact-mm: must be below the rest strut distance L/4 = 32.5 mm, got 40"),
+    (["study", "--dp", "0.5"], "modarm: --dp: must not exceed p_max (0.4 MPa), got 0.5"),
+    (["study", "--contact-mm", "40"], "modarm: --contact-mm: must be below the rest strut distance L/4 = 32.5 mm "
+                                        "(struts of 130 mm), got 40"),
     (["study", "--arrangement", "(A11 A21, A12 X22)"],
      "modarm: --arrangement: cannot read '(A11 A21, A12 X22)' as an arrangement"),
     (["study", "--arrangement", "(A11 B11, A12 C22)"],
@@ -95,7 +96,8 @@ def test_run_with_a_bad_sequence_is_one_line(tmp_path, capsys):
 
 def test_an_unwritable_output_is_one_line(capsys):
     status, _, err = run(capsys, "study", "--plots", "/dev/null/figures")
-    assert status == 2 and err.strip() == "modarm: cannot use '/dev/null/figures': Not a directory"
+    assert status == 2 and err.strip() == ("modarm: --plots: folder '/dev/null' is not a folder "
+                                           "(for /dev/null/figures)")
 
 
 def test_a_controller_that_never_answers_is_reported_without_alarm(capsys):

@@ -20,8 +20,13 @@ from layering import cycles, imports, violations
 ROOT = Path(__file__).resolve().parents[1]
 
 BASE = {"errors"}
+#: one rule per user quantity and the output-path checks (modarm/checks.py): any layer
+#: that reads user input may use them
+CHECKS = {"checks"}
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
+    "checks": BASE,
+    "progress": set(),   # tqdm bars, one rule for every command (modarm/progress.py)
     "plan": BASE,
     "telemetry": set(),
     "plugins": BASE,
@@ -30,19 +35,20 @@ ALLOWED: dict[str, set[str]] = {
     "data": set(),
     "physics": BASE,
     "module": BASE | {"physics", "plugins"},
-    "arm": BASE | {"physics", "module", "telemetry"},
-    "study": BASE | {"physics", "plots"},
-    "explore": BASE | {"physics", "module", "arm", "config", "study", "plots", "shipped"},
-    "plots": BASE,
-    "experiments": BASE | {"physics", "module", "config", "run", "telemetry"},
+    "arm": BASE | CHECKS | {"physics", "module", "telemetry"},
+    "study": BASE | CHECKS | {"physics", "plots"},
+    "explore": BASE | CHECKS | {"physics", "module", "arm", "config", "study", "plots", "shipped"},
+    "plots": BASE | CHECKS,
+    "experiments": BASE | CHECKS | {"physics", "module", "config", "run", "telemetry"},
     "tasks": BASE | {"plugins", "telemetry"},
-    "config": BASE | {"physics", "module", "arm", "plan", "tasks", "plugins"},
-    "run": BASE | {"plan", "telemetry", "arm", "tasks"},
-    "hw": BASE | {"plan", "telemetry", "run", "plugins"},
-    "api": BASE | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
-                   "plugins", "telemetry", "explore", "experiments"},
-    "cli": BASE | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
-                   "plugins", "telemetry", "api", "shipped", "plots", "explore", "experiments"},
+    "config": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "plugins"},
+    "run": BASE | CHECKS | {"plan", "telemetry", "arm", "tasks", "progress"},
+    "hw": BASE | CHECKS | {"plan", "telemetry", "run", "plugins"},
+    "api": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
+                   "plugins", "telemetry", "explore", "experiments", "progress", "plots"},
+    "cli": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
+                   "plugins", "telemetry", "api", "shipped", "plots", "explore", "experiments",
+                   "progress"},
 }
 PLUGINS = {"modarm_modules", "modarm_tasks"}
 ALL_BUT_CLI = set(ALLOWED) - {"cli"}

@@ -404,7 +404,8 @@ def test_muscle_table_errors(tmp_path):
     assert muscle_error(tmp_path, level(0.1) + level(0.2) + level(0.1)) == (
         "8: pressure_mpa: duplicate pressure level 0.1 MPa (first block on lines 2-4; keep "
         "each level's rows together)")
-    assert muscle_error(tmp_path, level(-0.1)) == "2: pressure_mpa: must be >= 0, got -0.1"
+    assert muscle_error(tmp_path, level(-0.1)) == (
+        "2: pressure_mpa: must be >= 0 and at most 1 MPa, got -0.1")
     assert muscle_error(tmp_path, level(0.1, (0.0, 0.1, 0.6))) == (
         "4: contraction: 0.6 is outside [-0.3, 0.45] (contraction is 1 - l/l_rest)")
     assert muscle_error(tmp_path, "0.1,0.0\n") == "2: expected 3 values, got 2"

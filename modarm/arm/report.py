@@ -120,6 +120,12 @@ def lost_on_the_way(arm: Arm, rest: ArmState, target: np.ndarray, exc) -> str:
             f"{mode['kind']}, mostly in {mode['module']} (eigenvalue {c.min_eigenvalue:.3g} N/mm){why}")
 
 
+#: module entries' keys the first line of a module already shows (the rest are the type's
+#: own outputs)
+_SHOWN = {"name", "type", "psi_deg", "height_mm", "psi_from_rest_deg", "height_ratio", "r1_mm",
+          "r2_mm", "bend_deg", "bend_direction_deg", "aperture_mm"}
+
+
 def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
     """The text ``modarm arm`` prints."""
     pressures = report["loads"]["pressures_mpa"]
@@ -137,6 +143,10 @@ def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
         lines.append(f"  {m['name']:<12} {m['type']:<12} psi {m['psi_deg']:+8.2f} deg "
                      f"(from rest {m['psi_from_rest_deg']:+8.2f})  height {m['height_mm']:7.2f} mm"
                      f"{bend}{extra}")
+        # the type's own outputs (a plugin's included), as in the JSON
+        own = [(k, v) for k, v in m.items() if k not in _SHOWN]
+        if own:
+            lines.append(" " * 15 + ", ".join(f"{k} {v:.4g}" for k, v in own))
     tip = report["tip"]
     p = tip["position_mm"]
     where = (f"tip at z = {p[2]:.1f} mm" if abs(p[0]) < 0.05 and abs(p[1]) < 0.05

@@ -1,15 +1,33 @@
-"""Command line: ``modarm study | explore | arm | run | demo | ports | emulate``.
+"""Command line: modarm study | explore | arm | run | mocap | calibrate | demo | ports | emulate.
 
 Every deliberate error is a :class:`~modarm.errors.ModarmError` and ends as one line on
 stderr with exit status 2 (bad input) or 1 (a failed run); no tracebacks for users.
+A mistyped option or value is one line too (argparse's usage block is not printed:
+``modarm COMMAND --help`` shows it).
 """
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 
-from ..errors import ModarmError
+from ..checks import one_line
+from ..errors import ConfigError, ModarmError
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``--protocol: invalid choice: 'x' (choose from
+    firmata, modarm)`` as a ConfigError (exit 2), the usage block left to ``--help``."""
+
+    def error(self, message: str):
+        match = re.match(r"argument (\S+?)(?:/\S+)?: (.*)", message, re.S)
+        field, text = (match.group(1), match.group(2)) if match else (None, message)
+        text = text.replace("'", "") if text.startswith("invalid choice") and "(choose from" in text \
+            else text
+        if match and text == "expected one argument":
+            text += f" (a negative number: write {field}=-VALUE)"
+        raise ConfigError(f"{text} (see {self.prog} --help)", field=field)
 
 
 def cmd_demo(args) -> int:
@@ -20,8 +38,8 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="modarm", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = Parser(prog="modarm", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     from ..hw.cli import add_subcommands as add_hardware
     from . import arm, explore, run, study
     study.add(sub)
@@ -38,15 +56,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _compile_notice():
+    """Say once, on the first run on a machine, why the command is slow."""
+    told = []
+
+    def tell(name: str) -> None:
+        if told:
+            return
+        told.append(name)
+        from ..physics.compiled import cache_dir
+        print(f"modarm: compiling the module energies to C (once per machine, a few seconds "
+              f"each; cached in {cache_dir()}) ...", file=sys.stderr, flush=True)
+    return tell
+
+
 def main(argv: list[str] | None = None) -> int:
     from ..physics import blas
+    from ..physics.compiled import notify_compilation
     blas.set_threads(1)   # small dense solves in a loop: threads only compete (physics/blas.py)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        if not getattr(args, "quiet", False):
+            notify_compilation(_compile_notice())
         return int(args.func(args) or 0)
     except ModarmError as exc:
-        print(f"modarm: {exc}", file=sys.stderr)
+        print(f"modarm: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_status
     except KeyboardInterrupt:
         print("modarm: interrupted", file=sys.stderr)
@@ -56,8 +91,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except OSError as exc:   # an output path that cannot be written, say
         where = f"'{exc.filename}': " if exc.filename else ""
-        print(f"modarm: cannot use {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"modarm: cannot use {where}{one_line(exc.strerror or str(exc))}", file=sys.stderr)
         return 2
+    finally:
+        notify_compilation(None)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ import sys
 import time
 
 from ..errors import ConfigError
-from .common import positive, write_json, writable
+from .common import add_quiet, positive, progress_callback, write_json, writable, writable_dir
 
 
 def cmd_calibrate(args) -> int:
@@ -24,20 +24,14 @@ def cmd_calibrate(args) -> int:
     for option, path in (("--out", args.out), ("--json", args.json)):
         if path:
             writable(path, option)
+    if args.plots:
+        writable_dir(args.plots, "--plots")
     strut = positive("--strut-length", "mm")(args.strut_length)
     fit_names = [n for item in args.fit for n in item.split(",") if n]
     materials = load_materials(args.materials)
     sets = [cal.load_dataset(path, a) for path, a in zip(args.data, arrs)]
     t0 = time.perf_counter()
-    progress = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-        bar = tqdm(total=2, desc="calibrating", file=sys.stderr, leave=False)
-
-        def progress(done, total):
-            bar.update(done - bar.n)
-            if done >= total:
-                bar.close()
+    progress = progress_callback(args, "calibrating", "stage")
     fit = cal.calibrate(sets, fit_names, materials, strut_length_mm=strut, progress=progress)
     wall = time.perf_counter() - t0
     n_points = sum(len(ds.pressure_mpa) for ds in sets)
@@ -88,4 +82,5 @@ def add(sub) -> None:
     p.add_argument("--out", metavar="FITTED.yaml", help="write the fitted materials file")
     p.add_argument("--json", metavar="PATH")
     p.add_argument("--plots", metavar="DIR", help="measured against fitted, per data set (matplotlib)")
+    add_quiet(p)
     p.set_defaults(func=cmd_calibrate)

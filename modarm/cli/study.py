@@ -4,22 +4,23 @@ from __future__ import annotations
 import time
 
 from ..errors import ConfigError
-from .common import positive, write_json, writable
+from .common import add_quiet, positive, progress_callback, write_json, writable, writable_dir
+
+#: the study's settings by their command-line flags (StudyConfig's fields)
+FLAGS = {"strut_length_mm": "--strut-length", "contact_mm": "--contact-mm",
+         "pmax_mpa": "--pmax", "dp_mpa": "--dp"}
 
 
 def _config(args):
     from ..config.materials import load_materials
     from ..study import StudyConfig
-    strut = positive("--strut-length", "mm")(args.strut_length)
-    contact = positive("--contact-mm", "mm")(args.contact_mm)
-    pmax = positive("--pmax", "MPa")(args.pmax)
-    dp = positive("--dp", "MPa")(args.dp)
-    if dp > pmax:
-        raise ConfigError(f"must not exceed --pmax ({pmax} MPa), got {dp}", field="--dp")
-    if contact >= strut / 4:
-        raise ConfigError(f"must be below the rest strut distance L/4 = {strut / 4:g} mm, got {contact:g}",
-                          field="--contact-mm")
-    return StudyConfig(load_materials(args.materials), strut, contact, pmax, dp)
+    values = {name: positive(flag, "MPa" if name.endswith("mpa") else "mm")(getattr(args, name))
+              for name, flag in FLAGS.items()}
+    materials = load_materials(args.materials)
+    try:
+        return StudyConfig(materials, **values)
+    except ConfigError as exc:   # the study's own bounds, named by the flag
+        raise ConfigError(exc.detail, field=FLAGS.get(exc.field, exc.field)) from None
 
 
 def cmd_study(args) -> int:
@@ -34,8 +35,13 @@ def cmd_study(args) -> int:
     for option, path in (("--json", args.json), ("--csv", args.csv)):
         if path:
             writable(path, option)
+    if args.plots:
+        writable_dir(args.plots, "--plots")
+        from ..plots import require_matplotlib
+        require_matplotlib()
     t0 = time.perf_counter()
-    res = study.run_study(cfg, progress=study.terminal_progress(), check_3d=not args.no_stability)
+    res = study.run_study(cfg, progress=progress_callback(args, "study", "arrangement"),
+                          check_3d=not args.no_stability)
     wall = time.perf_counter() - t0
     if args.arrangement:
         wanted = {lookup(n).name for n in args.arrangement}
@@ -58,17 +64,26 @@ def cmd_study(args) -> int:
 
 
 def add(sub) -> None:
-    p = sub.add_parser("study", help="sweep the 27 muscle arrangements (paper §II-C)")
-    p.add_argument("--json", metavar="PATH")
-    p.add_argument("--csv", metavar="PATH")
+    p = sub.add_parser("study", help="sweep the 27 muscle arrangements (paper §II-C)",
+                       description="Every arrangement swept from 0 to PMAX in steps of DP, "
+                                   "warm-started, with strut contact located and every state "
+                                   "checked in 3D; the paper's rule picks the optimum.")
+    p.add_argument("--json", metavar="PATH", help="write every point of every branch (JSON)")
+    p.add_argument("--csv", metavar="PATH", help="write the same points as CSV")
     p.add_argument("--plots", metavar="DIR", help="write Fig. 6 and Fig. 7 as PNG (needs matplotlib)")
     p.add_argument("--materials", metavar="FILE", help="materials YAML (default: the packaged defaults)")
-    p.add_argument("--strut-length", metavar="MM", default="130")
-    p.add_argument("--contact-mm", metavar="MM", default="9")
-    p.add_argument("--pmax", metavar="MPA", default="0.4")
-    p.add_argument("--dp", metavar="MPA", default="0.05")
+    p.add_argument("--strut-length", dest="strut_length_mm", metavar="MM", default="130",
+                   help="strut length L, mm (default 130)")
+    p.add_argument("--contact-mm", dest="contact_mm", metavar="MM", default="9",
+                   help="strut contact distance between axes, mm, below L/4 (default 9: "
+                        "strut and muscle diameters)")
+    p.add_argument("--pmax", dest="pmax_mpa", metavar="MPA", default="0.4",
+                   help="highest pressure, MPa, at most 1 (default 0.4)")
+    p.add_argument("--dp", dest="dp_mpa", metavar="MPA", default="0.05",
+                   help="pressure step, MPa; at most 1000 steps to PMAX (default 0.05)")
     p.add_argument("--no-stability", action="store_true",
                    help="skip the 3D stability check of every state (physics.md §10)")
     p.add_argument("--arrangement", metavar="NAME", action="append",
                    help="print only this arrangement and its mirror (repeatable)")
+    add_quiet(p)
     p.set_defaults(func=cmd_study)

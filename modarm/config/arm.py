@@ -11,12 +11,13 @@ from pathlib import Path
 from typing import Any, Literal
 
 from .. import plugins
+from ..checks import MAX_PAYLOAD_G, contact_message, range_text
 from ..errors import ConfigError
 from ..module import ModuleContext, ModuleType, load_type
 from ..physics.materials import Materials
 from ..arm import Arm, build_arm
-from .loader import (Deferred, error_at, in_range, load_deferred, load_file, non_negative,
-                     positive)
+from .loader import (Deferred, check, error_at, in_range, load_deferred, load_file,
+                     non_negative, positive)
 from .materials import load_materials
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_-]*$")
@@ -50,12 +51,38 @@ class HardwareSpec:
     protocol: str = "firmata"
     port: str | None = None
     baud: int = field(default=57600, metadata={"check": positive()})
+    #: the protocol's own options (docs/hardware.md), e.g. firmata ``pins: 70`` (a Mega)
+    options: dict[str, Any] = field(default_factory=dict)
 
     def __validate__(self, ctx):
         known = plugins.names(plugins.LINKS)
         if self.protocol not in known:
             ctx.error("protocol", f"unknown serial protocol '{self.protocol}' "
                                   f"(available: {', '.join(known) or 'none installed'})")
+
+
+@dataclass(frozen=True)
+class DynamicsSpec:
+    """``dynamics:`` in an arm file: what ``--dynamics`` and ``--modes`` assume (every
+    default an assumption: replace them by your own measurements)."""
+
+    #: share of each module's mass in its 12 strut ends (fittings); the rest is in 6 rods
+    end_mass_fraction: float = field(default=0.3, metadata={"check": in_range(0.0, 1.0)})
+    #: Kelvin–Voigt damping on every thread's length rate, N·s/mm
+    thread_damping_ns_per_mm: float = field(default=0.001, metadata={"check": non_negative()})
+    #: ... on every muscle's, N·s/mm
+    muscle_damping_ns_per_mm: float = field(default=0.002, metadata={"check": non_negative()})
+    #: iso6358: valve + tube as a sonic conductance into the muscles' volume;
+    #: first_order: the quasi-static backend's fill/vent lag
+    pneumatics: Literal["iso6358", "first_order"] = "iso6358"
+    #: sonic conductance C of valve and tube, dm³/(s·bar) (a small 3/2 solenoid valve)
+    valve_c_dm3_per_s_bar: float = field(default=0.2, metadata={"check": positive()})
+    #: critical pressure ratio b of valve and tube
+    valve_b: float = field(default=0.3, metadata={"check": in_range(0.0, 0.99)})
+    #: dead volume of each valve's tube and fittings, cm³
+    tube_volume_cm3: float = field(default=3.0, metadata={"check": non_negative()})
+    #: integration step, ms (default: the run's tick)
+    step_ms: float | None = field(default=None, metadata={"check": positive()})
 
 
 @dataclass(frozen=True)
@@ -74,12 +101,15 @@ class ArmFile:
     #: ``free``: the base holds the first bottom triangle in place but not its size;
     #: ``plate``: clamped to a rigid base plate
     base: Literal["free", "plate"] = "free"
-    payload_g: float = field(default=0.0, metadata={"check": non_negative()})
+    payload_g: float = field(default=0.0, metadata={"check": check(
+        lambda v: 0 <= v <= MAX_PAYLOAD_G, range_text(0, MAX_PAYLOAD_G, "g"))})
     materials: str | None = None
     contact_mm: float = field(default=9.0, metadata={"check": positive()})
     #: strut-strut contact penalty, N/mm (an assumption: struts bearing through a muscle)
     contact_stiffness_n_per_mm: float = field(default=20.0, metadata={"check": non_negative()})
     hardware: HardwareSpec | None = None
+    #: masses' split, damping and pneumatics of the dynamic model (``--dynamics``, ``--modes``)
+    dynamics: DynamicsSpec | None = None
 
     def __validate__(self, ctx):
         from ..arm.arm import mounting_rotation
@@ -144,6 +174,17 @@ class LoadedArm:
         out.update({g: self.spec.valves[v].limit_mpa for g, v in self.group_valve.items()})
         return out
 
+    def dynamics_config(self):
+        """The arm file's ``dynamics:`` (defaults where absent) as a DynamicsConfig."""
+        from ..arm.dynamics import Damping, DynamicsConfig, ValveFlow
+        d = self.spec.dynamics or DynamicsSpec()
+        return DynamicsConfig(
+            end_mass_fraction=d.end_mass_fraction,
+            damping=Damping(d.thread_damping_ns_per_mm, d.muscle_damping_ns_per_mm),
+            pneumatics=d.pneumatics,
+            valve=ValveFlow(d.valve_c_dm3_per_s_bar, d.valve_b, 1000.0 * d.tube_volume_cm3),
+            step_s=None if d.step_ms is None else d.step_ms / 1000.0)
+
     def build(self, family: str | None = None, mounting=None) -> Arm:
         """The :class:`~modarm.arm.Arm` of this file in model ``family`` (``c3`` or ``3d``;
         None: C3 unless a module exists only in 3D or the mounting is not along the
@@ -184,6 +225,10 @@ def load_arm(path: str) -> LoadedArm:
         mats = (_load_materials_at(spec, f"modules[{i}].materials", _resolve(base, m.materials))
                 if m.materials else arm_materials)
         modules.append(cls(ModuleContext(m.name, mats), params))
+    for m in modules:   # the study's rule too (modarm.checks): one rule per quantity
+        why = contact_message(spec.contact_mm, m.strut_length)
+        if why:
+            raise error_at(spec, "contact_mm", f"{why} (module '{m.name}')")
     loaded_interfaces = list(spec.interfaces) if spec.interfaces is not None else ["vertex"] * (len(modules) - 1)
     for i, kind in enumerate(loaded_interfaces):
         a, b = modules[i], modules[i + 1]

@@ -242,12 +242,24 @@ def _expected(tp: Any) -> str:
     return {str: "a string", int: "an integer", float: "a number", bool: "true or false"}[tp]
 
 
+#: Nodes one document may make the reader visit: an alias is read once and shared, so
+#: this bounds a document's size, not its expansion (a nested-alias "bomb" expands to
+#: 10^8 steps from a few lines: it is counted by whoever expands it, e.g. a sequence).
+MAX_NODES = 1_000_000
+
+
 class _Reader:
-    """Walks one composed document against a schema, recording lines as it goes."""
+    """Walks one composed document against a schema, recording lines as it goes.
+
+    A node reached again through an alias (``*name``) is converted once: the second
+    reference gets the same object (errors inside it point at the anchor's lines), so
+    reading is linear in the document's size however deeply aliases nest."""
 
     def __init__(self, loader: yaml.SafeLoader, filename: str):
         self.yaml, self.file = loader, filename
         self.lines: dict[str, int] = {}
+        self._done: dict[tuple[int, Any, bool], Any] = {}
+        self._visits = 0
 
     def fail(self, line: int, path: str, message: str) -> NoReturn:
         raise ConfigError(message, file=self.file, line=line, field=path or None)
@@ -270,7 +282,7 @@ class _Reader:
                 name = key.value if isinstance(key, ScalarNode) else ""
                 if isinstance(key, ScalarNode) and name in first:
                     self.fail(_line(key), path,
-                              f"duplicate key '{name}' (first on line {first[name]})")
+                              f"duplicate key '{_short(name, 60)}' (first on line {first[name]})")
                 first[name] = _line(key)
                 self.reject_duplicates(value, _join(path, name), seen)
         elif isinstance(node, SequenceNode):
@@ -294,6 +306,18 @@ class _Reader:
         return node.value
 
     def convert(self, node: Node, tp: Any, path: str, nullable: bool = False) -> Any:
+        key = (id(node), tp, nullable)
+        if key in self._done:
+            return self._done[key]
+        self._visits += 1
+        if self._visits > MAX_NODES:
+            self.fail(_line(node), path, f"more than {MAX_NODES} values in one file")
+        value = self._convert(node, tp, path, nullable)
+        if isinstance(node, (MappingNode, SequenceNode)):
+            self._done[key] = value   # an alias of it, met later, is the same value
+        return value
+
+    def _convert(self, node: Node, tp: Any, path: str, nullable: bool = False) -> Any:
         origin, args = typing.get_origin(tp), typing.get_args(tp)
         if tp is Deferred:
             return Deferred(node, self.file, path)
@@ -396,12 +420,15 @@ class _Reader:
             return
         for c in checks if isinstance(checks, (list, tuple)) else (checks,):
             if not c.accepts(value):
-                got = _shown(node) if isinstance(node, ScalarNode) else _short(repr(value))
+                if isinstance(node, ScalarNode) and isinstance(value, (int, float)):
+                    got = _short(node.value)   # 1e30 as written, not quoted as text
+                else:
+                    got = _shown(node) if isinstance(node, ScalarNode) else _short(repr(value))
                 self.fail(self.lines[path], path, f"{c.message}, got {got}")
 
 
 def _unknown_key(name: str, known: list[str]) -> str:
-    message = f"unknown key '{name}' (known: {', '.join(known)})"
+    message = f"unknown key '{_short(name, 60)}' (known: {', '.join(known)})"
     close = difflib.get_close_matches(name, known, n=1)
     return message + (f"; did you mean '{close[0]}'?" if close else "")
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from modarm.config.loader import (check, error_at, in_range, load_csv_rows, load_file,
                                   non_negative, positive)
+from modarm.checks import MAX_FORCE_N, MAX_PRESSURE_MPA
 from modarm.errors import ConfigError
 from modarm.physics.materials import (Materials, ModuleStructure, PassiveTube, RubberThread,
                                       TableMuscle, ThreadFit, TonduLopezMuscle)
@@ -38,11 +39,14 @@ MIN_THREAD_POINTS = 5
 MIN_LEVEL_POINTS = 3
 """Fewest rows per pressure level of a muscle table."""
 MIN_PRESSURE_LEVELS = 2
-"""Fewest pressure levels of a muscle table."""
+"""Fewest pressure levels of a muscle table (each of MIN_LEVEL_POINTS rows or more);
+with 0 MPa (added when missing) 3 levels are linear in pressure, 4 or more cubic."""
 SLACK_NOISE = 0.01
 """Normalised lengths down to 1 − SLACK_NOISE are accepted as measurement noise of a
 slack thread (they are left out of the fit); anything shorter is an error."""
 _TABLE_EPS_RANGE = (-0.3, 0.45)  # contraction range TableMuscle builds its energy on
+#: longest normalised thread length a table may list (rubber breaks near 8x)
+MAX_STRETCH = 10.0
 
 _THREAD_COLUMNS = {"normalised_length": float, "load_n": float, "branch": str}
 _MUSCLE_COLUMNS = {"pressure_mpa": float, "contraction": float, "tension_n": float}
@@ -216,6 +220,14 @@ def read_thread_table(path: str | os.PathLike, branch: str = "loading"
                               file=fname, line=line, field="branch")
         if not math.isfinite(row["normalised_length"]) or not math.isfinite(row["load_n"]):
             raise ConfigError("expected finite numbers", file=fname, line=line)
+        if abs(row["load_n"]) > MAX_FORCE_N:
+            raise ConfigError(f"must be at most {MAX_FORCE_N:g} N in magnitude (a rubber "
+                              f"thread), got {row['load_n']:g}", file=fname, line=line,
+                              field="load_n")
+        if row["normalised_length"] > MAX_STRETCH:
+            raise ConfigError(f"must be at most {MAX_STRETCH:g} (l / natural length), got "
+                              f"{row['normalised_length']:g}", file=fname, line=line,
+                              field="normalised_length")
         if row["normalised_length"] < 1.0 - SLACK_NOISE:
             raise ConfigError(
                 f"{row['normalised_length']:.4f} is below 1 (normalised length is "
@@ -293,11 +305,14 @@ def read_muscle_table(path: str | os.PathLike, passive: PassiveTube | None = Non
         p, e, t = row["pressure_mpa"], row["contraction"], row["tension_n"]
         if not all(map(math.isfinite, (p, e, t))):
             raise ConfigError("expected finite numbers", file=fname, line=line)
-        if p < 0:
-            raise ConfigError(f"must be >= 0, got {p:g}", file=fname, line=line,
-                              field="pressure_mpa")
+        if not 0 <= p <= MAX_PRESSURE_MPA:
+            raise ConfigError(f"must be >= 0 and at most {MAX_PRESSURE_MPA:g} MPa, got {p:g}",
+                              file=fname, line=line, field="pressure_mpa")
         if t < 0:
             raise ConfigError(f"negative tension {t:g} N (a muscle only pulls: tension >= 0)",
+                              file=fname, line=line, field="tension_n")
+        if t > MAX_FORCE_N:
+            raise ConfigError(f"must be at most {MAX_FORCE_N:g} N, got {t:g}",
                               file=fname, line=line, field="tension_n")
         lo, hi = _TABLE_EPS_RANGE
         if not lo <= e <= hi:

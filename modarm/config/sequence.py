@@ -17,7 +17,12 @@ from ..plan import EPS_MPA as _EPS_MPA
 from ..plan import PlanStep, ValveCommand, ValveSpec, plan_duration_s
 from ..tasks import Task, load_task
 from .arm import LoadedArm, load_arm
-from .loader import Deferred, error_at, load_deferred, load_file, non_negative, positive
+from ..checks import MAX_PLAN_STEPS, MAX_RUN_S, range_text
+from .loader import Deferred, check, error_at, load_deferred, load_file, positive
+
+
+#: a step's duration: > 0, at most a week (modarm.checks.MAX_RUN_S)
+_DURATION = check(lambda v: 0 < v <= MAX_RUN_S, range_text(0, MAX_RUN_S, "s (7 days)", lo_open=True))
 
 
 @dataclass(frozen=True)
@@ -25,9 +30,10 @@ class StepSpec:
     """One timed step (``duration_s`` + ``valves``) or a block (``steps`` + ``repeat``)."""
 
     name: str = ""
-    duration_s: float | None = field(default=None, metadata={"check": positive()})
+    duration_s: float | None = field(default=None, metadata={"check": _DURATION})
     #: valve id or ``module.group`` -> on/off/true/false or a pressure, MPa
     valves: dict[str, Any] = field(default_factory=dict)
+    #: bounded by the step count it flattens to (counted before anything is expanded)
     repeat: int | None = field(default=None, metadata={"check": positive()})
     steps: list[StepSpec] | None = None
 
@@ -53,7 +59,8 @@ class SequenceFile:
     #: valve states at t = 0 (all others vented)
     initial: dict[str, Any] = field(default_factory=dict)
     #: time the initial state is held before the first step, s
-    settle_s: float = field(default=1.0, metadata={"check": non_negative()})
+    settle_s: float = field(default=1.0, metadata={"check": check(
+        lambda v: 0 <= v <= MAX_RUN_S, range_text(0, MAX_RUN_S, "s (7 days)"))})
     #: the simulated environment: one task plugin by name, with its own params
     task: dict[str, Deferred] | None = None
 
@@ -119,6 +126,7 @@ def load_sequence(path: str, arm_path_override: str | None = None) -> LoadedSequ
     task = _load_task(spec, arm)
     plan: list[PlanStep] = []
     initial = _commands(spec, "initial", spec.initial, arm)
+    _count(spec, spec.steps, "steps", {})   # before expanding anything (nested aliases)
     t = 0.0
     if initial or spec.settle_s > 0:
         plan.append(PlanStep("initial", 0, 0.0, spec.settle_s, initial))
@@ -149,9 +157,31 @@ def _load_task(spec: SequenceFile, arm: LoadedArm) -> Task | None:
     return task
 
 
-#: a plan longer than this is almost surely a typo in a repeat count (one step per 0.1 s
-#: for a day is 864 000)
-MAX_PLAN_STEPS = 1_000_000
+def _count(spec: SequenceFile, steps: list[StepSpec], path: str, memo: dict[int, tuple]) -> tuple:
+    """(steps, seconds) the list flattens to, counted without expanding it: a block
+    shared through an alias is counted once (``memo``), so five nested blocks of ten
+    aliases are 50 counts, not 10^5 expansions.  A total beyond MAX_PLAN_STEPS steps or
+    MAX_RUN_S seconds is refused at the block that makes it so."""
+    n_steps, seconds = 0, 0.0
+    for i, step in enumerate(steps):
+        here = f"{path}[{i}]"
+        if step.steps is None:
+            n, d = 1, float(step.duration_s)
+        else:
+            key = id(step)
+            if key not in memo:
+                inner = _count(spec, step.steps, f"{here}.steps", memo)
+                memo[key] = (inner[0] * (step.repeat or 1), inner[1] * (step.repeat or 1))
+            n, d = memo[key]
+        n_steps, seconds = n_steps + n, seconds + d
+        if n_steps > MAX_PLAN_STEPS:
+            where_ = f"{here}.repeat" if step.repeat else here
+            raise error_at(spec, where_, f"the sequence flattens to more than {MAX_PLAN_STEPS} "
+                           f"steps; split it into several runs")
+        if seconds + spec.settle_s > MAX_RUN_S:
+            raise error_at(spec, here, f"the sequence lasts more than {MAX_RUN_S:g} s (7 days) "
+                           f"by here; split it into several runs")
+    return n_steps, seconds
 
 
 def _flatten(spec: SequenceFile, steps: list[StepSpec], path: str, cycle: int,
@@ -164,11 +194,8 @@ def _flatten(spec: SequenceFile, steps: list[StepSpec], path: str, cycle: int,
             # Times as i·duration sums accumulate float error; round to the ns.
             plan.append(PlanStep(name, cycle, round(clock[0], 9), float(step.duration_s), commands))
             clock[0] += float(step.duration_s)
-        else:
+        else:   # counted by _count first: the plan is bounded
             for k in range(step.repeat or 1):
-                if len(plan) > MAX_PLAN_STEPS:
-                    raise error_at(spec, f"{here}.repeat", f"the sequence flattens to more than "
-                                   f"{MAX_PLAN_STEPS} steps; split it into several runs")
                 inner = k + 1 if step.repeat is not None else cycle
                 _flatten(spec, step.steps, f"{here}.steps", inner, arm, plan, clock)
 

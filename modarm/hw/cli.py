@@ -55,12 +55,16 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     """Run the emulator in the foreground until Ctrl-C (or its own disconnect)."""
     from modarm.hw.emulator import DeviceEmulator, Faults
 
+    from modarm import checks
     for name in ("drop", "corrupt", "disconnect_after"):
         if getattr(args, name) < 0:
-            raise ConfigError(f"--{name.replace('_', '-')} must be >= 0, got "
-                              f"{getattr(args, name)}")
-    if args.delay_ms < 0:
-        raise ConfigError(f"--delay-ms must be >= 0, got {args.delay_ms}")
+            raise ConfigError(f"must be >= 0, got {getattr(args, name)}",
+                              field=f"--{name.replace('_', '-')}")
+    # nan and inf are not delays: nan compares false with everything and slipped through
+    args.delay_ms = checks.number(args.delay_ms, "the reply delay", lo=0.0,
+                                  hi=checks.MAX_DELAY_MS, unit="ms", field="--delay-ms")
+    if args.record:   # found out now, not when the emulator stops
+        checks.output_file(args.record, "--record")
     faults = Faults(drop_every=args.drop, corrupt_every=args.corrupt, delay_ms=args.delay_ms,
                     disconnect_after=args.disconnect_after)
     emulator = DeviceEmulator(args.protocol, faults=faults)  # ConfigError: no device
@@ -77,7 +81,11 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     finally:
         emulator.stop()
         if args.record:
-            emulator.write_timeline(args.record)
+            try:
+                emulator.write_timeline(args.record)
+            except OSError as exc:
+                raise checks.OutputError(f"could not write the timeline to '{args.record}': "
+                                         f"{exc.strerror or exc}") from None
             print(f"timeline written to {args.record}", file=sys.stderr)
     return 0
 

@@ -25,9 +25,11 @@ on any platform.
 from __future__ import annotations
 
 import inspect
+import math
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, Callable, ClassVar, Mapping, NamedTuple, Protocol
 
+from modarm.checks import shorten
 from modarm.errors import ConfigError, HardwareError
 from modarm.plan import ValveSpec
 
@@ -196,10 +198,40 @@ def check_options(cls: type, options: Mapping[str, object], what: str) -> None:
     if any(p.kind is p.VAR_KEYWORD for p in params.values()):
         return
     known = options_of(cls)
-    for name in options:
+    for name, value in options.items():
         if name not in known:
             listed = ", ".join(known) or "none"
-            raise ConfigError(f"{what} takes no option '{name}' (its options: {listed})")
+            raise ConfigError(f"{what} takes no option '{shorten(name)}' (its options: {listed})")
+        _check_type(name, value, known[name].default)
+
+
+def _check_type(name: str, value: object, default: object) -> None:
+    """An option's value must be of its default's kind (an option read from a file may
+    be anything): a whole number for an int, a finite number for a float, text for a
+    str; the link checks the range."""
+    if default is None or default is inspect.Parameter.empty:
+        if value is None or isinstance(value, (int, float)) and not isinstance(value, bool):
+            return
+        kind = "a number"
+    elif isinstance(default, bool):
+        if isinstance(value, bool):
+            return
+        kind = "true or false"
+    elif isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return
+        kind = "a whole number"
+    elif isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+            return
+        kind = "a finite number"
+    elif isinstance(default, str):
+        if isinstance(value, str):
+            return
+        kind = "text"
+    else:
+        return
+    raise ConfigError(f"expected {kind}, got {shorten(repr(value))}", field=name)
 
 
 __all__ = ["Link", "TickRequirement", "LinkLostError", "IoCallback", "Port", "options_of",

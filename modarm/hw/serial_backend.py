@@ -29,7 +29,7 @@ from typing import Callable, Mapping
 import serial
 import serial.tools.list_ports
 
-from modarm import plugins
+from modarm import checks, plugins
 from modarm.errors import ConfigError, HardwareError
 from modarm.hw.link import Link, LinkLostError, TickRequirement, check_options, options_of
 from modarm.plan import EPS_MPA, ValveCommand, ValveSpec
@@ -81,8 +81,9 @@ class SerialBackend:
     port_url : str
         Device path or pyserial URL.
     baud : int, Bd, optional
-        Default: the link's ``default_baud`` (57600 for firmata, StandardFirmata's;
-        115200 for modarm).
+        Default (None): the link's ``default_baud`` (57600 for firmata,
+        StandardFirmata's; 115200 for modarm); else ``MIN_BAUD .. MAX_BAUD``
+        (:mod:`modarm.checks`).
     protocol : str
         Name of an installed link (``modarm.plugins.names(modarm.plugins.LINKS)``).
     readback_s : float, s, optional
@@ -113,7 +114,8 @@ class SerialBackend:
         check_options(link_cls, link_options, plugins.where(plugins.LINKS, protocol))
         self.port_url, self.protocol = port_url, protocol
         self.link: Link = link_cls(**link_options)
-        self.baud = baud or link_cls.default_baud
+        # 0 is a baud rate too (refused), not "the default"
+        self.baud = link_cls.default_baud if baud is None else checks.baud(baud, "baud")
         self.readback_s = readback_s
         self._option_names = frozenset(options_of(link_cls))
         self._port: serial.SerialBase | None = None

@@ -5,9 +5,11 @@ with a pin HIGH keeps its valve energised, so no tick requirement either.
 """
 from __future__ import annotations
 
+import math
 import time
 from typing import Mapping
 
+from modarm.checks import shorten
 from modarm.errors import ConfigError, HardwareError
 from modarm.hw.link import IoCallback, Link, Port
 from modarm.hw.links.firmata import codec as fm
@@ -29,6 +31,11 @@ class FirmataLink(Link):
     write_mode : {"port", "pin"}
         Digital port messages (0x90, default: every StandardFirmata) or
         set-digital-pin messages (0xF5, Firmata 2.5+).
+    pins : int
+        The board's digital pins (default 20: an Uno or a Nano, D0..D13 and A0..A5 as
+        D14..D19; a Mega 2560 has 70).  A valve on a pin the board does not have would
+        never move; it is refused before the port is opened (arm file:
+        ``hardware.options.pins``).
     """
 
     protocol_name = "firmata"
@@ -37,10 +44,19 @@ class FirmataLink(Link):
     supports_proportional = False
     device = FirmataBoard
 
-    def __init__(self, *, handshake_timeout_s: float = 5.0, write_mode: str = "port"):
+    def __init__(self, *, handshake_timeout_s: float = 5.0, write_mode: str = "port",
+                 pins: int = 20):
         if write_mode not in ("port", "pin"):
-            raise ConfigError(f"write_mode must be 'port' or 'pin', got {write_mode!r}")
+            raise ConfigError(f"must be 'port' or 'pin', got {shorten(repr(write_mode))}",
+                              field="write_mode")
+        if not (math.isfinite(handshake_timeout_s) and 0 < handshake_timeout_s <= 60):
+            raise ConfigError(f"must be > 0 and at most 60 s, got {handshake_timeout_s}",
+                              field="handshake_timeout_s")
+        if not 3 <= pins <= fm.MAX_PIN + 1:
+            raise ConfigError(f"must be 3 .. {fm.MAX_PIN + 1} (Firmata numbers pins 0..{fm.MAX_PIN}), "
+                              f"got {pins}", field="pins")
         self.handshake_timeout_s, self.write_mode = handshake_timeout_s, write_mode
+        self.pins = int(pins)
         self._port: Port | None = None
         self._io: IoCallback = lambda direction, data, note: None
         self._pins: dict[str, int] = {}
@@ -48,9 +64,14 @@ class FirmataLink(Link):
 
     def check_valves(self, valves: tuple[ValveSpec, ...]) -> None:
         for v in valves:
-            if not 2 <= v.channel <= fm.MAX_PIN:
-                raise ConfigError(f"valve {v.valve}: Firmata pin {v.channel} unusable "
-                                  f"(pins 0 and 1 carry the serial link; max {fm.MAX_PIN})",
+            if v.channel in (0, 1):
+                raise ConfigError(f"valve {v.valve}: Firmata pin {v.channel} unusable (pins 0 "
+                                  f"and 1 carry the serial link; use 2..{self.pins - 1})",
+                                  field=f"valves.{v.valve}.channel")
+            if not 2 <= v.channel < self.pins:
+                raise ConfigError(f"valve {v.valve}: pin {v.channel} is not on the board: it has "
+                                  f"{self.pins} digital pins (2..{self.pins - 1} for valves); for a "
+                                  f"bigger board set hardware.options.pins (a Mega: 70)",
                                   field=f"valves.{v.valve}.channel")
             if v.proportional:
                 raise ConfigError(f"valve {v.valve} is proportional but Firmata drives "

@@ -42,6 +42,10 @@ class ModarmLink(Link):
         if not (math.isfinite(reply_timeout_s) and reply_timeout_s > 0) or retries < 0:
             raise ConfigError(f"reply_timeout_s must be > 0 and retries >= 0, got "
                               f"{reply_timeout_s} s and {retries}")
+        if heartbeat_s is not None and not (math.isfinite(heartbeat_s)
+                                            and 0 < heartbeat_s < watchdog_ms / 1000):
+            raise ConfigError(f"must be > 0 and below the watchdog ({watchdog_ms / 1000:g} s), "
+                              f"got {heartbeat_s}", field="heartbeat_s")
         self.reply_timeout_s, self.retries = reply_timeout_s, int(retries)
         self.watchdog_ms = int(watchdog_ms)
         self.heartbeat_s = heartbeat_s if heartbeat_s is not None else watchdog_ms / 5000

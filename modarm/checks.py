@@ -1,0 +1,218 @@
+"""One rule per user quantity, wherever it is read (a file, a flag, a Python call).
+
+Every bound here says how much work or force an input may ask for, and why; a value
+beyond one is refused with a message that gives the bound, before any work starts
+(docs/yaml-errors.md, "Bounds").  The numbers are choices, far beyond anything the
+paper's arm does, only so that a typo (``1e30`` for ``1e3``) is a message, not a hang.
+
+Output paths are checked here too: a file or folder a command will write is tried
+before the run starts (:func:`output_file`, :func:`output_dir`), and a write that
+fails at the end is an :class:`OutputError` (exit 1), never silent.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+
+from .errors import ConfigError, ModarmError
+
+#: Highest pressure anywhere (supply, a study's p_max, a set-point), MPa: thin McKibben
+#: muscles are driven at 0.2-0.5 MPa; 1 MPa is beyond any of them.
+MAX_PRESSURE_MPA = 1.0
+#: Pressure steps of one study branch (p_max / dp): the paper's study has 8.
+MAX_STUDY_POINTS = 1000
+#: Steps of one flattened sequence (one step per 0.1 s for a day is 864 000).
+MAX_PLAN_STEPS = 1_000_000
+#: Longest run, any step or settling time, s (7 days: an endurance test, not a typo).
+MAX_RUN_S = 7 * 86400.0
+#: Fastest tick rate of a run, Hz: the valves fill in ~80 ms, a serial link answers in
+#: ~1 ms; 1 kHz resolves both.
+MAX_TICK_HZ = 1000.0
+#: Baud rates a serial port may be opened at, Bd (USB serial adapters reach 4 MBd).
+MIN_BAUD, MAX_BAUD = 50, 4_000_000
+#: Largest tip force, N (a module turns inside out under an ~11 N push).
+MAX_FORCE_N = 1.0e4
+#: Largest tip torque, N·mm (the bottle cap resists with 461 N·mm).
+MAX_TORQUE_NMM = 1.0e7
+#: Heaviest payload, g (the paper's arm weighs 339 g).
+MAX_PAYLOAD_G = 1.0e5
+#: Longest emulated reply delay, ms.
+MAX_DELAY_MS = 60_000.0
+#: Characters of a user's value echoed in a message (an unknown key of 5000
+#: characters is shown by its start), and of a whole one-line message.
+ECHO_CHARS = 60
+MESSAGE_CHARS = 600
+
+
+class OutputError(ModarmError, OSError):
+    """An output (run log, recording, figure, table) could not be written (exit 1).
+
+    Raised at the end of a run when a path that passed :func:`output_file` before the
+    run can no longer be written; the message says where the data went instead, if
+    anywhere."""
+
+
+def shorten(text: object, limit: int = ECHO_CHARS) -> str:
+    """``text`` cut to ``limit`` characters (``...`` and its length when cut), one line."""
+    s = str(text).replace("\r", " ").replace("\n", " ")
+    if len(s) <= limit:
+        return s
+    return f"{s[:limit - 3]}... ({len(s)} characters)"
+
+
+def one_line(message: str, limit: int = MESSAGE_CHARS) -> str:
+    """A message as the CLI prints it: one line, at most ``limit`` characters."""
+    s = " ".join(str(message).split())
+    return s if len(s) <= limit else s[:limit - 3] + "..."
+
+
+# ---------------------------------------------------------------- numbers
+def number(value, what: str, *, lo: float | None = None, hi: float | None = None,
+           lo_open: bool = False, unit: str = "", field: str | None = None) -> float:
+    """``value`` as a finite float within ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``).
+
+    Raises
+    ------
+    ConfigError
+        ``field: <what> must be ...; got <value>``, the bound in the message.
+    """
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what}: expected a number, got {shorten(repr(value))}",
+                          field=field) from None
+    u = f" {unit}" if unit else ""
+    if not math.isfinite(v):
+        raise ConfigError(f"{what} must be a finite number, got {value}", field=field)
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ConfigError(f"{what} must be {'>' if lo_open else '>='} {lo:g}{u}, got {v:g}",
+                          field=field)
+    if hi is not None and v > hi:
+        raise ConfigError(f"{what} must be at most {hi:g}{u}, got {v:g}", field=field)
+    return v
+
+
+def range_text(lo: float, hi: float, unit: str, lo_open: bool = False) -> str:
+    """``"must be > 0 and at most 604800 s"``: the loader's check message of a bound."""
+    return f"must be {'>' if lo_open else '>='} {lo:g} and at most {hi:g} {unit}".rstrip()
+
+
+def contact_limit_mm(strut_length_mm: float) -> float:
+    """The strut-contact distance must stay below the struts' distance at rest, L/4
+    (mm): a larger one puts the rest shape in contact already."""
+    return strut_length_mm / 4.0
+
+
+def contact_message(contact_mm: float, strut_length_mm: float) -> str | None:
+    """Why ``contact_mm`` cannot be used with struts of ``strut_length_mm``, or None."""
+    limit = contact_limit_mm(strut_length_mm)
+    if contact_mm >= limit:
+        return (f"must be below the rest strut distance L/4 = {limit:g} mm "
+                f"(struts of {strut_length_mm:g} mm), got {contact_mm:g}")
+    return None
+
+
+def study_grid_message(pmax_mpa: float, dp_mpa: float) -> str | None:
+    """Why a study grid of ``pmax_mpa`` in steps of ``dp_mpa`` is refused, or None."""
+    if dp_mpa > pmax_mpa:
+        return f"must not exceed p_max ({pmax_mpa:g} MPa), got {dp_mpa:g}"
+    if pmax_mpa / dp_mpa > MAX_STUDY_POINTS:
+        return (f"{pmax_mpa:g} / {dp_mpa:g} MPa is {pmax_mpa / dp_mpa:.3g} pressure steps; "
+                f"at most {MAX_STUDY_POINTS} per study (dp >= {pmax_mpa / MAX_STUDY_POINTS:.3g} MPa)")
+    return None
+
+
+def baud(value, field: str = "--baud") -> int:
+    """A baud rate: a whole number of Bd in ``MIN_BAUD .. MAX_BAUD``."""
+    if isinstance(value, bool) or not isinstance(value, (int, str)):
+        raise ConfigError(f"expected a whole number of Bd, got {shorten(repr(value))}", field=field)
+    try:
+        v = int(value)
+    except ValueError:
+        raise ConfigError(f"expected a whole number of Bd, got {shorten(repr(value))}",
+                          field=field) from None
+    if not MIN_BAUD <= v <= MAX_BAUD:
+        raise ConfigError(f"must be {MIN_BAUD} .. {MAX_BAUD} Bd, got {v}", field=field)
+    return v
+
+
+def tick_hz(value, field: str = "--tick-hz") -> float:
+    """A run's tick rate, Hz: > 0 and at most :data:`MAX_TICK_HZ`."""
+    return number(value, "the tick rate", lo=0.0, lo_open=True, hi=MAX_TICK_HZ, unit="Hz",
+                  field=field)
+
+
+# ---------------------------------------------------------------- output paths
+def output_file(path, option: str | None = None) -> str:
+    """Check, before any work, that a file can be written at ``path``.
+
+    Its folder must exist (a typo must not create folders), ``path`` must not be a
+    folder, and a file must be creatable in that folder (tried: a root user, a
+    read-only mount and a full disk pass ``os.access``).  Nothing is left behind.
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``option`` (``--json``) and the path.
+    """
+    p = Path(os.fspath(path))
+    folder = p.parent
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise ConfigError(f"folder '{folder}' {what} (for {p})", field=option)
+    if p.is_dir():
+        raise ConfigError(f"'{p}' is a folder; give a file name", field=option)
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ConfigError(f"cannot write '{p}': permission denied", field=option)
+    _try_create(folder, p, option)
+    return os.fspath(path)
+
+
+def output_dir(path, option: str | None = None) -> str:
+    """Check that ``path`` is a folder files can be written into, or can be made one
+    (its parent exists); it is not created here."""
+    p = Path(os.fspath(path))
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"'{p}' is a file, not a folder", field=option)
+    if p.is_dir():
+        _try_create(p, p, option)
+    else:
+        if not p.parent.is_dir():
+            what = "is not a folder" if p.parent.exists() else "does not exist"
+            raise ConfigError(f"folder '{p.parent}' {what} (for {p})", field=option)
+        _try_create(p.parent, p, option)
+    return os.fspath(path)
+
+
+def _try_create(folder: Path, target: Path, option: str | None) -> None:
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".modarm-check-", dir=folder)
+    except OSError as exc:
+        raise ConfigError(f"cannot write '{target}': {exc.strerror or exc}", field=option) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def write_atomically(path, text: str, what: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file beside it (a reader never
+    sees half a file); on failure remove the temporary file and raise OutputError."""
+    p = Path(os.fspath(path))
+    tmp = p.with_name(p.name + ".tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, p)
+    except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise OutputError(f"could not write {what} to '{p}': {exc.strerror or exc}") from None
+
+
+__all__ = ["OutputError", "MAX_PRESSURE_MPA", "MAX_STUDY_POINTS", "MAX_PLAN_STEPS", "MAX_RUN_S",
+           "MAX_TICK_HZ", "MIN_BAUD", "MAX_BAUD", "MAX_FORCE_N", "MAX_TORQUE_NMM", "MAX_PAYLOAD_G",
+           "MAX_DELAY_MS", "shorten", "one_line", "number", "range_text", "contact_limit_mm",
+           "contact_message", "study_grid_message", "baud", "tick_hz", "output_file",
+           "output_dir", "write_atomically"]
