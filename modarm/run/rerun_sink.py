@@ -48,20 +48,33 @@ skips it when the ``CI`` environment variable is set, or after
 """
 from __future__ import annotations
 
+import os
+import re
+import shutil
+import socket
+import subprocess
 import sys
+import tempfile
 import time
-from pathlib import Path
-import warnings
 import uuid
 from collections import defaultdict
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Mapping, Sequence
+from urllib.parse import urlsplit
 
 import numpy as np
 import pyarrow as pa
-import rerun as rr
 
-from modarm.errors import ConfigError, HardwareError
+# rerun's SDK logs its own connection troubles as several coloured lines per second on
+# stderr; this sink says in one line what went wrong instead (a viewer not there, one
+# that went away).  Read once, when rerun is imported; a user's RUST_LOG still wins.
+_USER_RUST_LOG = os.environ.get("RUST_LOG")
+os.environ.setdefault("RUST_LOG", "off")
+import rerun as rr  # noqa: E402
+
+from modarm.checks import OutputError  # noqa: E402
+from modarm.errors import ConfigError, HardwareError  # noqa: E402
 from modarm.plan import ValveCommand
 from modarm.telemetry import ArmTopology, Lines, Points, Scalar, Telemetry
 
@@ -80,6 +93,125 @@ _STRUT_RADIUS_MM = 2.5
 _THREAD_RADIUS_MM = 0.6
 _MUSCLE_RADIUS_MM = 1.5
 _VERTEX_RADIUS_MM = 2.0
+
+
+#: How long the end of a run waits for a live viewer to take the rest of the data, s.
+FLUSH_TIMEOUT_S = 3.0
+#: How long ``--spawn`` waits for the viewer to listen, and ``--connect`` for an answer, s.
+SPAWN_TIMEOUT_S = 5.0
+CONNECT_TIMEOUT_S = 2.0
+
+
+def _first_line(err: object) -> str:
+    lines = str(err).strip().splitlines()
+    return lines[0] if lines else type(err).__name__
+
+
+def viewer_address(url: str) -> tuple[str, int]:
+    """Host and port of a rerun gRPC URL (``rerun+http://127.0.0.1:9876/proxy``)."""
+    try:
+        parts = urlsplit(url)
+        host, port = parts.hostname, parts.port
+    except ValueError as err:
+        raise ConfigError(f"cannot stream to {url!r}: {err}", field="--connect") from None
+    if not parts.scheme.startswith("rerun") or not host:
+        raise ConfigError(f"cannot stream to {url!r}: expected a rerun URL such as "
+                          f"{DEFAULT_VIEWER_URL}", field="--connect")
+    return host, port or 9876
+
+
+def _listening(host: str, port: int, timeout_s: float) -> str | None:
+    """None when something accepts TCP connections at ``host:port``, else why not."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return None
+    except OSError as err:
+        return err.strerror or str(err) or type(err).__name__
+
+
+def check_viewer(url: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Refuse, within ``timeout_s``, to stream to a viewer that is not listening.
+
+    Raises
+    ------
+    HardwareError
+        ``no rerun viewer at host:port (connection refused): ...`` (exit 1).
+    ConfigError
+        A URL that is not a rerun URL.
+    """
+    host, port = viewer_address(url)
+    why = _listening(host, port, timeout_s)
+    if why is not None:
+        raise HardwareError(f"no rerun viewer at {host}:{port} ({why.lower()}): start one "
+                            f"(`{_rerun_command()}`) or write a file with --rrd PATH")
+
+
+def _rerun_command() -> str:
+    # the `rerun` the rerun-sdk wheel put beside this Python (the venv need not be on PATH)
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else (shutil.which("rerun") or "rerun")
+
+
+def spawn_viewer(port: int = 9876, timeout_s: float = SPAWN_TIMEOUT_S) -> str:
+    """Start a local rerun viewer (or use the one already listening on ``port``) and
+    return its URL, or say in one line why there is none.
+
+    Unlike ``rr.spawn`` this fails at once where a viewer cannot open a window (no
+    display) and within ``timeout_s`` when it exits or never listens, so a run never
+    streams to nobody.
+
+    Raises
+    ------
+    HardwareError
+        No display, no ``rerun`` command, a viewer that exits or does not listen.
+    """
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    if _listening("127.0.0.1", port, 0.2) is None:
+        return url
+    if sys.platform.startswith("linux") and not any(
+            os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")):
+        raise HardwareError("cannot start the rerun viewer: no display (DISPLAY and "
+                            "WAYLAND_DISPLAY are not set); write the recording with --rrd "
+                            "PATH and open it where there is a screen")
+    exe = _rerun_command()
+    if shutil.which(exe) is None:
+        raise HardwareError("cannot start the rerun viewer: no `rerun` command (it comes "
+                            "with the rerun-sdk package)")
+    env = dict(os.environ)
+    if _USER_RUST_LOG is None:
+        env.pop("RUST_LOG", None)
+    errors = tempfile.TemporaryFile()
+    try:
+        proc = subprocess.Popen([exe, "--port", str(port), "--memory-limit", "75%"],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=errors, env=env, start_new_session=True)
+    except OSError as err:
+        errors.close()
+        raise HardwareError(f"cannot start the rerun viewer '{exe}': {err.strerror or err}") from None
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise HardwareError(f"the rerun viewer exited at start: {_viewer_error(errors)}")
+            if _listening("127.0.0.1", port, 0.2) is None:
+                time.sleep(0.3)   # it listens before it opens its window: give that a moment
+                if proc.poll() is not None:
+                    raise HardwareError(f"the rerun viewer exited at start: {_viewer_error(errors)}")
+                return url
+            time.sleep(0.05)
+        proc.terminate()
+        raise HardwareError(f"the rerun viewer did not listen on port {port} within "
+                            f"{timeout_s:g} s; write the recording with --rrd PATH instead")
+    finally:
+        errors.close()
+
+
+def _viewer_error(errors) -> str:
+    errors.seek(0)
+    text = re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", errors.read().decode("utf-8", "replace"))
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    found = [ln for ln in lines if ln.startswith("Error")] or lines[-1:] or ["no message"]
+    return found[-1][:200]
 
 
 def pressure_colors(pressure_mpa: np.ndarray, pmax_mpa: float = 0.4) -> np.ndarray:
@@ -183,27 +315,29 @@ class RerunSink:
         self.flush_every_s = flush_every_s
         self.base_radius_mm = base_radius_mm
 
+        # A viewer that is not there is found out now, in a couple of seconds, before
+        # anything runs: streaming to nobody would drop the data (rerun only says so
+        # after the run, in 20 s of its own log lines).
+        self.viewer_url: str | None = None
+        if spawn:
+            self.viewer_url = spawn_viewer()
+        if connect_url is not None and connect_url != self.viewer_url:
+            check_viewer(connect_url)
         self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
         sinks: list[object] = []
         if rrd_path is not None:
-            sinks.append(rr.FileSink(str(rrd_path)))
-        if spawn:
-            # Start the viewer only and connect to it with a gRPC sink, so that
-            # set_sinks can combine it with the file.  The viewer is the `rerun` the
-            # rerun-sdk wheel put beside this Python (the venv need not be on PATH).
-            beside = Path(sys.executable).with_name("rerun")
             try:
-                rr.spawn(connect=False, recording=self._rec,
-                         executable_path=str(beside) if beside.exists() else None)
-            except RuntimeError as err:
-                first = str(err).strip().splitlines()[0]
-                raise HardwareError(f"could not start the rerun viewer: {first}") from None
-            sinks.append(rr.GrpcSink(DEFAULT_VIEWER_URL))
-        if connect_url is not None and not (spawn and connect_url == DEFAULT_VIEWER_URL):
+                sinks.append(rr.FileSink(str(rrd_path)))
+            except Exception as err:  # noqa: BLE001 - rerun raises plain errors
+                raise ConfigError(f"cannot write '{rrd_path}': {_first_line(err)}",
+                                  field="--rrd") from None
+        for url in dict.fromkeys(u for u in (self.viewer_url, connect_url) if u):
             try:
-                sinks.append(rr.GrpcSink(connect_url))
+                sinks.append(rr.GrpcSink(url))
             except Exception as err:  # noqa: BLE001 - rerun raises plain errors on bad URLs
-                raise ConfigError(f"cannot stream to {connect_url!r}: {err}", field="--connect") from None
+                raise ConfigError(f"cannot stream to {url!r}: {_first_line(err)}",
+                                  field="--connect") from None
+        self.viewer_url = self.viewer_url or connect_url
         self._rec.set_sinks(*sinks)
         # run_time is the only timeline: log_tick/log_time would only clutter the
         # time panel for the few rr.log calls (all static anyway).
@@ -315,14 +449,27 @@ class RerunSink:
         self._closed = True
         t0 = time.perf_counter()
         self.flush()
+        undelivered = None
         try:
             # Bounded: a viewer that went away must not hang the end of a run.
-            self._rec.flush(timeout_sec=10.0)
-        except Exception as err:  # rerun raises a plain error on timeout
-            warnings.warn(f"rerun flush incomplete at close: {err}", RuntimeWarning, stacklevel=2)
+            self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except Exception as err:  # noqa: BLE001 - rerun raises a plain error on timeout
+            undelivered = _first_line(err)
         # disconnect() finalises file sinks (footer written) and closes viewer links.
         self._rec.disconnect()
         self.timings["close"] += time.perf_counter() - t0
+        problems = []
+        if undelivered is not None:
+            problems.append(f"the rerun viewer at {self.viewer_url} did not receive the whole "
+                            f"recording ({undelivered})")
+        if self.rrd_path is not None:
+            p = Path(self.rrd_path)
+            if not p.is_file() or p.stat().st_size == 0:
+                problems.append(f"the recording '{p}' could not be written")
+            elif undelivered is not None:
+                problems.append(f"'{p}' has all of it")
+        if problems:
+            raise OutputError("; ".join(problems))
 
     def __enter__(self) -> "RerunSink":
         return self

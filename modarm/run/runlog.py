@@ -15,16 +15,22 @@ Keys of the written document (see ``docs/sequences.md``)::
     jitter      {n, mean_ms, max_abs_ms, p95_abs_ms, std_ms}: start_s - planned_s
 
 The file is written by :meth:`RunLog.close`, which the sequencer calls in a
-``finally``: an aborted run leaves a complete log up to the abort.
+``finally``: an aborted run leaves a complete log up to the abort.  A log that cannot
+be written where asked (checked before the run, but a folder may vanish during it) is
+saved in the temporary folder and the close raises :class:`~modarm.checks.OutputError`
+naming both paths (the run then exits 1).
 """
 from __future__ import annotations
 
 import json
 import math
+import os
+import tempfile
 import time
 from pathlib import Path
 from typing import Mapping
 
+from modarm.checks import OutputError, write_atomically
 from modarm.plan import ValveCommand
 from modarm.telemetry import Telemetry
 
@@ -61,6 +67,10 @@ class RunLog:
         self._wall0 = time.perf_counter()
         self.wall_s: float | None = None
         self._closed = False
+        #: where the log went when ``json_path`` could not be written (else None)
+        self.saved_to: Path | None = None
+        #: the run's figures, when ``run_sequence(plots=DIR)`` drew them
+        self.figures: list[str] = []
         #: how the run went for its task, in a few words ('' without one): set after the run
         self.outcome = ""
 
@@ -117,7 +127,13 @@ class RunLog:
         self._seen(t_s)
 
     def close(self) -> None:
-        """End the last step, and write the JSON file (if any).  Idempotent."""
+        """End the last step, and write the JSON file (if any).  Idempotent.
+
+        Raises
+        ------
+        OutputError
+            The file could not be written (the log was saved elsewhere, said where).
+        """
         if self._closed:
             return
         self._closed = True
@@ -125,10 +141,26 @@ class RunLog:
             self.steps[-1]["end_s"] = self._last_t
         self.wall_s = time.perf_counter() - self._wall0
         if self.json_path is not None:
-            self.json_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.json_path.with_suffix(self.json_path.suffix + ".tmp")
-            tmp.write_text(json.dumps(self.as_dict(), indent=1))
-            tmp.replace(self.json_path)
+            self._write(json.dumps(self.as_dict(), indent=1))
+
+    def _write(self, text: str) -> None:
+        """Write the log; when its path fails (a folder put in its place, a full disk,
+        a removed folder), save it in the temporary folder instead and raise
+        :class:`~modarm.checks.OutputError` saying where it is: on hardware this log is
+        the safety record, it is never dropped silently."""
+        try:
+            write_atomically(self.json_path, text, "the run log")
+        except OutputError as exc:
+            fd, spare = tempfile.mkstemp(prefix=f"modarm-run-{time.strftime('%Y%m%d-%H%M%S')}-",
+                                         suffix=".json")
+            try:
+                with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                    fh.write(text)
+            except OSError as err:
+                raise OutputError(f"{exc}; nor in '{spare}': {err.strerror or err}: "
+                                  f"the run log is lost") from None
+            self.saved_to = Path(spare)
+            raise OutputError(f"{exc}; saved it as '{spare}'") from None
 
     # --------------------------------------------------------------- summaries
     def _seen(self, t_s: float) -> None:

@@ -20,7 +20,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
 
-from modarm.errors import AbortedRun, ConfigError
+from modarm.checks import OutputError
+from modarm.errors import AbortedRun, ConfigError, ModarmError
 from modarm.plan import VENT, PlanStep, ValveSpec, check_plan
 from modarm.run.backend import Backend, NullSink, RunSink
 
@@ -86,6 +87,8 @@ class Sequencer:
         self._t0 = 0.0
         self._shutting_down = False
         self._ever_energised = False
+        #: outputs that failed when their sinks were closed (raised after the vent)
+        self.output_errors: list[ModarmError] = []
 
     # ------------------------------------------------------------------ public
     def run(self) -> RunResult:
@@ -110,12 +113,22 @@ class Sequencer:
             finally:
                 self._restore_sigterm(previous)
                 self._restore_sigint(previous_int)
+        lost = "".join(f"; {exc}" for exc in self.output_errors)
         if failure is not None:
             reason = _reason(failure)
-            raise AbortedRun(f"run aborted at t = {self._t:.3f} s{self._where()}: {reason}; "
-                             f"{_vent_text(vented, self._ever_energised)}") from failure
+            if not self.records and isinstance(failure, ConfigError):
+                # refused by the device before the first step (e.g. fewer channels than
+                # the valve map): bad input, and nothing was ever energised
+                raise ConfigError(f"{failure}; the run did not start, "
+                                  f"{_vent_text(vented, self._ever_energised)}{lost}") from None
+            verb = "aborted" if self.records else "did not start"
+            raise AbortedRun(f"run {verb} at t = {self._t:.3f} s{self._where()}: {reason}; "
+                             f"{_vent_text(vented, self._ever_energised)}{lost}") from failure
         if not vented:
-            raise AbortedRun(f"run ended at t = {self._t:.3f} s but {_vent_text(vented)}")
+            raise AbortedRun(f"run ended at t = {self._t:.3f} s but {_vent_text(vented)}{lost}")
+        if self.output_errors:
+            raise OutputError(f"the run completed ({_vent_text(vented, self._ever_energised)}), "
+                              f"but {lost[2:]}")
         return RunResult(self.records, time.perf_counter() - wall0, self._t)
 
     # ---------------------------------------------------------------- the loop
@@ -214,7 +227,9 @@ class Sequencer:
         for sink in self.sinks:
             try:
                 sink.close()
-            except BaseException:  # noqa: BLE001
+            except ModarmError as exc:   # an output that could not be written: said after
+                self.output_errors.append(exc)
+            except BaseException:  # noqa: BLE001 - one broken sink must not stop the others
                 pass
         self._t = t
         return confirmed
@@ -280,10 +295,10 @@ class _Fanout(NullSink):
 
 
 def _vent_text(confirmed: bool, ever_energised: bool = True) -> str:
+    if not ever_energised:   # a run that failed to start claims no vent it never needed
+        return "no valve was energised"
     if confirmed:
         return "all valves vented"
-    if not ever_energised:
-        return "no valve was energised"
     return "the vent could NOT be delivered: valves may still be energised, shut off the air supply"
 
 
