@@ -20,6 +20,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..checks import MAX_FORCE_N, MAX_TORQUE_NMM, shorten
 from ..errors import ConfigError
 from ..module import FAMILY_NAMES, GRAVITY, ModuleType
 from ..physics.arm import ArmModel
@@ -187,8 +188,8 @@ class Arm:
             for name, value in pressures.items():
                 k = groups.get(name)
                 if k is None:
-                    raise ConfigError(f"unknown group '{name}' (groups: {', '.join(self.group_names)})")
-                value = float(value)
+                    raise ConfigError(f"unknown group '{shorten(name)}' (groups: {', '.join(self.group_names)})")
+                value = _number(name, value, "MPa")
                 if not (value >= 0 and math.isfinite(value)):
                     raise ConfigError(f"{name}: pressure must be a finite number >= 0 MPa, got {value}")
                 limit = limits.get(name)
@@ -201,16 +202,21 @@ class Arm:
                 k = extras.get(name)
                 if k is None:
                     known = ", ".join(self.extra_names) or "none"
-                    raise ConfigError(f"unknown extra parameter '{name}' (known: {known})")
-                value = float(value)
+                    raise ConfigError(f"unknown extra parameter '{shorten(name)}' (known: {known})")
+                value = _number(name, value, "")
                 if not math.isfinite(value):
                     raise ConfigError(f"{name} must be a finite number, got {value}")
                 p[k] = value
         for what, value in (("torque_nmm", torque_nmm), ("force_n", force_n),
                             ("hold_stiffness", hold_stiffness), ("hold_angle_deg", hold_angle_deg),
                             ("hold_lateral", hold_lateral)):
-            if not math.isfinite(value):
+            if not math.isfinite(_number(what, value, "")):
                 raise ConfigError(f"{what} must be a finite number, got {value}")
+        # an absurd load is one message, not a flood of solver warnings (modarm.checks)
+        for what, value, bound, unit in (("torque_nmm", torque_nmm, MAX_TORQUE_NMM, "N·mm"),
+                                         ("force_n", force_n, MAX_FORCE_N, "N")):
+            if abs(value) > bound:
+                raise ConfigError(f"{what}: at most {bound:g} {unit} in magnitude, got {value:g}")
         if gravity:
             p[idx["gravity"]] = idx["g"]
         p[idx["force_z"]] = force_n
@@ -218,9 +224,16 @@ class Arm:
         for key, vec, what in (("force", force_vec, "force"), ("torque", torque_vec, "torque")):
             if vec is None:
                 continue
-            v = np.asarray(vec, float).reshape(-1)
+            try:
+                v = np.asarray(vec, float).reshape(-1)
+            except (TypeError, ValueError):
+                v = np.full(1, np.nan)
             if v.shape != (3,) or not np.all(np.isfinite(v)):
-                raise ConfigError(f"the tip {what} must be 3 finite numbers, got {vec!r}")
+                raise ConfigError(f"the tip {what} must be 3 finite numbers, got {shorten(repr(vec))}")
+            bound, unit = (MAX_FORCE_N, "N") if what == "force" else (MAX_TORQUE_NMM, "N·mm")
+            if np.linalg.norm(v) > bound:
+                raise ConfigError(f"the tip {what}: at most {bound:g} {unit} in magnitude, got "
+                                  f"{np.linalg.norm(v):g}")
             if not self.model.lateral_loads and (v[0] or v[1]):
                 raise ConfigError(f"the C3 model cannot take a sideways tip {what} (it can only "
                                   f"twist and stretch): use the 3D model (--model 3d)")
@@ -295,6 +308,17 @@ class Arm:
                                       contact_stiffness=self.contact_stiffness,
                                       limits_mpa=self.limits_mpa, family=family, name=self.name)
         return cache[family]
+
+
+def _number(name: str, value, unit: str) -> float:
+    """``value`` as a float, or a ConfigError naming ``name`` (not a bare ValueError)."""
+    if isinstance(value, bool):
+        value = "true" if value else "false"
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a number{' of ' + unit if unit else ''}, got "
+                          f"{shorten(repr(value))}") from None
 
 
 def default_family(modules: Sequence[ModuleType], mounting="hanging") -> str:
