@@ -31,6 +31,7 @@ from typing import Any, Callable, Literal, NoReturn, Union
 import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
+from modarm.checks import shorten
 from modarm.errors import ConfigError
 
 __all__ = ["load_file", "load_text", "load_csv_rows", "where", "error_at", "Check",
@@ -282,7 +283,7 @@ class _Reader:
                 name = key.value if isinstance(key, ScalarNode) else ""
                 if isinstance(key, ScalarNode) and name in first:
                     self.fail(_line(key), path,
-                              f"duplicate key '{_short(name, 60)}' (first on line {first[name]})")
+                              f"duplicate key '{shorten(name)}' (first on line {first[name]})")
                 first[name] = _line(key)
                 self.reject_duplicates(value, _join(path, name), seen)
         elif isinstance(node, SequenceNode):
@@ -428,7 +429,7 @@ class _Reader:
 
 
 def _unknown_key(name: str, known: list[str]) -> str:
-    message = f"unknown key '{_short(name, 60)}' (known: {', '.join(known)})"
+    message = f"unknown key '{shorten(name)}' (known: {', '.join(known)})"
     close = difflib.get_close_matches(name, known, n=1)
     return message + (f"; did you mean '{close[0]}'?" if close else "")
 
