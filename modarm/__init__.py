@@ -1,15 +1,20 @@
 """modarm: design, simulate and drive modular soft tensegrity arms actuated by thin
 McKibben muscles.
 
-The public API (docs/api.md)::
+The public API (docs/api.md; ``help(modarm.solve)`` and the others have numpydoc
+docstrings)::
 
     import modarm
     arm = modarm.load_arm("arms/cap_opener.yaml")
-    state = arm.solve({"torsion_1.twist+": 0.4, "torsion_2.twist+": 0.4}, torque_nmm=-461)
-    result = modarm.run_study()
-    log = modarm.run_sequence(modarm.load_sequence("sequences/cap_opening.yaml"))
+    result = modarm.solve(arm, {"torsion_1.twist+": 0.4, "torsion_2.twist+": 0.4}, torque_nmm=-461)
+    result.tip.rotation_deg          # from the resting pose, as `modarm arm` prints it
+    study = modarm.run_study()       # `modarm study`
+    log = modarm.run_sequence(modarm.load_sequence("sequences/cap_opening.yaml"))   # `modarm run`
 
-Names are imported on first use (``import modarm`` stays fast).
+Every error is a :class:`ModarmError`: :class:`ConfigError` (a ``ValueError``: bad
+input, naming the file, line and field) or a failure of the run (:class:`SolverError`,
+:class:`HardwareError`, :class:`AbortedRun`, :class:`OutputError`).  Names are imported
+on first use (``import modarm`` stays fast).
 """
 from __future__ import annotations
 
@@ -19,7 +24,12 @@ __version__ = "0.1.0"
 
 _EXPORTS = {
     "load_arm": "modarm.api", "load_sequence": "modarm.api", "run_sequence": "modarm.api",
-    "run_study": "modarm.api", "predict": "modarm.api",
+    "run_study": "modarm.api", "predict": "modarm.api", "solve": "modarm.api",
+    "ArmResult": "modarm.api", "ModuleResult": "modarm.api", "TipPose": "modarm.api",
+    "make_sim_backend": "modarm.api", "make_serial_backend": "modarm.api",
+    "RunLog": "modarm.run.runlog", "TraceSink": "modarm.run.trace",
+    "run_figures": "modarm.plots", "study_figures": "modarm.plots",
+    "OutputError": "modarm.checks",
     "explore": "modarm.api", "load_design_spec": "modarm.api",
     "load_recording": "modarm.api", "analyse_recording": "modarm.api", "calibrate": "modarm.api",
     "Arm": "modarm.arm", "ArmState": "modarm.arm", "build_arm": "modarm.arm",

@@ -5,9 +5,12 @@ docs/api.md).  The CLI (:mod:`modarm.cli`) is a thin layer over these functions.
 """
 from __future__ import annotations
 
+import json
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
 
+from . import checks
 from .errors import ConfigError
 from .physics.blas import single_threaded
 from .plan import check_plan
@@ -33,7 +36,21 @@ def load_arm(path: str | Path, model: str | None = None):
 
 def load_sequence(path: str | Path, arm: str | Path | None = None):
     """Read a sequence YAML file, its arm (``arm`` overrides the file's ``arm:``) and
-    its task, flattened to a checked plan (a :class:`~modarm.config.sequence.LoadedSequence`)."""
+    its task, flattened to a checked plan.
+
+    Returns
+    -------
+    LoadedSequence
+        ``seq.plan`` (the steps, flattened), ``seq.arm`` (the loaded arm file),
+        ``seq.task``, ``seq.duration_s``; give it to :func:`run_sequence`.
+
+    Raises
+    ------
+    ConfigError
+        ``file:line: field: message`` for anything wrong in either file, a sequence
+        that flattens to more than 10^6 steps or lasts more than 7 days included
+        (counted before it is expanded).
+    """
     from .config.sequence import load_sequence as _load
     return _load(str(path), None if arm is None else str(arm))
 
@@ -53,23 +70,54 @@ def make_sim_backend(seq, arm=None, tick_hz: float = 100.0, geometry: bool = Tru
 def make_serial_backend(seq, port: str | None = None, protocol: str | None = None,
                         baud: int | None = None):
     """Real valves over a serial port for a loaded sequence (``port``, ``protocol`` and
-    ``baud`` override the arm file's ``hardware:`` section)."""
+    ``baud`` override the arm file's ``hardware:`` section; its ``options`` go to the
+    protocol's link).  Nothing is opened: the valve map is checked against the link
+    (:meth:`~modarm.hw.serial_backend.SerialBackend.check_config`) and every refusal
+    names the arm file's line (or the option) before any port is touched.
+
+    Raises
+    ------
+    ConfigError
+        ``file:line: field: message`` or ``--baud: ...``: no port, an unknown protocol,
+        a baud rate outside 50 .. 4 000 000 Bd, a valve without a channel, a pin the
+        board does not have, a proportional valve on an on/off protocol.
+    """
+    from .config.loader import error_at
     from .hw.serial_backend import SerialBackend
-    hw = seq.arm.spec.hardware
+    spec = seq.arm.spec
+    hw = spec.hardware
     url = port or (hw.port if hw else None)
     if url is None:
         raise ConfigError("no serial port: give --port or hardware.port in the arm file",
                           field="--port")
-    return SerialBackend(url, baud or (hw.baud if hw and not protocol else None),
-                         protocol or (hw.protocol if hw else "firmata"))
+    if baud is not None:
+        baud = checks.baud(baud, "--baud")
+    elif hw is not None and not protocol:
+        try:
+            baud = checks.baud(hw.baud, "hardware.baud")
+        except ConfigError as exc:
+            raise error_at(spec, "hardware.baud", exc.detail) from None
+    options = dict(hw.options) if hw is not None and not protocol else {}
+    try:
+        backend = SerialBackend(url, baud, protocol or (hw.protocol if hw else "firmata"),
+                                **options)
+    except ConfigError as exc:
+        if protocol or hw is None or exc.file is not None:
+            raise
+        where_ = f"hardware.options.{exc.field}" if exc.field else "hardware.options"
+        raise error_at(spec, where_, exc.detail) from None
+    try:
+        backend.check_config(seq.valves, spec.supply_mpa)
+    except ConfigError as exc:
+        raise (error_at(spec, exc.field, exc.detail) if exc.field else exc) from None
+    return backend
 
 
 def check_tick(seq, tick_hz: float, backend=None) -> None:
-    """Ticks must be finer than the shortest step, or steps would fall between them, and
-    (with ``backend``) as fine as the backend's link needs (a heartbeat)."""
-    import math
-    if not (math.isfinite(tick_hz) and tick_hz > 0):
-        raise ConfigError(f"must be a positive number of Hz, got {tick_hz}", field="--tick-hz")
+    """Ticks must be finer than the shortest step, or steps would fall between them, as
+    fine as the backend's link needs (a heartbeat), and at most 1 kHz
+    (:data:`modarm.checks.MAX_TICK_HZ`)."""
+    tick_hz = checks.tick_hz(tick_hz)
     shortest = min(step.duration_s for step in seq.plan)
     if 1.0 / tick_hz > shortest + 1e-12:
         raise ConfigError(f"{tick_hz:g} Hz ticks are longer than the shortest step "
@@ -87,7 +135,8 @@ def check_tick(seq, tick_hz: float, backend=None) -> None:
 def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str | None = None,
         spawn: bool = False, connect: str | None = None, json_path: str | None = None,
         port: str | None = None, protocol: str | None = None, baud: int | None = None,
-        tick_hz: float = 100.0, arm=None, sinks=(), model: str | None = None):
+        tick_hz: float = 100.0, arm=None, sinks=(), model: str | None = None,
+        plots: str | Path | None = None, progress: bool | None = None):
     """Run a loaded sequence; return its :class:`~modarm.run.runlog.RunLog`.
 
     Parameters
@@ -98,11 +147,21 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
     mode : {"fast", "realtime"}, optional
         Default fast in simulation, real time on hardware (which refuses fast).
     rrd, spawn, connect
-        A rerun recording file, a viewer to start, a viewer to stream to.
+        A rerun recording file, a viewer to start, a viewer to stream to.  A viewer
+        that cannot be started or reached is an error before the run (HardwareError,
+        within a few seconds), never a run whose data went nowhere.
     json_path : str, optional
         Where the run log is written (also on abort).
+    plots : path, optional
+        A folder for the run's figure (valves, pressures, ψ per module, tip rotation,
+        the task's scalars against time, step names along the top; needs matplotlib).
+    progress : bool, optional
+        None (default): a real-time run prints each step as it starts (stdout), a fast
+        one shows a bar on stderr when it is a terminal, after a second; False: nothing
+        (``--quiet``); True: the bar wherever stderr goes.
     sinks : sequence
-        More observers (:class:`~modarm.run.backend.RunSink`).
+        More observers (:class:`~modarm.run.backend.RunSink`, e.g.
+        :class:`~modarm.run.trace.TraceSink` for the time series).
     model : {"c3", "3d"}, optional
         The simulated arm's model (default: as :func:`load_arm` chooses).
 
@@ -112,24 +171,38 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
         The run stopped early (after venting every valve; the log is complete up to
         the abort).
     ConfigError
-        Bad input, found before anything is energised.
+        Bad input, found before anything is energised: every output path is tried
+        first (a folder that does not exist, a folder where a file should go).
+    OutputError
+        An output could not be written at the end (the run log is then saved in the
+        temporary folder and the message says where).
     """
     from .run.runlog import RunLog
     from .run.sequencer import Sequencer
     mode = mode or ("fast" if backend == "sim" else "realtime")
+    if mode not in ("fast", "realtime"):
+        raise ConfigError(f"unknown mode {checks.shorten(repr(mode))} (known: fast, realtime)",
+                          field="mode")
     if backend == "serial" and mode == "fast":
         raise ConfigError("real valves run in real time only", field="--fast")
+    if backend not in ("sim", "serial"):
+        raise ConfigError(f"unknown backend {checks.shorten(repr(backend))} (known: sim, serial)",
+                          field="--backend")
     check_plan(seq.plan, seq.valves)
     check_tick(seq, tick_hz)
+    for option, path in (("--json", json_path), ("--rrd", rrd)):
+        if path is not None:
+            checks.output_file(path, option)
+    if plots is not None:
+        checks.output_dir(plots, "--plots")
+        from .plots import require_matplotlib
+        require_matplotlib()   # a missing extra is said before the run, not after it
     # Build the backend first: a bad port or arm fails before any file is opened, and
     # compiling the arm's energies (first run on a machine) is not counted as run time.
     if backend == "sim":
         be = make_sim_backend(seq, arm=arm, tick_hz=tick_hz, model=model)
-    elif backend == "serial":
-        be = make_serial_backend(seq, port, protocol, baud)
-        be.check_config(seq.valves, seq.arm.spec.supply_mpa)   # before any file is opened
     else:
-        raise ConfigError(f"unknown backend {backend!r} (known: sim, serial)", field="--backend")
+        be = make_serial_backend(seq, port, protocol, baud)
     check_tick(seq, tick_hz, be)
     all_sinks: list = list(sinks)
     if rrd or spawn or connect:
@@ -137,48 +210,330 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
         all_sinks.append(RerunSink(rrd, spawn=spawn, connect_url=connect,
                                    recording_name=Path(seq.path).stem,
                                    pmax_mpa=seq.arm.spec.supply_mpa or 0.4))
+    trace = None
+    if plots is not None:
+        from .run.trace import TraceSink
+        trace = TraceSink()
+        all_sinks.append(trace)
+    if progress is not False:
+        from .run.console import RunBar, StepPrinter
+        if mode == "realtime":
+            all_sinks.append(StepPrinter())
+        else:
+            all_sinks.append(RunBar(seq.duration_s, show=progress))
     log = RunLog(json_path, mode)   # its wall clock starts here: set-up is not run time
     if seq.task is not None:
         log.describe_task(seq.task.log_key, seq.task.progress_keys)
     all_sinks.insert(0, log)
+    failed = True
     try:
         with single_threaded():
             Sequencer(seq.plan, be, all_sinks, mode, valves=seq.valves,
                       supply_mpa=seq.arm.spec.supply_mpa, tick_hz=tick_hz).run()
+        failed = False
     finally:
         log.close()  # also on abort; the sequencer has closed it already (idempotent)
         task = getattr(be, "task", None)
         log.outcome = task.outcome() if task is not None else ""
+        if trace is not None:   # an aborted run is plotted up to the abort
+            from .errors import ModarmError
+            from .plots import run_figures
+            try:
+                log.figures = run_figures(trace.trace(), plots, title=Path(seq.path).stem)
+            except ModarmError:
+                if not failed:   # the abort says more than a figure that failed after it
+                    raise
     return log
 
 
-def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: float = 9.0,
-          pmax_mpa: float = 0.4, dp_mpa: float = 0.05, progress=None, check_3d: bool = True):
-    """The paper's study of the 27 arrangements (:func:`modarm.study.run_study`).
+def _progress(progress, desc: str, unit: str):
+    """A progress argument of the API: None (a bar on a terminal after a second, the
+    CLI's rule), False (none), True (a bar wherever stderr goes), or a callable."""
+    if callable(progress):
+        return progress
+    if progress is False:
+        return None
+    from .progress import callback
+    return callback(desc, unit, show=True if progress else None)
 
-    ``materials`` is a path to a materials YAML file, a Materials, or None (the packaged
-    defaults); ``check_3d``: check every state for stability in 3D (``modarm study``
-    without ``--no-stability``)."""
-    from .config.materials import default_materials, load_materials
-    from .physics.materials import Materials
-    from .study import StudyConfig, run_study
-    if materials is None:
-        mats = default_materials()
-    elif isinstance(materials, Materials):
-        mats = materials
-    else:
-        mats = load_materials(materials)
+
+def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: float = 9.0,
+              pmax_mpa: float = 0.4, dp_mpa: float = 0.05, progress=None, check_3d: bool = True,
+              json_path: str | Path | None = None, csv: str | Path | None = None,
+              plots: str | Path | None = None):
+    """The paper's study of the 27 arrangements (``modarm study``).
+
+    Parameters
+    ----------
+    materials : path, Materials or None
+        A materials YAML file, loaded materials, or None (the packaged defaults).
+    strut_length_mm, contact_mm : float, mm
+        Strut length L and the strut contact distance (below L/4).
+    pmax_mpa, dp_mpa : float, MPa
+        Highest pressure (at most 1) and the step (at most 1000 steps).
+    progress : bool or callable, optional
+        None: a bar on a terminal after a second; False: none; True: always; a
+        callable is called ``progress(done, total, arrangement_name)``.
+    check_3d : bool
+        Check every state for stability in 3D (``modarm study`` without
+        ``--no-stability``).
+    json_path, csv, plots : path, optional
+        Also write the study's JSON, its CSV and Figs. 6 and 7 (a folder), as
+        ``modarm study --json --csv --plots`` do; every path is tried first.
+
+    Returns
+    -------
+    StudyResult
+        ``result.optimum`` (the arrangement the paper's rule picks and its mirror),
+        ``result.results`` (per arrangement: ``end_psi_deg``, ``end_height_ratio``,
+        ``height_change``, ``end_reason``, ``end_pressure``, ``stable_3d``);
+        :func:`modarm.study.format_table` prints the CLI's table.
+
+    Raises
+    ------
+    ConfigError
+        A setting out of its bounds (named by its keyword), a bad materials file or an
+        output path that cannot be written.
+    """
+    from . import study as _study
+    for option, path in (("json_path", json_path), ("csv", csv)):
+        if path is not None:
+            checks.output_file(path, option)
+    if plots is not None:
+        checks.output_dir(plots, "plots")
+        from .plots import require_matplotlib
+        require_matplotlib()
+    config = _study.StudyConfig(_materials(materials), strut_length_mm, contact_mm, pmax_mpa,
+                                dp_mpa)
     with single_threaded():
-        return run_study(StudyConfig(mats, strut_length_mm, contact_mm, pmax_mpa, dp_mpa),
-                         progress=progress, check_3d=check_3d)
+        res = _study.run_study(config, progress=_progress(progress, "study", "arrangement"),
+                               check_3d=check_3d)
+    if json_path is not None:
+        checks.write_atomically(json_path, json.dumps(_study.to_json(res), indent=1) + "\n",
+                                "the study JSON")
+    if csv is not None:
+        _study.write_csv(res, csv)
+    if plots is not None:
+        _study.write_plots(res, plots)
+    return res
 
 
 def predict(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: float = 0.0,
             force_n: float = 0.0, gravity: bool = True):
     """The resting pose and the loaded state of ``arm`` (the two states ``modarm arm``
-    reports): ``(rest, loaded)`` ArmStates."""
+    reports): ``(rest, loaded)`` ArmStates.  :func:`solve` gives the same as a typed
+    result, in the CLI's conventions."""
     from .arm.statics import predict as _predict
     return _predict(arm, pressures, torque_nmm, force_n, gravity)
+
+
+# ---------------------------------------------------------------- typed arm results
+@dataclass(frozen=True)
+class ModuleResult:
+    """One module of a solved arm, as ``modarm arm`` reports it.
+
+    Attributes
+    ----------
+    name, type : str
+    psi_deg : float
+        Twist ψ, deg, from the analytic rest shape (the module's own coordinate).
+    psi_from_rest_deg : float
+        Twist from the resting pose (zero pressure, same gravity, no tip load), deg.
+    height_mm : float
+    height_ratio : float
+        Height over the analytic rest height h0.
+    bend_deg : float or None
+        Bending of the module's axis (3D model), deg; None in the C3 model.
+    outputs : dict of str to float
+        The type's own outputs (``aperture_mm``, ``grip_force_n``, a plugin's).
+    """
+
+    name: str
+    type: str
+    psi_deg: float
+    psi_from_rest_deg: float
+    height_mm: float
+    height_ratio: float
+    bend_deg: float | None
+    outputs: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class TipPose:
+    """Where the tip is and how it has turned, in the CLI's convention.
+
+    Attributes
+    ----------
+    rotation_deg : float
+        Its rotation about the fixed arm axis **from the resting pose** (zero pressure,
+        the same gravity, no tip load): ``modarm arm``'s "tip rotation", JSON
+        ``tip.rotation_deg``.  ``ArmState.tip_rotation_abs_deg`` of the loaded state
+        minus that of the resting one.
+    rotation_abs_deg : float
+        The same rotation from the *analytic* rest shape (no gravity):
+        ``ArmState.tip_rotation_abs_deg`` (Σψ in the C3 model).
+    rest_rotation_deg : float
+        The resting pose's own ``rotation_abs_deg`` (the hanging arm rests a little
+        twisted: the thread pattern is chiral).
+    twist_deg : float
+        Its turn about its own normal, from the resting pose (equal to
+        ``rotation_deg`` while the tip stays on the axis; ``ArmState.tip_twist_deg`` is
+        the same from the analytic rest shape).
+    position_mm, rest_position_mm, position_world_mm : tuple of 3 floats
+        Tip centroid in the base frame (loaded, resting) and in the world frame.
+    orientation : tuple of 3 tuples
+        Rotation matrix of the tip frame, base frame, rows.
+    """
+
+    rotation_deg: float
+    rotation_abs_deg: float
+    rest_rotation_deg: float
+    twist_deg: float
+    position_mm: tuple[float, float, float]
+    rest_position_mm: tuple[float, float, float]
+    position_world_mm: tuple[float, float, float]
+    orientation: tuple[tuple[float, float, float], ...]
+
+
+@dataclass(frozen=True)
+class ArmResult:
+    """What ``modarm arm`` reports, typed: :func:`solve`'s result.
+
+    Attributes
+    ----------
+    arm : Arm
+    rest, state : ArmState
+        The resting pose and the loaded state (the raw solver results).
+    modules : tuple of ModuleResult
+        Base to tip.
+    tip : TipPose
+    gripper_aperture_mm : float or None
+    stability : dict or None
+        The 3D check (``stable_3d``, ``min_eigenvalue``, the softest mode), when asked.
+    """
+
+    arm: object
+    rest: object
+    state: object
+    modules: tuple[ModuleResult, ...]
+    tip: TipPose
+    gripper_aperture_mm: float | None
+    stability: Mapping | None
+    report: Mapping = field(repr=False)
+
+    @property
+    def psi_deg(self) -> list[float]:
+        """ψ per module, deg (from the analytic rest shape), base to tip."""
+        return [m.psi_deg for m in self.modules]
+
+    @property
+    def height_mm(self) -> list[float]:
+        return [m.height_mm for m in self.modules]
+
+    def as_dict(self) -> dict:
+        """The document ``modarm arm --json`` writes (README, "modarm arm --json keys")."""
+        return dict(self.report)
+
+    def summary(self) -> str:
+        """The text ``modarm arm`` prints."""
+        from .arm.report import summary_lines
+        return "\n".join(summary_lines(self.arm, self.report, gravity=self.report["loads"]["gravity"]))
+
+    def write_json(self, path: str | Path) -> None:
+        """Write :meth:`as_dict` (``modarm arm --json``)."""
+        checks.output_file(path, "path")
+        checks.write_atomically(path, json.dumps(self.report, indent=1) + "\n", "the arm JSON")
+
+    def write_rrd(self, path: str | Path) -> None:
+        """A rerun recording of the resting (t = 0 s) and the loaded (t = 1 s) arm
+        (``modarm arm --rrd``)."""
+        checks.output_file(path, "path")
+        _write_arm_rrd(path, self.arm, self.rest, self.state, self.report["loads"]["pressures_mpa"],
+                       self.report.get("arm", getattr(self.arm, "name", "arm")))
+
+
+def solve(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: float = 0.0,
+          force_n: float = 0.0, gravity: bool = True, extra: Mapping[str, float] | None = None,
+          stability: bool = False, model: str | None = None, **loads) -> ArmResult:
+    """What an arm does under pressures and a tip load: ``modarm arm``, as a call.
+
+    The loads are applied quasi-statically from the resting pose (zero pressure, the
+    same gravity, no tip load), as the real arm's valves fill; the result is in the
+    CLI's conventions (:class:`TipPose`: rotations from the resting pose).
+
+    Parameters
+    ----------
+    arm : Arm or path
+        From :func:`load_arm` (or an arm YAML file, loaded in ``model``).
+    pressures : mapping of str to float, MPa
+        By ``module.group`` (``"torsion_1.twist+"``); others 0.  Each must be a finite
+        number in 0 .. its valve's limit; an unknown group is a ConfigError listing
+        the groups.
+    torque_nmm : float, N·mm
+        Tip torque about the fixed arm axis, positive in the sense of a positive twist
+        (a load resisting ``twist+`` is negative).
+    force_n : float, N
+        Axial tip force, positive pulling the tip away from the base.
+    gravity : bool
+    extra : mapping, optional
+        The module types' run-time parameters by ``module.name``.
+    stability : bool
+        Also check the state for stability in 3D (``modarm arm`` does by default).
+    loads
+        ``force_vec``, ``torque_vec`` (3D model), ``hold_lateral``: see
+        :meth:`modarm.arm.Arm.params`.
+
+    Returns
+    -------
+    ArmResult
+
+    Raises
+    ------
+    ConfigError
+        Bad input: an unknown group, a pressure out of range or NaN, a non-finite load.
+    SolverError
+        No stable equilibrium on the way to the loads (the message says how far it got).
+    """
+    from .arm.report import arm_report, stability_report
+    from .arm.statics import predict as _predict
+    if isinstance(arm, (str, Path)):
+        arm = load_arm(arm, model)
+    with single_threaded():
+        rest, state = _predict(arm, pressures, torque_nmm, force_n, gravity, extra, **loads)
+        report = arm_report(arm, rest, state, pressures=dict(pressures or {}),
+                            torque_nmm=torque_nmm, force_n=force_n, gravity=gravity, loads=loads)
+        report["arm"] = arm.name
+        if stability:
+            report.update(stability_report(arm, state))
+    mods = tuple(ModuleResult(
+        m["name"], m["type"], m["psi_deg"], m["psi_from_rest_deg"], m["height_mm"],
+        m["height_ratio"], m.get("bend_deg"),
+        {k: v for k, v in m.items() if k not in _MODULE_KEYS}) for m in report["modules"])
+    t = report["tip"]
+    tip = TipPose(t["rotation_deg"], t["rotation_abs_deg"], t["rest_rotation_deg"], t["twist_deg"],
+                  tuple(t["position_mm"]), tuple(t["rest_position_mm"]),
+                  tuple(t["position_world_mm"]), tuple(tuple(r) for r in t["orientation"]))
+    return ArmResult(arm, rest, state, mods, tip, report["gripper_aperture_mm"],
+                     report.get("stability"), report)
+
+
+_MODULE_KEYS = {"name", "type", "psi_deg", "height_mm", "psi_from_rest_deg", "height_ratio",
+                "r1_mm", "r2_mm", "bend_deg", "bend_direction_deg"}
+
+
+def _write_arm_rrd(path, arm, rest, state, pressures, name) -> None:
+    from .arm.drawing import drawing
+    from .run.rerun_sink import RerunSink
+    from .telemetry import ModuleTelemetry, Telemetry
+    sink = RerunSink(str(path), recording_name=f"modarm arm {name}")
+    for t, st in ((0.0, rest), (1.0, state)):
+        sink.state(t, Telemetry(
+            modules=tuple(ModuleTelemetry(m.name, p, h)
+                          for m, p, h in zip(arm.modules, st.psi_deg, st.height_mm)),
+            tip_rotation_deg=st.tip_rotation_abs_deg - rest.tip_rotation_abs_deg,
+            tip_position_mm=st.tip_position_mm, tip_orientation=st.tip_orientation,
+            drawing=drawing(arm, st, pressures if st is state else {})))
+    sink.close()
 
 
 def load_design_spec(path: str | Path):
@@ -264,7 +619,8 @@ def explore(spec, *, out: str | Path | None = None, workers: int | None = None, 
     return res
 
 
-__all__ = ["load_arm", "load_sequence", "run_sequence", "run_study", "predict", "make_sim_backend",
+__all__ = ["load_arm", "load_sequence", "run_sequence", "run_study", "predict", "solve",
+           "ArmResult", "ModuleResult", "TipPose", "make_sim_backend",
            "make_serial_backend", "check_tick", "load_design_spec", "explore"]
 
 
@@ -286,7 +642,8 @@ def analyse_recording(recording, settings=None, *, arrangement=None, materials=N
     arr = arrangement_arg(arrangement) if isinstance(arrangement, str) else arrangement
     with single_threaded():
         return analyse(recording, settings or MocapSettings(), arrangement=arr,
-                       materials=_materials(materials), progress=progress)
+                       materials=_materials(materials),
+                       progress=_progress(progress, "estimating frames", "frame"))
 
 
 def calibrate(data, arrangement, fit, *, materials=None, strut_length_mm: float = 130.0,
@@ -301,7 +658,7 @@ def calibrate(data, arrangement, fit, *, materials=None, strut_length_mm: float 
     sets = [load_dataset(d, arr) if isinstance(d, (str, Path)) else d for d in data]
     with single_threaded():
         return run(sets, list(fit), _materials(materials), strut_length_mm=strut_length_mm,
-                   progress=progress)
+                   progress=_progress(progress, "calibrating", "stage"))
 
 
 def _materials(materials):

@@ -35,6 +35,11 @@ def add(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", choices=("c3", "3d"),
                    help="the simulated arm's model (default: c3, or 3d for an arm that "
                         "needs it: a 3D-only module type or a mounting off the axis)")
+    p.add_argument("--plots", metavar="DIR",
+                   help="write the run's figure, DIR/run.png: valves, pressures, psi per module, "
+                        "tip rotation and cap angle against time (needs matplotlib)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress: no step lines (real time), no bar (fast)")
     p.set_defaults(func=cmd_run, mode=None)
 
 
@@ -52,8 +57,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     mode = args.mode or ("fast" if args.backend == "sim" else "realtime")
     log = run_sequence(seq, backend=args.backend, mode=mode, rrd=args.rrd, spawn=args.spawn,
               connect=args.connect, json_path=args.json, port=args.port,
-              protocol=args.protocol, baud=args.baud, tick_hz=args.tick_hz, model=args.model)
+              protocol=args.protocol, baud=args.baud, tick_hz=args.tick_hz, model=args.model,
+              plots=args.plots, progress=False if args.quiet else None)
     print(summary(log, seq.duration_s))
+    for path in log.figures:
+        print(f"wrote {path}")
     return 0
 
 
