@@ -188,6 +188,9 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
     if backend not in ("sim", "serial"):
         raise ConfigError(f"unknown backend {checks.shorten(repr(backend))} (known: sim, serial)",
                           field="--backend")
+    if getattr(seq, "targets", None):   # target steps: resolved in the model this run simulates
+        from .config.targets import resolved_for
+        seq = resolved_for(seq, model)
     check_plan(seq.plan, seq.valves)
     check_tick(seq, tick_hz)
     for option, path in (("--json", json_path), ("--rrd", rrd)):
@@ -222,6 +225,7 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
         else:
             all_sinks.append(RunBar(seq.duration_s, show=progress))
     log = RunLog(json_path, mode)   # its wall clock starts here: set-up is not run time
+    log.resolved = list(getattr(seq, "resolved", ()))   # the target steps' commands
     if seq.task is not None:
         log.describe_task(seq.task.log_key, seq.task.progress_keys)
     all_sinks.insert(0, log)
@@ -670,3 +674,73 @@ def _materials(materials):
 
 
 __all__ += ["load_recording", "analyse_recording", "calibrate"]
+
+
+# ---------------------------------------------------------------- inverse statics (issue 13)
+def solve_inverse(arm, targets, *, torque_nmm: float = 0.0, force_n: float = 0.0,
+                  model: str | None = None, use=None, fixed=None, proportional: bool | None = None,
+                  tolerance_deg: float = 0.1, tolerance_mm: float = 0.5, gravity: bool = True):
+    """The valve commands that bring the tip of the arm in ``arm`` to ``targets`` under a
+    tip load (``modarm inverse``, docs/inverse.md).
+
+    Parameters
+    ----------
+    arm : path or LoadedArm
+        An arm YAML file (its valve map is needed: :func:`load_arm` gives the physics only).
+    targets : mapping or Targets
+        ``{"tip.rotation_deg": deg, "tip.position_mm": [x, y, z]}``: the tip's rotation
+        about the fixed arm axis from the resting pose (as ``modarm arm``'s
+        ``tip.rotation_deg``) and its position in the base frame (``tip.position_mm``).
+    torque_nmm, force_n : float
+        Tip torque about the arm axis (N·mm) and axial force (N), as ``modarm arm``'s.
+    model : {"c3", "3d"}, optional
+        Default: as :func:`load_arm` chooses.
+    use : sequence of str, optional
+        The valves (ids or ``module.group``) the solve may set; default all not fixed.
+    fixed : mapping, optional
+        Valve (id or ``module.group``) -> ``on``/``off``/MPa, kept as given.
+    proportional : bool, optional
+        Solve every valve as proportional (True) or on/off (False) instead of as the arm
+        file says (``proportional: true``).
+    tolerance_deg, tolerance_mm : float
+        Within these the target counts as reached.
+
+    Returns
+    -------
+    InverseResult
+        ``valves`` (a command per valve), ``pressures_mpa`` (per group), ``state`` (the
+        forward-verified ArmState), ``misfit``, ``reachable`` (False: ``state`` is the
+        nearest found), ``message``, ``as_dict()`` (the JSON).
+
+    Raises
+    ------
+    ConfigError
+        A bad arm file, target, valve or value.
+    SolverError
+        No stable state under the loads.
+    """
+    from .config.arm import LoadedArm, load_arm as _load
+    from .config.sequence import valve_specs
+    from .inverse import Targets, inverse_statics, valve_commands
+    loaded = arm if isinstance(arm, LoadedArm) else _load(str(arm))
+    targets = Targets.of(targets, tolerance_deg=tolerance_deg, tolerance_mm=tolerance_mm)
+
+    def valve_id(key, option):
+        vid = key if key in loaded.spec.valves else loaded.group_valve.get(key)
+        if vid is None:
+            raise ConfigError(f"unknown valve '{key}' (known: {', '.join(loaded.spec.valves)})",
+                              field=option)
+        return vid
+    valves = valve_specs(loaded)
+    supply = loaded.spec.supply_mpa
+    fixed_ids = {valve_id(k, "--fix"): v for k, v in (fixed or {}).items()}
+    fixed_cmds = valve_commands(valves, fixed_ids, supply, field="--fix")
+    use_ids = None if use is None else [valve_id(k, "--use") for k in use]
+    built = loaded.build(model)
+    with single_threaded():
+        return inverse_statics(built, valves, supply, targets, torque_nmm=torque_nmm,
+                               force_n=force_n, gravity=gravity, fixed=fixed_cmds, use=use_ids,
+                               proportional=proportional)
+
+
+__all__ += ["solve_inverse"]

@@ -36,19 +36,23 @@ ALLOWED: dict[str, set[str]] = {
     "physics": BASE,
     "module": BASE | {"physics", "plugins"},
     "arm": BASE | CHECKS | {"physics", "module", "telemetry"},
+    # inverse statics (modarm inverse, target steps): the arm's statics and valve map
+    "inverse": BASE | {"physics", "module", "arm", "plan"},
     "study": BASE | CHECKS | {"physics", "plots"},
     "explore": BASE | CHECKS | {"physics", "module", "arm", "config", "study", "plots", "shipped"},
     "plots": BASE | CHECKS,
     "experiments": BASE | CHECKS | {"physics", "module", "config", "run", "telemetry"},
     "tasks": BASE | {"plugins", "telemetry"},
-    "config": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "plugins"},
+    "config": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "plugins",
+                               "inverse"},   # target steps resolved when a sequence loads
     "run": BASE | CHECKS | {"plan", "telemetry", "arm", "tasks", "progress"},
     "hw": BASE | CHECKS | {"plan", "telemetry", "run", "plugins"},
     "api": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
-                   "plugins", "telemetry", "explore", "experiments", "progress", "plots"},
+                   "plugins", "telemetry", "explore", "experiments", "progress", "plots",
+                   "inverse"},
     "cli": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
                    "plugins", "telemetry", "api", "shipped", "plots", "explore", "experiments",
-                   "progress"},
+                   "progress", "inverse"},
 }
 PLUGINS = {"modarm_modules", "modarm_tasks"}
 ALL_BUT_CLI = set(ALLOWED) - {"cli"}

@@ -49,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     from . import calibrate, mocap
     mocap.add(sub)
     calibrate.add(sub)
+    from . import inverse
+    inverse.add(sub)
     add_hardware(sub)
     p = sub.add_parser("demo", help="the main job on the embedded default: the simulated cap opening")
     p.add_argument("--out", default="out", metavar="DIR")

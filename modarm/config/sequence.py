@@ -36,6 +36,8 @@ class StepSpec:
     #: bounded by the step count it flattens to (counted before anything is expanded)
     repeat: int | None = field(default=None, metadata={"check": positive()})
     steps: list[StepSpec] | None = None
+    #: where the tip should go instead of valve states (modarm/config/targets.py)
+    target: dict[str, Any] | None = None
 
     def __validate__(self, ctx):
         if self.steps is None:
@@ -46,6 +48,8 @@ class StepSpec:
         else:
             if self.duration_s is not None or self.valves:
                 ctx.error("steps", "a block has steps (and repeat), not duration_s or valves")
+            if self.target is not None:
+                ctx.error("target", "a block has steps, not a target (give it to a step)")
             if not self.steps:
                 ctx.error("steps", "a block needs at least one step")
 
@@ -80,6 +84,11 @@ class LoadedSequence:
     arm: LoadedArm
     plan: list[PlanStep]
     task: Task | None = None
+    #: target steps (resolved to commands: modarm/config/targets.py), the run log's
+    #: entries for them, and the model they were resolved in
+    targets: list = field(default_factory=list)
+    resolved: list = field(default_factory=list)
+    resolved_model: str | None = None
 
     @property
     def duration_s(self) -> float:
@@ -131,14 +140,20 @@ def load_sequence(path: str, arm_path_override: str | None = None) -> LoadedSequ
     if initial or spec.settle_s > 0:
         plan.append(PlanStep("initial", 0, 0.0, spec.settle_s, initial))
         t = spec.settle_s
-    _flatten(spec, spec.steps, "steps", 0, arm, plan, [t])
+    pending: list = []
+    _flatten(spec, spec.steps, "steps", 0, arm, plan, [t], pending)
+    n_flat = len(plan)
     # Zero-length "initial" (settle_s: 0) has its commands issued with the first step.
     if plan[0].name == "initial" and plan[0].duration_s == 0:
         first = plan.pop(0)
         if plan:
             plan[0] = PlanStep(plan[0].name, plan[0].cycle, 0.0, plan[0].duration_s,
                                {**first.commands, **plan[0].commands})
-    return LoadedSequence(spec, path, arm, plan, task)
+    seq = LoadedSequence(spec, path, arm, plan, task)
+    if pending:   # target steps: resolved to valve commands before anything runs
+        from .targets import resolve_targets
+        seq = resolve_targets(seq, pending, shift=n_flat - len(plan))
+    return seq
 
 
 def _load_task(spec: SequenceFile, arm: LoadedArm) -> Task | None:
@@ -185,7 +200,8 @@ def _count(spec: SequenceFile, steps: list[StepSpec], path: str, memo: dict[int,
 
 
 def _flatten(spec: SequenceFile, steps: list[StepSpec], path: str, cycle: int,
-             arm: LoadedArm, plan: list[PlanStep], clock: list[float]) -> None:
+             arm: LoadedArm, plan: list[PlanStep], clock: list[float],
+             pending: list | None = None) -> None:
     for i, step in enumerate(steps):
         here = f"{path}[{i}]"
         if step.steps is None:
@@ -193,11 +209,13 @@ def _flatten(spec: SequenceFile, steps: list[StepSpec], path: str, cycle: int,
             name = step.name or f"step {len(plan) + 1}"
             # Times as i·duration sums accumulate float error; round to the ns.
             plan.append(PlanStep(name, cycle, round(clock[0], 9), float(step.duration_s), commands))
+            if step.target is not None and pending is not None:
+                pending.append((len(plan) - 1, here, step))
             clock[0] += float(step.duration_s)
         else:   # counted by _count first: the plan is bounded
             for k in range(step.repeat or 1):
                 inner = k + 1 if step.repeat is not None else cycle
-                _flatten(spec, step.steps, f"{here}.steps", inner, arm, plan, clock)
+                _flatten(spec, step.steps, f"{here}.steps", inner, arm, plan, clock, pending)
 
 
 def _commands(spec: SequenceFile, path: str, valves: dict[str, Any],

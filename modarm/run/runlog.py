@@ -13,6 +13,8 @@ Keys of the written document (see ``docs/sequences.md``)::
     tip_rotation_deg_per_cycle  [deg]: range of the tip rotation within each cycle
     mode, wall_s, run_s, aborted (null or the reason)
     jitter      {n, mean_ms, max_abs_ms, p95_abs_ms, std_ms}: start_s - planned_s
+    resolved    [{step, cycle, planned_s, target, commands, pressures_mpa, tip, error, ...}]:
+                the target steps' resolved commands (only when the sequence has any)
 
 The file is written by :meth:`RunLog.close`, which the sequencer calls in a
 ``finally``: an aborted run leaves a complete log up to the abort.  A log that cannot
@@ -58,6 +60,8 @@ class RunLog:
         self.messages: list[dict] = []
         self.task_key = "cap"
         self.task_summary: dict | None = None
+        #: target steps resolved to valve commands before the run (written when any)
+        self.resolved: list[dict] = []
         self._progress_keys = _NO_TASK_KEYS
         self.aborted: str | None = None
         self._cycle_tip: dict[int, list[float]] = {}
@@ -205,4 +209,5 @@ class RunLog:
         return {**doc, "cycles": cycles,
                 "tip_rotation_deg_per_cycle": [c["tip_rotation_deg"] for c in cycles],
                 "mode": self.mode, "wall_s": wall, "run_s": self._last_t,
-                "aborted": self.aborted, "jitter": self.jitter()}
+                "aborted": self.aborted, "jitter": self.jitter(),
+                **({"resolved": self.resolved} if self.resolved else {})}
