@@ -19,6 +19,8 @@ on first use (``import modarm`` stays fast).
 from __future__ import annotations
 
 import importlib
+import sys
+import types
 
 __version__ = "0.1.0"
 
@@ -53,3 +55,23 @@ def __getattr__(name: str):
 
 def __dir__():
     return sorted(list(globals()) + __all__)
+
+
+class _Package(types.ModuleType):
+    """``modarm.explore`` is the function (:func:`modarm.api.explore`) even after the
+    subpackage of the same name is imported: importing ``modarm.explore.spec`` sets the
+    package's attribute to the subpackage, which a data descriptor on the module's class
+    outranks (the subpackage stays reachable through ``sys.modules`` and ``from
+    modarm.explore import ...``)."""
+
+    @property
+    def explore(self):
+        from .api import explore
+        return explore
+
+    @explore.setter
+    def explore(self, value):   # the import system's setattr of the subpackage
+        pass
+
+
+sys.modules[__name__].__class__ = _Package
