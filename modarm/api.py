@@ -56,15 +56,19 @@ def load_sequence(path: str | Path, arm: str | Path | None = None):
 
 
 def make_sim_backend(seq, arm=None, tick_hz: float = 100.0, geometry: bool = True,
-                     model: str | None = None):
+                     model: str | None = None, dynamics=False):
     """The simulated arm of a loaded sequence, with its task (a fresh task state), in
-    ``model`` (``"c3"``, ``"3d"``; None: as :func:`load_arm` chooses)."""
+    ``model`` (``"c3"``, ``"3d"``; None: as :func:`load_arm` chooses).  ``dynamics``:
+    False (quasi-static), True (the arm file's ``dynamics:`` section) or a
+    :class:`~modarm.arm.dynamics.DynamicsConfig`."""
     from .run.sim import SimBackend
     arm = arm if arm is not None else seq.arm.build(model)
     task = None
     if seq.task is not None:
         task = type(seq.task)(seq.task.params)   # every run starts from the task's rest
-    return SimBackend(arm, seq.arm.group_valve, task, tick_hz=tick_hz, geometry=geometry)
+    config = (seq.arm.dynamics_config() if dynamics is True else dynamics) if dynamics else None
+    return SimBackend(arm, seq.arm.group_valve, task, tick_hz=tick_hz, geometry=geometry,
+                      dynamics=config)
 
 
 def make_serial_backend(seq, port: str | None = None, protocol: str | None = None,
@@ -136,7 +140,7 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
         spawn: bool = False, connect: str | None = None, json_path: str | None = None,
         port: str | None = None, protocol: str | None = None, baud: int | None = None,
         tick_hz: float = 100.0, arm=None, sinks=(), model: str | None = None,
-        plots: str | Path | None = None, progress: bool | None = None):
+        plots: str | Path | None = None, progress: bool | None = None, dynamics=False):
     """Run a loaded sequence; return its :class:`~modarm.run.runlog.RunLog`.
 
     Parameters
@@ -164,6 +168,9 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
         :class:`~modarm.run.trace.TraceSink` for the time series).
     model : {"c3", "3d"}, optional
         The simulated arm's model (default: as :func:`load_arm` chooses).
+    dynamics : bool or DynamicsConfig
+        Simulate the motion (masses, damping, ISO 6358 pneumatics: the arm file's
+        ``dynamics:`` section for True) instead of an equilibrium at every tick.
 
     Raises
     ------
@@ -203,7 +210,7 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
     # Build the backend first: a bad port or arm fails before any file is opened, and
     # compiling the arm's energies (first run on a machine) is not counted as run time.
     if backend == "sim":
-        be = make_sim_backend(seq, arm=arm, tick_hz=tick_hz, model=model)
+        be = make_sim_backend(seq, arm=arm, tick_hz=tick_hz, model=model, dynamics=dynamics)
     else:
         be = make_serial_backend(seq, port, protocol, baud)
     check_tick(seq, tick_hz, be)

@@ -32,6 +32,9 @@ def add(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--protocol", choices=plugins.names(plugins.LINKS))
     p.add_argument("--baud", type=int)
     p.add_argument("--tick-hz", type=float, default=100.0)
+    p.add_argument("--dynamics", action="store_true",
+                   help="simulate the motion within each step (masses, damping, valve and tube "
+                        "flow; the arm file's dynamics: section) instead of an equilibrium per tick")
     p.add_argument("--model", choices=("c3", "3d"),
                    help="the simulated arm's model (default: c3, or 3d for an arm that "
                         "needs it: a 3D-only module type or a mounting off the axis)")
@@ -57,7 +60,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     mode = args.mode or ("fast" if args.backend == "sim" else "realtime")
     log = run_sequence(seq, backend=args.backend, mode=mode, rrd=args.rrd, spawn=args.spawn,
               connect=args.connect, json_path=args.json, port=args.port,
-              protocol=args.protocol, baud=args.baud, tick_hz=args.tick_hz, model=args.model,
+              protocol=args.protocol, baud=args.baud, tick_hz=args.tick_hz, model=args.model, dynamics=args.dynamics,
               plots=args.plots, progress=False if args.quiet else None)
     print(summary(log, seq.duration_s))
     for path in log.figures:

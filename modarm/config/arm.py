@@ -81,8 +81,8 @@ class DynamicsSpec:
     valve_b: float = field(default=0.3, metadata={"check": in_range(0.0, 0.99)})
     #: dead volume of each valve's tube and fittings, cm³
     tube_volume_cm3: float = field(default=3.0, metadata={"check": non_negative()})
-    #: integration step, ms (default: the run's tick)
-    step_ms: float | None = field(default=None, metadata={"check": positive()})
+    #: integration step, ms (fine enough for the muscles' and contacts' fast modes)
+    step_ms: float = field(default=2.0, metadata={"check": positive()})
 
 
 @dataclass(frozen=True)
@@ -183,7 +183,7 @@ class LoadedArm:
             damping=Damping(d.thread_damping_ns_per_mm, d.muscle_damping_ns_per_mm),
             pneumatics=d.pneumatics,
             valve=ValveFlow(d.valve_c_dm3_per_s_bar, d.valve_b, 1000.0 * d.tube_volume_cm3),
-            step_s=None if d.step_ms is None else d.step_ms / 1000.0)
+            step_s=d.step_ms / 1000.0)
 
     def build(self, family: str | None = None, mounting=None) -> Arm:
         """The :class:`~modarm.arm.Arm` of this file in model ``family`` (``c3`` or ``3d``;

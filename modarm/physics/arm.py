@@ -443,6 +443,25 @@ class ArmKinematics:
         """Each module's (12, 3) vertices in the base frame, mm."""
         raise NotImplementedError
 
+    def world_vertices_sx(self, x):
+        """The same as one CasADi expression (12·k rows, 3 columns) of the symbol ``x``."""
+        raise NotImplementedError
+
+    def vertex_jacobian(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(V, J): every module's vertices stacked ((12·k)·3,: x, y, z of each vertex in
+        turn) and their Jacobian with respect to the arm coordinates ((12·k)·3, n): what
+        the kinetic energy and the mode shapes need.  One compiled call."""
+        fn = self.__dict__.get("_vertex_fn")
+        if fn is None or fn[1] != len(x):
+            xs = ca.SX.sym("x", len(x))
+            V = ca.reshape(self.world_vertices_sx(xs).T, -1, 1)      # row by row
+            f = ca.Function("arm_vertices", [xs], [V, ca.densify(ca.jacobian(V, xs))])
+            fn = self.__dict__["_vertex_fn"] = (Buffered(f), len(x))
+        b = fn[0]
+        b.inputs[0][:] = x
+        V, J = b()
+        return V.copy(), J.reshape(len(x), -1).T.copy()
+
     def admissible(self, x: np.ndarray) -> bool:
         return True
 

@@ -27,6 +27,7 @@ from collections import defaultdict
 from typing import Mapping
 
 from modarm.arm import Arm
+from modarm.arm.dynamics import P_ATM_PA, ArmDynamics, DynamicsConfig, step_pressure
 from modarm.arm.drawing import drawing
 from modarm.arm.stability import min_eigenvalue
 from modarm.arm.statics import ArmState, follow, resting
@@ -40,6 +41,8 @@ from modarm.telemetry import ModuleTelemetry, Scalar, Telemetry
 FILL_TAU_S = 0.08
 #: muscle venting time constant through the exhaust, s (an assumption)
 VENT_TAU_S = 0.06
+#: the pneumatics' integration step within a tick, s
+PNEUMATIC_STEP_S = 0.002
 
 
 class _Valve:
@@ -77,11 +80,17 @@ class SimBackend:
         How often a 3D arm's softest mode is computed and reported as the scalar
         ``stability/min_eigenvalue`` (N/mm; one eigensolve of the whole arm, a few ms);
         0: never.  Not for the C3 model (its check needs the 3D model: ``modarm arm``).
+    dynamics : DynamicsConfig, optional
+        Integrate the arm's motion (masses, damping, :mod:`modarm.arm.dynamics`) instead
+        of solving an equilibrium at every tick, with the valves' pneumatics the config
+        names (ISO 6358 volumes, or the first-order lag).  None: quasi-static.
     """
 
     def __init__(self, arm: Arm, group_valve: Mapping[str, str], task: Task | None = None,
                  tick_hz: float = 100.0, geometry: bool = True, geometry_hz: float = 25.0,
-                 stability_hz: float = 5.0) -> None:
+                 stability_hz: float = 5.0, dynamics: DynamicsConfig | None = None) -> None:
+        self.dynamics = dynamics
+        self.dyn: ArmDynamics | None = ArmDynamics(arm, dynamics) if dynamics is not None else None
         self.arm, self.group_valve, self.task, self.tick_hz = arm, dict(group_valve), task, tick_hz
         self.geometry, self.geometry_hz = geometry, geometry_hz
         self.stability_hz = stability_hz if arm.family == "full3d" else 0.0
@@ -107,12 +116,27 @@ class SimBackend:
         self._next_geometry_s = self._next_stability_s = 0.0
         self._softest = ()
         self._solved = None
+        self._dt = 0.0
         self.last = self.solve({})
+        if self.dyn is not None:
+            # at rest in the resting pose; every valve group at atmospheric pressure
+            self._motion = self._motion_start = self.dyn.at_rest(self.last)
+            self._abs = {vid: P_ATM_PA for vid in self.valves}
+            self._flow = {vid: 0.0 for vid in self.valves}
+            self._volumes = self._valve_volumes(self.last.x)
+            self._t = 0.0
         if self.task is not None:
             self.task.open(self)
         self._open = True
-        log.message(0.0, f"simulated arm: {len(self.arm.modules)} modules, {len(valves)} valves "
-                    f"vented (fill τ {FILL_TAU_S} s, vent τ {VENT_TAU_S} s)")
+        if self.dyn is None or self.dynamics.pneumatics == "first_order":
+            air = f"fill τ {FILL_TAU_S} s, vent τ {VENT_TAU_S} s"
+        else:
+            v = self.dynamics.valve
+            air = (f"ISO 6358 valves C {v.c_dm3_per_s_bar:g} dm³/(s·bar), b {v.b:g}, tube "
+                   f"{v.tube_volume_mm3 / 1000:g} cm³")
+        motion = "dynamic (masses, damping)" if self.dyn is not None else "quasi-static"
+        log.message(0.0, f"simulated arm: {len(self.arm.modules)} modules, {motion}, "
+                    f"{len(valves)} valves vented ({air})")
 
     def apply(self, t_s: float, commands: Mapping[str, ValveCommand]) -> None:
         if not self._open:
@@ -132,15 +156,66 @@ class SimBackend:
         if not self._open:
             raise HardwareError("simulated backend used before open()")
         t0 = time.perf_counter()
-        valve_p = {vid: v.at(t_s) for vid, v in self.valves.items()}
+        if self.dyn is not None:
+            self._dt = t_s - self._t
+            self._motion_start, self._tick_p0 = self._motion, self._last_target
+        if self.dyn is not None and self.dynamics.pneumatics != "first_order":
+            valve_p = self._pneumatics(t_s)
+        else:
+            valve_p = {vid: v.at(t_s) for vid, v in self.valves.items()}
         groups = {g: valve_p[vid] for g, vid in self.group_valve.items() if vid in valve_p}
         self.timings["pneumatics"] += time.perf_counter() - t0
         state = self.task.advance(t_s, groups, self) if self.task is not None else self.solve(groups)
         self.last = state
+        if self.dyn is not None:
+            self._t = t_s
         t1 = time.perf_counter()
         out = self._telemetry(t_s, state, valve_p, groups)
         self.timings["telemetry"] += time.perf_counter() - t1
         return out
+
+    # ------------------------------------------------------------ pneumatics
+    def _valve_volumes(self, x) -> dict[str, float]:
+        """Each valve's volume (its groups' muscles and the tube), mm³."""
+        groups = self.dyn.group_volumes_mm3(x)
+        tube = self.dynamics.valve.tube_volume_mm3
+        out = {vid: tube for vid in self.valves}
+        for g, vid in self.group_valve.items():
+            if vid in out:
+                out[vid] += groups.get(g, 0.0)
+        return out
+
+    def _pneumatics(self, t_s: float) -> dict[str, float]:
+        """Every valve group's gauge pressure (MPa) at t_s: ISO 6358 flow from the supply
+        (energised; a proportional valve from its set-point) or to the atmosphere, into
+        its volume as the muscles' contraction at the last state sets it."""
+        dt = t_s - self._t
+        volumes = self._valve_volumes(self._motion.x)
+        if dt > 0:
+            flow = self.dynamics.valve
+            supply = P_ATM_PA + 1e6 * self.supply_mpa
+            n = max(1, math.ceil(dt / PNEUMATIC_STEP_S - 1e-9))
+            for vid, v in self.valves.items():
+                spec = self.specs[vid]
+                if v.target <= 0.0:
+                    source = P_ATM_PA
+                elif spec.proportional:
+                    source = P_ATM_PA + 1e6 * v.target        # an ideal regulator before it
+                else:
+                    source = supply
+                V0, V1 = self._volumes[vid], volumes[vid]
+                p, q = self._abs[vid], 0.0
+                for j in range(n):
+                    Va = V0 + (V1 - V0) * (j + 1) / n
+                    p, qj = step_pressure(flow, p, source, Va, (V1 - V0) / n, dt / n)
+                    q += qj / n
+                self._abs[vid], self._flow[vid] = p, q
+        self._volumes = volumes
+        # a volume that grows while venting dips a hair below the atmosphere, one that
+        # shrinks against the supply rises a hair above it: the muscle law takes 0 ..
+        # the valve's limit (flow through the valve evens it out within a step or two)
+        return {vid: min(max((p - P_ATM_PA) / 1e6, 0.0), self.specs[vid].limit_mpa)
+                for vid, p in self._abs.items()}
 
     def vent_all(self) -> bool:
         for v in self.valves.values():
@@ -161,7 +236,23 @@ class SimBackend:
             target = self.arm.params(pressures, **loads)
             if self._solved is None:
                 self._solved = resting(self.arm)
+            if self.dyn is not None and self._dt > 0:
+                # the motion over this tick from where the last tick left it, the loads
+                # ramping from the last state's (a task may ask twice: each from the start)
+                h = self.dynamics.step_s or self._dt
+                steps = max(1, math.ceil(self._dt / h - 1e-9))
+                # the pressures ramp over the tick from the last tick's (they are continuous);
+                # the task's loads (a hold, a slip torque, an object in the hand) switch at
+                # the tick: ramping those between two of the task's cases would be no load
+                p0 = target.copy()
+                ps = self.arm.model.layout.slices["pressure"]
+                p0[ps] = self._tick_p0[ps]
+                self._motion = self.dyn.advance(self._motion_start, p0, target, self._dt, steps)
+                self._solved = self.dyn.state(self._motion, target)
+                self._last_target = target
+                return self._solved
             self._solved = follow(self.arm, self._solved, target)
+            self._last_target = target
             return self._solved
         finally:
             self.timings["solve"] += time.perf_counter() - t0
@@ -201,11 +292,18 @@ class SimBackend:
             self._next_geometry_s = t_s + 1.0 / self.geometry_hz
             if task is not None:
                 task = dataclasses.replace(task, shapes=tuple(self.task.shapes(state)))
+        scalars = self._softest
+        if self.dyn is not None:
+            if self.dynamics.pneumatics != "first_order":
+                scalars += tuple(Scalar(f"flow/{vid}", f"flow {vid} (g/s)", 1e3 * q)
+                                 for vid, q in self._flow.items())
+            scalars += tuple(Scalar(f"muscle_force/{g}", f"muscle tension {g} (N)", f)
+                             for g, f in self.dyn.muscle_tension_n(state).items())
         return Telemetry(pressures_mpa=dict(valve_p), modules=modules,
                          tip_rotation_deg=float(state.tip_rotation_abs_deg),
                          tip_position_mm=state.tip_position_mm,
                          tip_orientation=state.tip_orientation, drawing=shape, task=task,
-                         scalars=self._softest)
+                         scalars=scalars)
 
 
 __all__ = ["SimBackend", "FILL_TAU_S", "VENT_TAU_S"]

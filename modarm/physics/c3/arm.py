@@ -82,6 +82,20 @@ class C3Kinematics(ArmKinematics):
             z += q[H]
         return out
 
+    def world_vertices_sx(self, x):
+        rows, theta, z = [], 0.0, 0.0
+        for slot, m in zip(self.slots, self.maps):
+            q = m(x)
+            V = vertices(q, slot.model.L)
+            cx, cy = q[0] / 2, math.sqrt(3) * q[0] / 6
+            c, s_ = ca.cos(theta), ca.sin(theta)
+            for r in range(12):
+                px, py = V[r, 0] - cx, V[r, 1] - cy
+                rows.append(ca.horzcat(c * px - s_ * py, s_ * px + c * py, V[r, 2] + z))
+            theta = theta + math.pi + q[PSI]
+            z = z + q[H]
+        return ca.vertcat(*rows)
+
     def admissible(self, x):
         """Every module's top triangle above its bottom one.  Pushed hard enough, a
         module's struts pass through each other and it turns inside out; the contact

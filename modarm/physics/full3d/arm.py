@@ -297,6 +297,9 @@ class Full3DKinematics(ArmKinematics):
     def world_vertices(self, x):
         return [m.vertices(q) for m, q in zip(self.models, self.module_coords(x))]
 
+    def world_vertices_sx(self, x):
+        return ca.vertcat(*[g.vertices_sx(amap(x), m.L) for m, amap in zip(self.models, self.maps)])
+
     def admissible(self, x):
         """Every module's top triangle on the far side of its bottom one, and the first
         bottom triangle facing away from the base (a module pushed through itself, or

@@ -1,0 +1,178 @@
+"""An arm in motion: masses, damping and pneumatics for the variational integrator of
+:mod:`modarm.physics.dynamics`, and its natural modes.
+
+:class:`ArmDynamics` is built once per arm (the masses from each module type's
+``mass_g``, split by :class:`DynamicsConfig`'s ``end_mass_fraction``; the muscles of
+every valve group with their rest lengths, for the groups' volumes) and advances a
+:class:`~modarm.physics.dynamics.DynamicState` over an interval with the loads ramping
+from their value at its start to the end (``advance``).  Everything that is an
+assumption (masses' split, damping, valve conductance, tube volume) is a field of
+:class:`DynamicsConfig`, read from the arm file's ``dynamics:`` section.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..physics.dynamics import (END_MASS_FRACTION, Damping, DynamicState, VariationalIntegrator,
+                                arm_elements, modes, vertex_mass_matrix)
+from ..physics.pneumatics import P_ATM_PA, ValveFlow, muscle_volume_mm3, step_pressure
+from .arm import Arm
+from .statics import ArmState, state_of
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """What the dynamic model assumes (the arm file's ``dynamics:``; every default an
+    assumption to replace by measurements).
+
+    Attributes
+    ----------
+    end_mass_fraction : float
+        Share of each module's mass in its 12 strut ends (fittings), the rest in 6
+        uniform rods.
+    damping : Damping
+        Kelvin–Voigt coefficients on the threads' and muscles' length rates, N·s/mm.
+    pneumatics : str
+        ``iso6358`` (valve and tube as a sonic conductance; group volume from the
+        muscles' contraction) or ``first_order`` (the quasi-static backend's lag).
+    valve : ValveFlow
+        Sonic conductance C, critical ratio b and tube volume of every valve.
+    muscle_r0_mm : float
+        Inner radius for a muscle's volume when its law has none (a measured table).
+    step_s : float or None
+        The integration step; None: the run's tick.
+    mass_scale : float
+        Every mass times this (1: as built; → 0: the quasi-static limit).
+    """
+
+    end_mass_fraction: float = END_MASS_FRACTION
+    damping: Damping = field(default_factory=Damping)
+    pneumatics: str = "iso6358"
+    valve: ValveFlow = field(default_factory=ValveFlow)
+    muscle_r0_mm: float = 1.5
+    step_s: float | None = None
+    mass_scale: float = 1.0
+
+
+class ArmDynamics:
+    """The dynamic model of one arm (see the module docstring)."""
+
+    def __init__(self, arm: Arm, config: DynamicsConfig | None = None):
+        self.arm, self.config = arm, config or DynamicsConfig()
+        c = self.config
+        masses = [c.mass_scale * m.mass_kg for m in arm.modules]
+        self.Mv = vertex_mass_matrix(masses, c.mass_scale * arm.payload_kg, c.end_mass_fraction)
+        self.elements = arm_elements(arm.model.modules, c.damping)
+        self.integrator = VariationalIntegrator(arm.model, self.Mv, self.elements)
+        self._groups = self._muscle_groups()
+
+    # ------------------------------------------------------------------ volumes
+    def _muscle_groups(self) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+        """``module.group`` -> (element indices, rest lengths, r0 per muscle, braid angle)."""
+        el = self.elements
+        V_rest, _ = self.arm.model.kinematics.vertex_jacobian(self.arm.model.x_rest)
+        rest = el.lengths(V_rest)
+        out = {}
+        for k, m in enumerate(self.arm.modules):
+            law = m.materials.muscle
+            r0 = float(getattr(law, "r0_mm", self.config.muscle_r0_mm))
+            braid = float(law.passive.braid_angle_deg)
+            for gi, g in enumerate(m.groups):
+                idx = np.flatnonzero((el.module == k) & (el.group == gi))
+                out[f"{m.name}.{g}"] = (idx, rest[idx], np.full(len(idx), r0), braid)
+        return out
+
+    def group_volumes_mm3(self, x: np.ndarray) -> dict[str, float]:
+        """Every valve group's muscles' inner volume at the state x, mm³."""
+        V, _ = self.arm.model.kinematics.vertex_jacobian(x)
+        lengths = self.elements.lengths(V)
+        out = {}
+        for g, (idx, rest, r0, braid) in self._groups.items():
+            eps = 1.0 - lengths[idx] / rest
+            out[g] = float(np.sum(muscle_volume_mm3(r0, rest, eps, braid)))
+        return out
+
+    def muscle_tension_n(self, state: ArmState) -> dict[str, float]:
+        """Mean active + passive tension of each group's muscles at a state (N; laws that
+        give a tension numerically: Tondu–Lopez)."""
+        V, _ = self.arm.model.kinematics.vertex_jacobian(state.x)
+        lengths = self.elements.lengths(V)
+        pressures = self.arm.pressures_of(state.params)
+        out = {}
+        for k, m in enumerate(self.arm.modules):
+            law = m.materials.muscle
+            if not hasattr(law, "tension"):
+                continue
+            for gi, g in enumerate(m.groups):
+                name = f"{m.name}.{g}"
+                idx, rest, _, _ = self._groups[name]
+                if len(idx):
+                    out[name] = float(np.mean([law.tension(l, r, pressures[name])
+                                               for l, r in zip(lengths[idx], rest)]))
+        return out
+
+    # ------------------------------------------------------------------ motion
+    def at_rest(self, state: ArmState) -> DynamicState:
+        """The dynamic state of an equilibrium at rest (no velocity)."""
+        return DynamicState(0.0, np.array(state.x, float), np.zeros(len(state.x)), None)
+
+    def advance(self, dyn: DynamicState, p_start: np.ndarray, p_end: np.ndarray,
+                duration_s: float, steps: int = 1) -> DynamicState:
+        """``steps`` steps over ``duration_s``, the parameters ramping linearly from
+        ``p_start`` to ``p_end`` (each step sees its middle's)."""
+        h = duration_s / steps
+        for j in range(steps):
+            dyn = self._step(dyn, p_start + (j / steps) * (p_end - p_start),
+                             p_start + ((j + 1) / steps) * (p_end - p_start), h, 0)
+        return dyn
+
+    def _step(self, dyn, pa, pb, h, depth):
+        """One step from loads pa to pb; halved (recursively, up to 1/256) where Newton
+        does not converge (a violent event: struts striking each other)."""
+        try:
+            return self.integrator.step(dyn, 0.5 * (pa + pb), h)
+        except ArithmeticError:
+            if depth >= 8:
+                raise
+            pm = 0.5 * (pa + pb)
+            half = self._step(dyn, pa, pm, 0.5 * h, depth + 1)
+            return self._step(half, pm, pb, 0.5 * h, depth + 1)
+
+    def state(self, dyn: DynamicState, params: np.ndarray) -> ArmState:
+        """The configuration as an ArmState (not an equilibrium: ``eq`` is None)."""
+        return state_of(self.arm, dyn.x, params)
+
+    def energy(self, dyn: DynamicState, params: np.ndarray) -> tuple[float, float]:
+        return self.integrator.energy(dyn, params)
+
+    def modes(self, state: ArmState, n: int = 6) -> tuple[np.ndarray, np.ndarray]:
+        """The n lowest natural frequencies (Hz) and mode shapes of small motions about
+        the equilibrium ``state``."""
+        return modes(self.arm.model, self.Mv, state.x, state.params, n)
+
+
+def describe_modes(arm: Arm, state: ArmState, freqs, shapes) -> list[dict]:
+    """What each mode does (the same words as the stability report's softest mode)."""
+    from .stability import describe_mode
+    arm3 = arm
+    out = []
+    for f, z in zip(freqs, shapes.T):
+        if arm.family == "full3d":
+            d = describe_mode(arm3, state.x, state.params, z)
+        else:
+            kin = arm.model.kinematics
+            e = 1e-4
+            rp, cp, _ = kin.tip(state.x + e * z, state.params)
+            rm, cm, _ = kin.tip(state.x - e * z, state.params)
+            d = {"kind": "twist/stretch", "direction": [0.0, 0.0, 1.0],
+                 "axial_mm": float(abs(cp[2] - cm[2]) / (2 * e)),
+                 "twist_deg": math.degrees(abs(rp - rm) / (2 * e))}
+        out.append({"frequency_hz": float(f), **d})
+    return out
+
+
+__all__ = ["DynamicsConfig", "ArmDynamics", "describe_modes", "Damping", "ValveFlow",
+           "P_ATM_PA", "step_pressure"]

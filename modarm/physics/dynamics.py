@@ -1,0 +1,286 @@
+"""Dynamics of an arm: the same energy as the statics plus kinetic energy and damping,
+integrated by a variational (discrete Lagrange–d'Alembert) midpoint scheme.
+
+Masses.  Every strut is a uniform rod with a point mass at each end (its fittings): the
+rod's kinetic energy from its two end velocities is m/6 (v1² + v1·v2 + v2²), an end's
+m_e/2 v².  Every module's mass is split into 6 rods and 12 ends by
+``end_mass_fraction`` (an assumption: the share of the printed end parts, muscle
+fittings and tube connectors); the payload sits at the tip centroid.  So the kinetic
+energy is K = ½ V̇ᵀ M_v V̇ with a *constant* vertex mass matrix M_v, in whichever model
+the vertices come from (C3: 8 coordinates per module; 3D: 36), and the mass matrix in
+the arm's coordinates is Jᵀ M_v J (J the vertex Jacobian).
+
+Damping.  A Kelvin–Voigt dissipation on the length rate of every thread and muscle,
+D = ½ Σ c_e l̇_e² (coefficients assumptions, in the arm file), optional.
+
+The scheme.  The discrete Lagrangian over a step h from configuration a to b is
+
+    L_d(a, b) = ½ (V(b) − V(a))ᵀ M_v (V(b) − V(a)) / h − h U((a + b)/2; p_{k+½})
+
+(the kinetic energy of the vertices' mean velocity, the potential at the midpoint with the
+loads of the step's middle), and the discrete Euler–Lagrange equations with the damping
+forces, in position–momentum form: given (x_k, μ_k) solve
+
+    μ_k + D₁L_d(x_k, x_{k+1}) + f_k = 0     for x_{k+1}   (Newton, exact Hessian of U)
+    μ_{k+1} = D₂L_d(x_k, x_{k+1}) + f_k
+
+with f_k = −(h/2) J_lᵀ C l̇ the damping impulse.  Why this scheme: it is implicit in the
+potential (the midpoint), so stiff contact and stiff strut-pair penalties do not limit
+the step; it is variational, so without damping it has no energy drift (for a linear
+system it is Newmark's average-acceleration method, which conserves the energy exactly;
+a nonlinear one keeps it within a bounded O(h²) band); its kinetic energy needs only the
+vertex positions, so there is no mass-matrix inverse, no Coriolis term and no special
+case for the 3D model's direction gauges (massless, fixed by their penalty); and at rest
+(μ = 0, constant loads) its fixed point is ∇U = 0, the statics' equilibrium, exactly.
+A CasADi integrator (IDAS) would need the mass matrix and its derivative symbolically
+and a DAE for the gauges, and could not reuse the arm's compiled pieces.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .topology import STRUTS, THREAD_INDEX, VERTEX_INDEX
+
+#: share of a module's mass in its 12 strut ends (an assumption, see the module docstring)
+END_MASS_FRACTION = 0.3
+#: a mass in kg as N·s²/mm, the unit that makes ½ v·M·v (v in mm/s) an energy in N·mm
+KG_TO_NS2_PER_MM = 1e-3
+
+
+@dataclass(frozen=True)
+class Damping:
+    """Kelvin–Voigt coefficients, N·s/mm (assumptions: replace by a measured decay)."""
+
+    thread_ns_per_mm: float = 0.001
+    muscle_ns_per_mm: float = 0.002
+
+
+def vertex_mass_matrix(module_masses_kg, payload_kg: float = 0.0,
+                       end_fraction: float = END_MASS_FRACTION) -> np.ndarray:
+    """M_v ((12k)·3 square, kg): the kinetic energy ½ V̇ᵀ M_v V̇ of k modules' struts (rods
+    with end masses) and a payload at the last module's top centroid."""
+    k = len(module_masses_kg)
+    n = 36 * k
+    M = np.zeros((n, n))
+    eye = np.eye(3)
+    for i, mass in enumerate(module_masses_kg):
+        rod = (1.0 - end_fraction) * mass / 6.0
+        end = end_fraction * mass / 12.0
+        for a, b in STRUTS:
+            ia, ib = 12 * i + VERTEX_INDEX[a], 12 * i + VERTEX_INDEX[b]
+            for (r, c, w) in ((ia, ia, rod / 3 + end), (ib, ib, rod / 3 + end),
+                              (ia, ib, rod / 6), (ib, ia, rod / 6)):
+                M[3 * r:3 * r + 3, 3 * c:3 * c + 3] += w * eye
+    if payload_kg:
+        top = [12 * (k - 1) + VERTEX_INDEX[f"{x}22"] for x in "ABC"]
+        for r in top:
+            for c in top:
+                M[3 * r:3 * r + 3, 3 * c:3 * c + 3] += payload_kg / 9.0 * eye
+    return M
+
+
+@dataclass(frozen=True)
+class Elements:
+    """Threads and muscles as vertex pairs of the stacked vertices (for damping and the
+    muscles' volumes): ``a``, ``b`` indices, ``offset`` (mm added to the distance: a
+    muscle runs over both struts, 2L), ``c`` damping coefficients (N·s/mm)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    offset: np.ndarray
+    c: np.ndarray
+    #: per muscle element: (module index, group index), -1 for threads
+    module: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    group: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+
+    def lengths(self, V: np.ndarray) -> np.ndarray:
+        V = V.reshape(-1, 3)
+        d = V[self.a] - V[self.b]
+        return np.sqrt(np.einsum("ej,ej->e", d, d)) + self.offset
+
+    def jacobian(self, V: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """d lengths / d x (elements × n)."""
+        V = V.reshape(-1, 3)
+        d = V[self.a] - V[self.b]
+        u = d / np.maximum(np.sqrt(np.einsum("ej,ej->e", d, d)), 1e-12)[:, None]
+        J3 = J.reshape(-1, 3, J.shape[1])
+        return np.einsum("ej,ejn->en", u, J3[self.a] - J3[self.b])
+
+
+def arm_elements(modules, damping: Damping | None) -> Elements:
+    """Every thread (24 per module) and every muscle that can act, from the module models
+    (their ``muscle_list()``)."""
+    a, b, off, c, mod, grp = [], [], [], [], [], []
+    d = damping or Damping(0.0, 0.0)
+    for i, mm in enumerate(modules):
+        o = 12 * i
+        for x, y in THREAD_INDEX:
+            a.append(o + x), b.append(o + y), off.append(0.0), c.append(d.thread_ns_per_mm)
+            mod.append(-1), grp.append(-1)
+        for x, y, g in mm.muscle_list():
+            a.append(o + VERTEX_INDEX[x]), b.append(o + VERTEX_INDEX[y])
+            off.append(2.0 * mm.L), c.append(d.muscle_ns_per_mm)
+            mod.append(i), grp.append(g)
+    return Elements(np.array(a), np.array(b), np.array(off), np.array(c, float),
+                    np.array(mod), np.array(grp))
+
+
+@dataclass
+class DynamicState:
+    """Configuration x (arm coordinates) and discrete momentum μ (the same units as the
+    energy's gradient times seconds) at time t, with the previous configuration for the
+    next step's starting guess."""
+
+    t: float
+    x: np.ndarray
+    mu: np.ndarray
+    x_prev: np.ndarray | None = None
+    x_prev2: np.ndarray | None = None
+    #: the step that led here (the predictor extrapolates only over equal steps)
+    h: float | None = None
+
+
+class VariationalIntegrator:
+    """The step of the module docstring for one arm model.
+
+    Parameters
+    ----------
+    model : ArmModel
+        Its ``assembly`` gives U, ∇U, ∇²U; its kinematics the vertices and their Jacobian.
+    Mv : ndarray
+        :func:`vertex_mass_matrix`.
+    elements : Elements
+        For the damping (coefficients 0: none).
+    """
+
+    #: the step's residual, scaled like the statics' gradient (N), must fall below this
+    #: (the arm's forces are 1–100 N; 1e-6 N leaves the motion to ~1e-9 mm per step)
+    TOL = 1e-6
+
+    def __init__(self, model, Mv: np.ndarray, elements: Elements):
+        # masses in kg, lengths in mm, energy in N·mm: the kinetic energy in N·mm is
+        # ½ V̇ᵀ (1e-3 M_v) V̇ with V̇ in mm/s (kg·mm²/s² = 1e-3 N·mm)
+        self.model, self.Mv, self.el = model, KG_TO_NS2_PER_MM * Mv, elements
+        self.kin = model.kinematics
+        self.assembly = model.assembly
+        self.s = model.scale
+        self.L = model.length_ref
+        self.damped = bool(np.any(elements.c > 0))
+        self.iterations = 0
+        self.steps = 0
+
+    def mass_matrix(self, x: np.ndarray) -> np.ndarray:
+        _, J = self.kin.vertex_jacobian(x)
+        return J.T @ self.Mv @ J
+
+    def step(self, st: DynamicState, p_mid: np.ndarray, h: float, max_iter: int = 40) -> DynamicState:
+        """One step of length h with the parameters ``p_mid`` (the loads at the step's
+        middle).  Raises ArithmeticError when Newton does not converge."""
+        x0, mu0 = st.x, st.mu
+        V0, J0 = self.kin.vertex_jacobian(x0)
+        if st.x_prev is None:
+            x1 = x0.copy()
+        elif st.x_prev2 is None:
+            x1 = 2.0 * x0 - st.x_prev
+        else:                                     # the parabola through the last three
+            x1 = 3.0 * x0 - 3.0 * st.x_prev + st.x_prev2
+        A0 = J0.T @ self.Mv                       # (n, 3N)
+        l0 = self.el.lengths(V0) if self.damped else None
+        s, L = self.s, self.L
+        def residual(x1):
+            V1, J1 = self.kin.vertex_jacobian(x1)
+            mid = 0.5 * (x0 + x1)
+            _, g, H = self.assembly(mid, p_mid)
+            R = mu0 - A0 @ (V1 - V0) / h - 0.5 * h * g
+            extra = None
+            if self.damped:
+                Vm = 0.5 * (V0 + V1)
+                Jl = self.el.jacobian(Vm, 0.5 * (J0 + J1))
+                ldot = (self.el.lengths(V1) - l0) / h
+                R = R - 0.5 * h * (Jl.T @ (self.el.c * ldot))
+                extra = (Jl, ldot)
+            return R, (V1, J1, g, H, extra)
+
+        R, parts = residual(x1)
+        err = float(np.abs(s * R).max()) / (h * L)
+        for it in range(1, max_iter + 1):
+            if err < self.TOL:
+                break
+            V1, J1, g, H, extra = parts
+            K = -(A0 @ J1) / h - 0.25 * h * H
+            if extra is not None:
+                # the damping's derivative with the element directions held (their turn
+                # within a step is second order: Newton converges a little slower)
+                Jl, _ = extra
+                K = K - 0.5 * (Jl.T @ (self.el.c[:, None] * Jl))
+            dx = np.linalg.solve(K, -R)
+            # a poor guess cannot fly off: at most a tenth of a strut length (or radian)
+            big = float(np.abs(dx / s).max())
+            if big > 0.1:
+                dx *= 0.1 / big
+            # backtracking on the residual: where contact switches on or off inside a
+            # step the Newton map can cycle; a shorter step breaks the cycle
+            t = 1.0
+            for _ in range(12):
+                R_t, parts_t = residual(x1 + t * dx)
+                err_t = float(np.abs(s * R_t).max()) / (h * L)
+                if err_t < (1.0 - 1e-4 * t) * err or err_t < self.TOL:
+                    break
+                t *= 0.5
+            x1, R, parts, err = x1 + t * dx, R_t, parts_t, err_t
+        else:
+            raise ArithmeticError(f"the dynamic step did not converge (residual {err:.2e} N)")
+        V1, J1, g, H, extra = parts
+        self.iterations += it
+        self.steps += 1
+        mu1 = J1.T @ (self.Mv @ (V1 - V0)) / h - 0.5 * h * g
+        if extra is not None:
+            Jl, ldot = extra
+            mu1 = mu1 - 0.5 * h * (Jl.T @ (self.el.c * ldot))
+        same_h = st.h is not None and abs(st.h - h) <= 1e-12 * h
+        return DynamicState(st.t + h, x1, mu1, x0, st.x_prev if same_h else None, h)
+
+    # --------------------------------------------------------------- what it conserves
+    def velocity(self, st: DynamicState) -> np.ndarray:
+        """ẋ with M(x) ẋ = μ (least squares: the 3D model's gauges carry no momentum)."""
+        M = self.mass_matrix(st.x)
+        return np.linalg.lstsq(M, st.mu, rcond=1e-12)[0]
+
+    def energy(self, st: DynamicState, p: np.ndarray) -> tuple[float, float]:
+        """(kinetic, potential) energy, N·mm, at the state."""
+        v = self.velocity(st)
+        _, J = self.kin.vertex_jacobian(st.x)
+        Vd = J @ v
+        U = self.assembly(st.x, p)[0]
+        return 0.5 * float(Vd @ self.Mv @ Vd), float(U)
+
+
+def modes(model, Mv: np.ndarray, x: np.ndarray, p: np.ndarray, n: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """The n lowest natural frequencies (Hz) and mode shapes (columns, arm coordinates,
+    normalised to 1 mm of largest vertex motion) of small motions about the equilibrium
+    x: H z = ω² M z, H the energy's Hessian, M = Jᵀ M_v J, on the motions that move a
+    vertex (the 3D model's direction gauges are massless: left out)."""
+    from .modes import generalized_eigh
+    _, _, H = model.assembly(x, p)
+    V, J = model.kinematics.vertex_jacobian(x)
+    # the motions that move some vertex (the 3D model's gauges move none: at an
+    # equilibrium they are exact eigenvectors of H, decoupled from the rest)
+    _, sv, Vt = np.linalg.svd(J, full_matrices=False)
+    Q = Vt[sv > 1e-9 * sv[0]].T
+    M = KG_TO_NS2_PER_MM * (Q.T @ J.T @ Mv @ J @ Q)     # N·s²/mm per unit of each coordinate
+    w, Zr = generalized_eigh(Q.T @ H @ Q, M)
+    Z = Q @ Zr
+    omega2 = w[:n]                                     # 1/s²
+    freqs = np.sign(omega2) * np.sqrt(np.abs(omega2)) / (2 * math.pi)
+    shapes = Z[:, :n]
+    for k in range(shapes.shape[1]):
+        dV = (J @ shapes[:, k]).reshape(-1, 3)
+        shapes[:, k] /= max(float(np.abs(dV).max()), 1e-15)
+    return freqs, shapes
+
+
+__all__ = ["END_MASS_FRACTION", "KG_TO_NS2_PER_MM", "Damping", "vertex_mass_matrix", "Elements", "arm_elements",
+           "DynamicState", "VariationalIntegrator", "modes"]
