@@ -481,3 +481,30 @@ def test_compiling_says_what_it_is_doing_once(capsys, monkeypatch, tmp_path):
     monkeypatch.setenv("MODARM_CACHE", str(tmp_path / "b"))
     status, out, err = cli(capsys, "study", "--quiet")
     assert status == 0 and err == ""
+
+
+# ---------------------------------------------------------------- --materials
+@pytest.mark.parametrize("argv", [
+    ["study", "--no-stability"],
+    ["mocap", "{missing_data}"],
+    ["calibrate", "{missing_data}", "--arrangement", "(A11 A21, A12 C22)", "--fit", "thread.scale"],
+])
+def test_a_missing_materials_file_is_named_by_its_flag(tmp_path, capsys, argv):
+    """A --materials file that is not there (or a folder) is the flag's error, before the
+    data files are read; an error inside a materials file keeps its file:line."""
+    names = {"missing_data": tmp_path / "no_data.csv"}
+    argv = [a.format(**names) for a in argv]
+    missing = tmp_path / "no.yaml"
+    status, out, err = cli(capsys, *argv, "--materials", missing)
+    assert status == 2 and out == ""
+    assert one_line(err) == (f"modarm: --materials: {missing}: cannot read file: "
+                             f"No such file or directory")
+    status, out, err = cli(capsys, *argv, "--materials", tmp_path)
+    assert status == 2
+    assert one_line(err) == f"modarm: --materials: {tmp_path}: cannot read file: Is a directory"
+    mats = tmp_path / "m.yaml"
+    mats.write_text("thread: {natural_length_mm: 60, table: gone.csv}\nmuscle: {model: tondu_lopez}\n")
+    status, out, err = cli(capsys, *argv, "--materials", mats)
+    assert status == 2
+    assert one_line(err) == (f"modarm: {mats}:1: thread.table: cannot read "
+                             f"'gone.csv': No such file or directory")

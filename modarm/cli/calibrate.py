@@ -5,11 +5,11 @@ import sys
 import time
 
 from ..errors import ConfigError
-from .common import add_quiet, positive, progress_callback, write_json, writable, writable_dir
+from .common import add_quiet, materials_arg, positive, progress_callback, write_json, writable, writable_dir
 
 
 def cmd_calibrate(args) -> int:
-    from ..config.materials import load_materials, write_materials
+    from ..config.materials import write_materials
     from ..experiments import calibrate as cal
     from ..experiments.module import arrangement_arg
     if not args.arrangement:
@@ -28,7 +28,7 @@ def cmd_calibrate(args) -> int:
         writable_dir(args.plots, "--plots")
     strut = positive("--strut-length", "mm")(args.strut_length)
     fit_names = [n for item in args.fit for n in item.split(",") if n]
-    materials = load_materials(args.materials)
+    materials = materials_arg(args.materials)
     sets = [cal.load_dataset(path, a) for path, a in zip(args.data, arrs)]
     t0 = time.perf_counter()
     progress = progress_callback(args, "calibrating", "stage")

@@ -53,6 +53,19 @@ def writable_dir(path: str, option: str) -> str:
     return checks.output_dir(path, option)
 
 
+def materials_arg(path: str | None, option: str = "--materials"):
+    """The materials named by ``option`` (the packaged defaults for None). A file that
+    cannot be opened at all is the flag's error (``--materials: m.yaml: cannot read
+    file: ...``); an error inside it keeps its own file:line."""
+    from ..config.materials import load_materials
+    try:
+        return load_materials(path)
+    except ConfigError as exc:
+        if path is not None and exc.file == path and exc.line is None:
+            raise ConfigError(str(exc), field=option) from None
+        raise
+
+
 def write_json(path: str, data) -> None:
     """Write ``data`` as JSON through a temporary file; a failure is an OutputError."""
     checks.write_atomically(path, json.dumps(data, indent=1) + "\n", "the JSON output")

@@ -5,7 +5,7 @@ import sys
 import time
 
 from ..errors import ConfigError
-from .common import positive, write_json, writable
+from .common import materials_arg, positive, write_json, writable
 
 
 def _progress(label: str):
@@ -38,7 +38,6 @@ def _int(option: str, lo: int, hi: int | None = None):
 
 def cmd_mocap(args) -> int:
     from ..api import analyse_recording, load_recording
-    from ..config.materials import load_materials
     from ..experiments import mocap as m
     from ..experiments.module import arrangement_arg
     settings = m.MocapSettings(
@@ -51,7 +50,7 @@ def cmd_mocap(args) -> int:
     for option, path in (("--json", args.json), ("--csv", args.csv), ("--rrd", args.rrd)):
         if path:
             writable(path, option)
-    materials = load_materials(args.materials)
+    materials = materials_arg(args.materials)
     t0 = time.perf_counter()
     rec = load_recording(args.file, args.format, args.mapping)
     res = analyse_recording(rec, settings, arrangement=arrangement, materials=materials,

@@ -4,7 +4,7 @@ from __future__ import annotations
 import time
 
 from ..errors import ConfigError
-from .common import add_quiet, positive, progress_callback, write_json, writable, writable_dir
+from .common import add_quiet, materials_arg, positive, progress_callback, write_json, writable, writable_dir
 
 #: the study's settings by their command-line flags (StudyConfig's fields)
 FLAGS = {"strut_length_mm": "--strut-length", "contact_mm": "--contact-mm",
@@ -12,11 +12,10 @@ FLAGS = {"strut_length_mm": "--strut-length", "contact_mm": "--contact-mm",
 
 
 def _config(args):
-    from ..config.materials import load_materials
     from ..study import StudyConfig
     values = {name: positive(flag, "MPa" if name.endswith("mpa") else "mm")(getattr(args, name))
               for name, flag in FLAGS.items()}
-    materials = load_materials(args.materials)
+    materials = materials_arg(args.materials)   # no such file: the flag's error
     try:
         return StudyConfig(materials, **values)
     except ConfigError as exc:   # the study's own bounds, named by the flag
