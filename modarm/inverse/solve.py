@@ -17,8 +17,10 @@ found in four stages (docs/inverse.md):
    the pressures near the answer on the arm's stable branch; from there one IPOPT NLP with
    the equilibrium as constraints (:mod:`modarm.inverse.nlp`) finds the optimum: the
    misfit of :mod:`modarm.inverse.targets` with the valves' bounds, exact derivatives.
-4. **Verification.**  The answer's pressures are applied to the start state with the
-   normal statics (:func:`~modarm.arm.statics.follow`): the state reported is that
+4. **Verification.**  The answer's pressures (and the tip load) are applied to the start
+   state with the normal statics (:func:`~modarm.arm.statics.follow`; from the resting
+   pose this is :func:`~modarm.arm.statics.predict`, what ``modarm arm --pressure ...
+   --torque ...`` reports): the state reported is that
    forward solve's verified minimum, and its misfit decides whether the target is
    reached (within 0.1° and 0.5 mm by default).  An unreachable target is answered with
    the nearest state found.
@@ -76,7 +78,8 @@ class InverseResult:
     state : ArmState
         The forward solve of those pressures from ``start``: a verified minimum.
     start, rest : ArmState
-        Where the loads were applied from; the resting pose the rotation is measured from.
+        Where the pressures and loads were applied from (the resting pose unless a start
+        was given); the resting pose the rotation is measured from.
     rotation_deg : float
         The verified state's tip rotation from the resting pose, deg.
     position_mm : (3,) ndarray
@@ -217,6 +220,7 @@ class _Problem:
         self.start = self.rest if start is None else start
         self.forward_solves = 0
         self._ref = lay.slices["rotation_ref"].start
+        self._from_start: dict[bytes, ArmState] = {}
 
     def _top(self, vid: str) -> float:
         v = self.valves[vid]
@@ -237,9 +241,16 @@ class _Problem:
         return rot, pos, misfit(self.targets, rot, pos)
 
     def forward(self, start: ArmState, u: np.ndarray) -> ArmState:
-        """The quasi-static forward solve from ``start`` to pressures ``u``."""
+        """The quasi-static forward solve from ``start`` to pressures ``u`` (those from
+        the problem's start remembered: the verification often repeats the last one)."""
+        key = np.asarray(u, float).tobytes() if start is self.start else None
+        if key is not None and key in self._from_start:
+            return self._from_start[key]
         self.forward_solves += 1
-        return follow(self.arm, start, self.params(u), keep_previous=False)
+        state = follow(self.arm, start, self.params(u), keep_previous=False)
+        if key is not None:
+            self._from_start[key] = state
+        return state
 
     def commands(self, u: np.ndarray) -> dict[str, ValveCommand]:
         out = {}
@@ -272,8 +283,8 @@ def _gray(k: int) -> list[tuple[int, ...]]:
 
 def _scan(pb: _Problem, base_u: np.ndarray, valves: Sequence[int]) -> list[tuple]:
     """Each combination of ``valves`` vented or at full pressure (the others at
-    ``base_u``) solved by Newton from the combination before it (Gray-code order), falling
-    back to the quasi-static forward solve from the start where Newton fails;
+    ``base_u``) solved by Newton from the combination before it (Gray-code order), the
+    first and any where Newton fails by the quasi-static forward solve from the start;
     [(combination, pressures, state or None)]."""
     arm = pb.arm
     out = []
@@ -284,15 +295,18 @@ def _scan(pb: _Problem, base_u: np.ndarray, valves: Sequence[int]) -> list[tuple
             u[j] = pb.u_max[j] * bit
         p = pb.params(u)
         state = None
-        if prev is not pb.start or not np.array_equal(p, pb.start.params):
+        if prev is pb.start:
+            # until one is found: the forward solve itself (the loads and pressures
+            # applied together from the start, as every verification does), below
+            if np.array_equal(p, pb.start.params):
+                state = pb.start
+        else:
             p_try = p.copy()
             p_try[pb._ref] = math.radians(prev.tip_rotation_abs_deg) if arm.model.lateral_loads else p[pb._ref]
             eq = newton(arm.model.problem, prev.x, p_try)
             pb.forward_solves += 1
             if eq.ok and arm.model.kinematics.admissible(eq.x):
                 state = state_of(arm, eq.x, p_try, eq)
-        else:
-            state = pb.start
         if state is None:
             try:
                 state = pb.forward(pb.start, u)
@@ -487,13 +501,43 @@ def _nlp_polish(pb: _Problem, state: ArmState, u: np.ndarray, stats: dict) -> tu
                 np.max(np.abs(eq.x - res.x) / model.scale) > 1e-4:
             break           # the NLP's point is not (near) a minimum: keep the last one
         new = state_of(pb.arm, eq.x, p_new, eq)
+        new, u_new = _snap(pb, new, u_new, p_base)
         value = pb.measure(new)[2].value
-        if value <= best + 1e-12:
+        if value <= best + 1e-12 or (pb.measure(new)[2].within(pb.targets)
+                                     and not pb.measure(best_state)[2].within(pb.targets)):
             best_state, best_u, best = new, u_new, value
         state, u = new, u_new
         if not res.at_box:
             break
     return best_state, best_u
+
+
+#: an NLP pressure this close to vented or to full (MPa) is taken as vented / full when
+#: the target is still met (an interior-point answer keeps a trace of pressure on a valve
+#: the target does not need)
+SNAP_MPA = 1e-4
+
+
+def _snap(pb: _Problem, state: ArmState, u: np.ndarray, p_base: np.ndarray):
+    """(state, u) with the pressures within :data:`SNAP_MPA` of a bound moved onto it,
+    if the equilibrium there still meets the target (or is no further off); else as given."""
+    snapped = u.copy()
+    snapped[u < SNAP_MPA] = 0.0
+    top = u > pb.u_max - SNAP_MPA
+    snapped[top] = pb.u_max[top]
+    if np.array_equal(snapped, u):
+        return state, u
+    model = pb.arm.model
+    p = p_base + pb.rows @ snapped
+    eq = newton(model.problem, state.x, p)
+    pb.forward_solves += 1
+    if not (eq.ok and model.kinematics.admissible(eq.x)):
+        return state, u
+    new = state_of(pb.arm, eq.x, p, eq)
+    before, after = pb.measure(state)[2], pb.measure(new)[2]
+    if after.within(pb.targets) or after.value <= before.value:
+        return new, snapped
+    return state, u
 
 
 def _descend(pb: _Problem, state: ArmState, u: np.ndarray, stats: dict) -> tuple[ArmState, np.ndarray]:
@@ -565,7 +609,9 @@ def inverse_statics(arm, valves: Sequence[ValveSpec], supply_mpa: float, targets
     torque_nmm, force_n, gravity, extra, loads
         The load the arm holds (as :meth:`Arm.params`; ``loads``: its other keywords).
     start : ArmState, optional
-        The state the pressures are applied from (default: the resting pose).
+        The state the pressures are applied from (default: the resting pose, the loads
+        applied together with the pressures, as :func:`~modarm.arm.statics.predict` and
+        ``modarm arm`` do).
     fixed : mapping, optional
         Valve id -> ValveCommand the solve must keep.
     use : sequence of str, optional
@@ -595,9 +641,11 @@ def inverse_statics(arm, valves: Sequence[ValveSpec], supply_mpa: float, targets
                   gravity=gravity, extra=extra, loads=dict(loads or {}), start=start,
                   fixed=dict(fixed or {}), use=use, reference=reference, proportional=proportional)
     if start is None:
-        # the loads themselves (a tip torque) are applied from the resting pose first
+        # from the resting pose the loads (a tip torque) and the pressures are applied
+        # together, as `modarm arm --pressure ... --torque ...` (predict) does: the answer
+        # is what that command gives.  The arm must carry the loads with the valves vented.
         try:
-            pb.start = follow(arm, pb.rest, pb.params(_start_u(pb)), keep_previous=False)
+            pb.forward(pb.start, _start_u(pb))
         except LoadPathError as exc:
             raise SolverError(f"the arm cannot carry the loads at all: {exc.detail}") from None
     stats = {"forward_solves": 0, "gauss_newton": 0, "nlp_solves": 0, "nlp_iterations": 0,
