@@ -310,6 +310,19 @@ def test_cli_unreachable_is_exit_1_with_the_nearest(capsys, tmp_path):
      "in the arm file for a proportional valve)"),
     (["--target", "tip.rotation_deg=10", "--use", "V7"],
      "modarm: --use: unknown valve 'V7' (known: V1, V2, V3, V4)"),
+    (["--target", "tip.rotation_deg=1e300"],
+     "modarm: --target: tip.rotation_deg: at most 36000 deg in magnitude, got 1e+300"),
+    (["--target", "tip.position_mm=1e300,0,0"],
+     "modarm: --target: tip.position_mm: each coordinate at most 100000 mm in magnitude, got "
+     "'1e300,0,0'"),
+    (["--target", "tip.rotation_deg=10", "--torque", "1e300"],
+     "modarm: --torque: at most 1e+07 N·mm in magnitude, got 1e+300"),
+    (["--target", "tip.rotation_deg=10", "--tolerance-deg", "0"],
+     "modarm: --tolerance-deg: must be > 0 deg, got 0"),
+    (["--target", "tip.rotation_deg=10", "--target", "tip.rotation_deg=20"],
+     "modarm: --target: tip.rotation_deg given twice"),
+    (["--target", "tip.rotation_deg=10", "--fix", "V1"],
+     "modarm: --fix: expected VALVE=on|off|MPA, got 'V1'"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(capsys, argv, message):
     status, out, err = run(capsys, "inverse", CAP, *argv)
@@ -460,6 +473,8 @@ def test_target_steps_respect_the_valve_limits(tmp_path):
     ("{tip.rotation_deg: 10, use: [V9]}", "steps[1].target.use[0]: unknown valve 'V9' (known: "
                                           "V1, V2, V3, V4)"),
     ("{tip.rotation_deg: 10, tolerance_deg: 0}", "steps[1].target.tolerance_deg: must be > 0, got 0"),
+    ("{tip.rotation_deg: 1.0e+300}", "steps[1].target: tip.rotation_deg must be at most 36000 deg "
+                                     "in magnitude, got 1e+300"),
 ])
 def test_bad_target_steps_are_one_line_at_the_file_line(prop_file, tmp_path, capsys, target, message):
     text = ("arm: {arm}\nsteps:\n  - {{name: up, duration_s: 0.5, valves: {{V3: on}}}}\n"

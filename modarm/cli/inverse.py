@@ -4,7 +4,16 @@ from __future__ import annotations
 import math
 
 from ..errors import ConfigError, SolverError
+from ..checks import MAX_FORCE_N, MAX_TORQUE_NMM
 from .common import finite, positive, write_json, writable
+
+
+def _bounded(value: float, hi: float, unit: str, field: str) -> float:
+    """``value`` at most ``hi`` in magnitude, the flag named in the error (the arm's own
+    check would name the parameter, not the flag)."""
+    if abs(value) > hi:
+        raise ConfigError(f"at most {hi:g} {unit} in magnitude, got {value:g}", field=field)
+    return value
 
 
 def _fix_arg(text: str) -> tuple[str, str]:
@@ -71,8 +80,10 @@ def cmd_inverse(args) -> int:
     if not targets:
         raise ConfigError("give at least one target: --target tip.rotation_deg=DEG or "
                           "--target tip.position_mm=X,Y,Z", field="--target")
-    torque = finite("--torque")(args.torque)
-    force = finite("--force")(args.force)
+    torque = _bounded(finite("--torque")(args.torque), MAX_TORQUE_NMM, "N·mm", "--torque")
+    force = _bounded(finite("--force")(args.force), MAX_FORCE_N, "N", "--force")
+    tol_deg = positive("--tolerance-deg", "deg", hi=90.0)(args.tolerance_deg)
+    tol_mm = positive("--tolerance-mm", "mm", hi=1000.0)(args.tolerance_mm)
     fixed = dict(_fix_arg(t) for t in args.fix or [])
     if args.json:
         writable(args.json, "--json")
@@ -80,7 +91,7 @@ def cmd_inverse(args) -> int:
     result = solve_inverse(loaded, targets, torque_nmm=torque, force_n=force, model=args.model,
                            use=args.use, fixed=fixed,
                            proportional=True if args.proportional else None,
-                           tolerance_deg=args.tolerance_deg, tolerance_mm=args.tolerance_mm)
+                           tolerance_deg=tol_deg, tolerance_mm=tol_mm)
     arm = result.state.arm
     model = "3D" if arm.family == "full3d" else "C3"
     print("\n".join(summary_lines(result, loaded.spec.name, model)))
@@ -119,9 +130,9 @@ def add(sub) -> None:
     p.add_argument("--proportional", action="store_true",
                    help="solve every valve as proportional (what pressure-controlled valves "
                         "would do), whatever the arm file says")
-    p.add_argument("--tolerance-deg", type=positive("--tolerance-deg", "deg"), default=0.1,
+    p.add_argument("--tolerance-deg", metavar="DEG", default="0.1",
                    help="a rotation within this counts as reached (default 0.1)")
-    p.add_argument("--tolerance-mm", type=positive("--tolerance-mm", "mm"), default=0.5,
+    p.add_argument("--tolerance-mm", metavar="MM", default="0.5",
                    help="a position within this counts as reached (default 0.5)")
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_inverse)

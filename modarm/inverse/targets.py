@@ -31,6 +31,11 @@ W_MM = 1.0
 TOLERANCE_DEG = 0.1
 TOLERANCE_MM = 0.5
 
+#: the largest target accepted: far beyond any arm (100 turns, 100 m), small enough that
+#: the misfit's squares stay finite
+MAX_ROTATION_DEG = 36000.0
+MAX_POSITION_MM = 1.0e5
+
 ROTATION, POSITION = "tip.rotation_deg", "tip.position_mm"
 TARGET_KEYS = (ROTATION, POSITION)
 
@@ -61,6 +66,9 @@ class Targets:
             r = float(self.rotation_deg)
             if not math.isfinite(r):
                 raise ConfigError(f"{ROTATION} must be a finite number of degrees, got {self.rotation_deg}")
+            if abs(r) > MAX_ROTATION_DEG:
+                raise ConfigError(f"{ROTATION} must be at most {MAX_ROTATION_DEG:g} deg in "
+                                  f"magnitude, got {r:g}")
             object.__setattr__(self, "rotation_deg", r)
         if self.position_mm is not None:
             try:
@@ -71,6 +79,9 @@ class Targets:
             if len(v) != 3 or not all(math.isfinite(c) for c in v):
                 raise ConfigError(f"{POSITION} must be three finite numbers X,Y,Z in mm, got "
                                   f"{self.position_mm!r}")
+            if max(abs(c) for c in v) > MAX_POSITION_MM:
+                raise ConfigError(f"{POSITION} must be within {MAX_POSITION_MM:g} mm of the base "
+                                  f"in each coordinate, got {', '.join(f'{c:g}' for c in v)}")
             object.__setattr__(self, "position_mm", v)
         for name in ("tolerance_deg", "tolerance_mm"):
             t = float(getattr(self, name))
@@ -128,9 +139,15 @@ def parse_target(text: str, option: str = "--target") -> tuple[str, Any]:
     if key == ROTATION:
         if len(numbers) != 1:
             raise ConfigError(f"{key}: expected one angle in degrees, got {value!r}", field=option)
+        if abs(numbers[0]) > MAX_ROTATION_DEG:
+            raise ConfigError(f"{key}: at most {MAX_ROTATION_DEG:g} deg in magnitude, got "
+                              f"{numbers[0]:g}", field=option)
         return key, numbers[0]
     if len(numbers) != 3:
         raise ConfigError(f"{key}: expected three numbers X,Y,Z in mm, got {value!r}", field=option)
+    if max(abs(v) for v in numbers) > MAX_POSITION_MM:
+        raise ConfigError(f"{key}: each coordinate at most {MAX_POSITION_MM:g} mm in magnitude, "
+                          f"got {value!r}", field=option)
     return key, tuple(numbers)
 
 
@@ -183,4 +200,4 @@ def misfit(targets: Targets, rotation_deg: float, position_mm) -> Misfit:
 
 
 __all__ = ["Targets", "Misfit", "misfit", "parse_target", "TARGET_KEYS", "ROTATION", "POSITION",
-           "W_DEG", "W_MM", "TOLERANCE_DEG", "TOLERANCE_MM"]
+           "W_DEG", "W_MM", "TOLERANCE_DEG", "TOLERANCE_MM", "MAX_ROTATION_DEG", "MAX_POSITION_MM"]
