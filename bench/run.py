@@ -4,8 +4,9 @@
 
 study_bench.py first, then sim_bench.py, rerun_sink_bench.py, serial_latency.py,
 architecture_bench.py (today's code against the commit before the architecture issue),
-explore_bench.py (design sweeps on 1 and 2 workers against a plain loop) and
-full3d_bench.py (3D solves and the 3D cap opening against the C3 path).
+explore_bench.py (design sweeps on 1 and 2 workers against a plain loop),
+full3d_bench.py (3D solves and the 3D cap opening against the C3 path) and
+inverse_bench.py (one inverse solve against one forward solve of the same arm).
 Benchmarks report; they never fail the run (exit status 0 unless a bench crashes).
 """
 from __future__ import annotations
@@ -17,7 +18,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 BENCHES = ("study_bench.py", "sim_bench.py", "rerun_sink_bench.py", "serial_latency.py",
-           "architecture_bench.py", "explore_bench.py", "experiments_bench.py", "full3d_bench.py")
+           "architecture_bench.py", "explore_bench.py", "experiments_bench.py", "full3d_bench.py",
+           "inverse_bench.py")
 
 
 def main() -> int:
