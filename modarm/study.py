@@ -146,8 +146,12 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
 
     Parameters
     ----------
-    progress : callable (done, total, name), optional
-        Called as each arrangement's branch is done.
+    progress : callable (done, total, what), optional
+        ``done`` of ``total`` (the 27 arrangements) in whole numbers, called as it grows
+        from 0 at the start: while the branches are swept each counts for the pressure
+        it reached, in full once its branch ends (``what``: ``"swept to 0.21 MPa"``),
+        then (with ``check_3d``: the larger part of the work) as each is checked
+        (``what``: its name).
     energy : (C3Model, orbits), optional
         A graph built by :func:`study_energy` (lets a caller time the sweep alone).
     lockstep : bool
@@ -165,6 +169,10 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
         When the rest shape itself is not a stable equilibrium (materials that cannot
         hold the module up).
     """
+    arrangements = all_arrangements()
+    active = [a for a in arrangements if not a.degenerate]
+    tell = _StudyProgress(progress, len(arrangements), [a.name for a in active], config.pmax_mpa,
+                          sweep_share=0.4 if check_3d else 1.0)   # the 3D checks: ~60 % of the time
     E, orbits = energy or study_energy(config)
     problem = E.problem
     rest = solve(problem, E.rest.q, E.params(0.0, installed=np.zeros(len(orbits))))
@@ -173,8 +181,6 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
                           f"and a {config.strut_length_mm:g} mm strut: {rest.message}")
     h0 = float(rest.x[6])
     distance = E.min_strut_distance
-    arrangements = all_arrangements()
-    active = [a for a in arrangements if not a.degenerate]
 
     def trace_of(arr):
         inst = np.array([1.0 if o in arr.orbits else 0.0 for o in orbits])
@@ -182,14 +188,23 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
         # base + p·slope is E.params(p · inst, installed=inst) exactly, without repacking
         base = E.params(0.0, installed=inst)
         slope = E.params(inst, installed=inst) - base
-        return study_trace(problem, rest.x, lambda p: base + p * slope, distance,
-                           pmax=config.pmax_mpa, dp=config.dp_mpa, contact_mm=config.contact_mm)
+
+        def params_at(p, name=arr.name):
+            tell.reached(name, p)
+            return base + p * slope
+        if progress is None:
+            return study_trace(problem, rest.x, lambda p: base + p * slope, distance,
+                               pmax=config.pmax_mpa, dp=config.dp_mpa, contact_mm=config.contact_mm)
+        return tell.counted(arr.name, study_trace(
+            problem, rest.x, params_at, distance, pmax=config.pmax_mpa, dp=config.dp_mpa,
+            contact_mm=config.contact_mm))
 
     if lockstep:
         branches = drive_many(problem, _mapped(E), [trace_of(a) for a in active])
     else:
         branches = [drive(problem, trace_of(a)) for a in active]
     by_name = dict(zip((a.name for a in active), branches))
+    tell.swept()
     check = (check_3d if isinstance(check_3d, ModuleCheck)
              else study_check_3d(config, orbits) if check_3d else None)
     rest_check = None
@@ -207,11 +222,57 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
                 [check.model.params(pt.pressure_mpa * inst, installed=inst) for pt in pts]))
         results.append(ArrangementResult(arr, branch, h0, checks))
         solves += branch.solves if branch is not None else 0
-        if progress:
-            progress(k, len(arrangements), arr.name)
+        tell.checked(k, arr.name)
     classes = _mirror_classes(results)
     return StudyResult(config, rest.x, distance(rest.x), tuple(results), _select(classes),
                        solves, classes, rest_check)
+
+
+class _StudyProgress:
+    """The study's ``progress(done, total, what)`` in whole arrangements, called only when
+    the number grows: the sweep is ``sweep_share`` of the work, an arrangement counting
+    for the pressure its branch reached (a branch that stops early, at contact or a snap,
+    counts in full once the sweep is over; a degenerate arrangement is not swept), the
+    3D checks the rest, one arrangement each."""
+
+    def __init__(self, progress, total: int, swept_names, pmax: float, sweep_share: float):
+        self.progress, self.total, self.pmax, self.share = progress, total, pmax, sweep_share
+        self.at = {name: 0.0 for name in swept_names}
+        self.fraction = float(total - len(self.at))   # degenerate ones: nothing to sweep
+        self.done, self.front = -1, 0.0
+        self._tell(0.0, 0, "sweeping")
+
+    def reached(self, name: str, p: float, ended: bool = False) -> None:
+        p = min(float(p), self.pmax)
+        if not ended:
+            self.front = max(self.front, p)
+        if p > self.at[name]:
+            self.fraction += (p - self.at[name]) / self.pmax
+            self.at[name] = p
+            self._tell(self.fraction, 0, f"swept to {self.front:.3g} MPa")
+
+    def counted(self, name: str, trace):
+        """``trace`` (a continuation's generator), the branch counted in full when it
+        ends (at contact or a snap, below p_max)."""
+        branch = yield from trace
+        self.reached(name, self.pmax, ended=True)
+        return branch
+
+    def swept(self) -> None:
+        self.fraction = float(self.total)
+        self._tell(self.fraction, 0, "swept")
+
+    def checked(self, k: int, name: str) -> None:
+        self._tell(float(self.total), k, name, last=k == self.total)
+
+    def _tell(self, swept: float, checked: int, what: str, last: bool = False) -> None:
+        if self.progress is None:
+            return
+        work = self.share * swept + (1.0 - self.share) * checked
+        done = self.total if last else min(self.total, int(work + 1e-9))
+        if done > self.done or last and done == self.total and self.done < self.total:
+            self.done = done
+            self.progress(done, self.total, what)
 
 
 def _mapped(E: C3Model) -> MappedFGH:

@@ -144,6 +144,25 @@ def test_progress_callbacks_are_called_in_order():
     assert seen[-1][0] == seen[-1][1] and [d for d, _ in seen] == sorted(d for d, _ in seen)
 
 
+def test_study_progress_moves_during_the_sweep():
+    """The bar has something to show while the branches are swept (most of a study
+    without the 3D check), not only once they are all done: 0 at the start, the sweep's
+    pressure as it goes, then each arrangement's 3D check."""
+    for check_3d in (False, True):
+        seen = []
+        modarm.run_study(check_3d=check_3d, progress=lambda done, total, what: seen.append((done, total, what)))
+        done = [d for d, _, _ in seen]
+        assert seen[0] == (0, 27, "sweeping") and done[-1] == 27 and all(t == 27 for _, t, _ in seen)
+        assert done == sorted(set(done)) and all(isinstance(d, int) for d in done)   # each number once
+        sweep = [(d, w) for d, _, w in seen if w.startswith("swept to ")]
+        assert len(sweep) >= (20 if not check_3d else 8), seen
+        pressures = [float(w.split()[2]) for _, w in sweep]
+        assert pressures == sorted(pressures) and 0 < pressures[0] < 0.1 and pressures[-1] <= 0.4
+        if check_3d:   # the checks: named by arrangement, the larger part of the bar
+            checked = [w for d, _, w in seen if w.startswith("(")]
+            assert len(checked) >= 14 and checked[-1] == seen[-1][2]
+
+
 def test_docs_examples_run(tmp_path, monkeypatch):
     """Every ```python block of docs/api.md runs as written (from the repository root)."""
     monkeypatch.chdir(ROOT)
