@@ -508,3 +508,43 @@ def test_a_missing_materials_file_is_named_by_its_flag(tmp_path, capsys, argv):
     assert status == 2
     assert one_line(err) == (f"modarm: {mats}:1: thread.table: cannot read "
                              f"'gone.csv': No such file or directory")
+
+
+# ---------------------------------------------------------------- mocap's outputs and progress
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    from modarm.config.materials import default_materials
+    from modarm.experiments.module import measured_module
+    from modarm.experiments.recording import write_generic_csv
+    from modarm.experiments.synthetic import make_recording
+    from modarm.physics.arrangements import lookup
+    module = measured_module(lookup("(A11 A21, A12 C22)"), default_materials())
+    path = tmp_path_factory.mktemp("mocap") / "rec.csv"
+    rec = make_recording(module, [0.0, 0.1, 0.2], seed=3, missing={1: ("A11",), 2: ("B12", "C22")})
+    write_generic_csv(rec.recording, path)   # two frames to estimate: mocap's long work
+    return path
+
+
+def test_mocap_plots_are_checked_before_the_analysis(recording, tmp_path, capsys):
+    """--plots into a file or /proc was found only after the analysis, the --json
+    already written, without the flag's name; now refused first, as --json is."""
+    log = tmp_path / "o.json"
+    for bad, message in ((recording, f"'{recording}' is a file, not a folder"),
+                         ("/proc/modarm-x", "cannot write '/proc/modarm-x'")):
+        status, out, err = cli(capsys, "mocap", recording, "--json", log, "--plots", bad)
+        assert status == 2 and out == "" and not log.exists()
+        assert one_line(err).startswith(f"modarm: --plots: {message}"), err
+
+
+def test_mocap_is_quiet_on_request(recording, tmp_path, capsys, monkeypatch):
+    """mocap's bar is the project's (modarm.progress: a terminal only, after a second),
+    and --quiet turns it off as in study, calibrate and explore."""
+    from modarm import progress
+    made = []
+    monkeypatch.setattr(progress, "bar", lambda *a, **k: made.append((a, k)) or progress._NoBar())
+    monkeypatch.setattr(progress, "showing", lambda show=None, stream=None: True)
+    status, out, err = cli(capsys, "mocap", recording, "--quiet")
+    assert status == 0 and err == "" and made == []
+    status, out, err = cli(capsys, "mocap", recording)
+    assert status == 0 and err == ""
+    assert [a[:3] for a, _ in made] == [(2, "estimating frames", "frame")]

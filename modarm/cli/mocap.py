@@ -1,27 +1,11 @@
 """``modarm mocap``: torsion and height from a motion-capture recording (paper §II-D)."""
 from __future__ import annotations
 
-import sys
 import time
 
 from ..errors import ConfigError
-from .common import materials_arg, positive, write_json, writable
-
-
-def _progress(label: str):
-    """A tqdm bar on a terminal (stderr), else None."""
-    if not sys.stderr.isatty():
-        return None
-    from tqdm import tqdm
-    bar = {}
-
-    def tell(done: int, total: int) -> None:
-        if "b" not in bar:
-            bar["b"] = tqdm(total=total, desc=label, file=sys.stderr, leave=False)
-        bar["b"].update(done - bar["b"].n)
-        if done >= total:
-            bar["b"].close()
-    return tell
+from .common import (add_quiet, materials_arg, positive, write_json,
+                     writable, writable_dir)
 
 
 def _int(option: str, lo: int, hi: int | None = None):
@@ -50,11 +34,15 @@ def cmd_mocap(args) -> int:
     for option, path in (("--json", args.json), ("--csv", args.csv), ("--rrd", args.rrd)):
         if path:
             writable(path, option)
+    if args.plots:   # before the work, as every output (and matplotlib, which it needs)
+        writable_dir(args.plots, "--plots")
+        from ..plots import require_matplotlib
+        require_matplotlib()
     materials = materials_arg(args.materials)
     t0 = time.perf_counter()
     rec = load_recording(args.file, args.format, args.mapping)
     res = analyse_recording(rec, settings, arrangement=arrangement, materials=materials,
-                            progress=_progress("estimating frames"))
+                            progress=False if args.quiet else None)   # the API: a bar on a terminal
     wall = time.perf_counter() - t0
     s = res.summary
     print(f"{rec.source}: {s['frames']} frames ({rec.units}), {s['analysed']} analysed, "
@@ -123,4 +111,5 @@ def add(sub) -> None:
     p.add_argument("--csv", metavar="PATH")
     p.add_argument("--plots", metavar="DIR", help="Fig. 11 as PNG (needs matplotlib)")
     p.add_argument("--rrd", metavar="PATH", help="a rerun recording of markers, vertices and model")
+    add_quiet(p)
     p.set_defaults(func=cmd_mocap)
