@@ -66,8 +66,7 @@ class _Package(types.ModuleType):
 
     @property
     def explore(self):
-        from .api import explore
-        return explore
+        return __getattr__("explore")     # the lazy export, as every other name
 
     @explore.setter
     def explore(self, value):   # the import system's setattr of the subpackage
