@@ -6,6 +6,7 @@ docs/api.md).  The CLI (:mod:`modarm.cli`) is a thin layer over these functions.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
@@ -421,6 +422,9 @@ class ArmResult:
     gripper_aperture_mm : float or None
     stability : dict or None
         The 3D check (``stable_3d``, ``min_eigenvalue``, the softest mode), when asked.
+    modes : tuple of dict
+        The natural modes, when asked (``frequency_hz``, ``kind``, ``vertex_motion_mm``,
+        ``shape``: the motion in the arm's coordinates).
     """
 
     arm: object
@@ -431,6 +435,7 @@ class ArmResult:
     gripper_aperture_mm: float | None
     stability: Mapping | None
     report: Mapping = field(repr=False)
+    modes: tuple = field(default=(), repr=False)
 
     @property
     def psi_deg(self) -> list[float]:
@@ -456,16 +461,18 @@ class ArmResult:
         checks.write_atomically(path, json.dumps(self.report, indent=1) + "\n", "the arm JSON")
 
     def write_rrd(self, path: str | Path) -> None:
-        """A rerun recording of the resting (t = 0 s) and the loaded (t = 1 s) arm
+        """A rerun recording of the resting (t = 0 s) and the loaded (t = 1 s) arm, then
+        each natural mode (when asked) swinging once a second from t = 2 s
         (``modarm arm --rrd``)."""
         checks.output_file(path, "path")
         _write_arm_rrd(path, self.arm, self.rest, self.state, self.report["loads"]["pressures_mpa"],
-                       self.report.get("arm", getattr(self.arm, "name", "arm")))
+                       self.report.get("arm", getattr(self.arm, "name", "arm")), self.modes)
 
 
 def solve(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: float = 0.0,
           force_n: float = 0.0, gravity: bool = True, extra: Mapping[str, float] | None = None,
-          stability: bool = False, model: str | None = None, **loads) -> ArmResult:
+          stability: bool = False, model: str | None = None, modes: int = 0, dynamics=None,
+          **loads) -> ArmResult:
     """What an arm does under pressures and a tip load: ``modarm arm``, as a call.
 
     The loads are applied quasi-statically from the resting pose (zero pressure, the
@@ -490,6 +497,13 @@ def solve(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: floa
         The module types' run-time parameters by ``module.name``.
     stability : bool
         Also check the state for stability in 3D (``modarm arm`` does by default).
+    modes : int
+        Also the ``modes`` lowest natural frequencies and mode shapes at the state
+        (``modarm arm --modes N``; from the energy's Hessian and the mass matrix,
+        docs/dynamics.md): ``result.modes``, the JSON's ``modes``.
+    dynamics : DynamicsConfig, optional
+        The masses' split for ``modes`` (default: the defaults of an arm file's
+        ``dynamics:`` section; :meth:`LoadedArm.dynamics_config` gives a file's).
     loads
         ``force_vec``, ``torque_vec`` (3D model), ``hold_lateral``: see
         :meth:`modarm.arm.Arm.params`.
@@ -516,6 +530,11 @@ def solve(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: floa
         report["arm"] = arm.name
         if stability:
             report.update(stability_report(arm, state))
+        found = ()
+        if modes:
+            from .arm.dynamics import modes_report
+            found = tuple(modes_report(arm, state, int(modes), dynamics))
+            report["modes"] = [{k: v for k, v in m.items() if k != "shape"} for m in found]
     mods = tuple(ModuleResult(
         m["name"], m["type"], m["psi_deg"], m["psi_from_rest_deg"], m["height_mm"],
         m["height_ratio"], m.get("bend_deg"),
@@ -525,25 +544,40 @@ def solve(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: floa
                   tuple(t["position_mm"]), tuple(t["rest_position_mm"]),
                   tuple(t["position_world_mm"]), tuple(tuple(r) for r in t["orientation"]))
     return ArmResult(arm, rest, state, mods, tip, report["gripper_aperture_mm"],
-                     report.get("stability"), report)
+                     report.get("stability"), report, found)
 
 
 _MODULE_KEYS = {"name", "type", "psi_deg", "height_mm", "psi_from_rest_deg", "height_ratio",
                 "r1_mm", "r2_mm", "bend_deg", "bend_direction_deg"}
 
 
-def _write_arm_rrd(path, arm, rest, state, pressures, name) -> None:
+#: a mode drawn in the recording: its largest vertex motion (mm), frames per swing
+MODE_AMPLITUDE_MM, MODE_FRAMES = 10.0, 24
+
+
+def _write_arm_rrd(path, arm, rest, state, pressures, name, modes=()) -> None:
+    """t = 0 s the resting pose, t = 1 s the loaded state; then mode k (k = 0, 1, ...)
+    swings once over t = 2 + k .. 3 + k s at 10 mm largest vertex motion, its frequency
+    and kind logged as a message at its start."""
     from .arm.drawing import drawing
+    from .arm.statics import state_of
     from .run.rerun_sink import RerunSink
     from .telemetry import ModuleTelemetry, Telemetry
     sink = RerunSink(str(path), recording_name=f"modarm arm {name}")
-    for t, st in ((0.0, rest), (1.0, state)):
+    frames = [(0.0, rest), (1.0, state)]
+    for k, m in enumerate(modes):
+        sink.message(2.0 + k, f"mode {k + 1}: {m['frequency_hz']:.3f} Hz, {m['kind']}")
+        for j in range(MODE_FRAMES + 1):
+            a = MODE_AMPLITUDE_MM * math.sin(2 * math.pi * j / MODE_FRAMES)
+            frames.append((2.0 + k + j / MODE_FRAMES,
+                           state_of(arm, state.x + a * m["shape"], state.params)))
+    for t, st in frames:
         sink.state(t, Telemetry(
             modules=tuple(ModuleTelemetry(m.name, p, h)
                           for m, p, h in zip(arm.modules, st.psi_deg, st.height_mm)),
             tip_rotation_deg=st.tip_rotation_abs_deg - rest.tip_rotation_abs_deg,
             tip_position_mm=st.tip_position_mm, tip_orientation=st.tip_orientation,
-            drawing=drawing(arm, st, pressures if st is state else {})))
+            drawing=drawing(arm, st, pressures if st is not rest else {})))
     sink.close()
 
 

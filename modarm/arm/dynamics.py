@@ -45,7 +45,8 @@ class DynamicsConfig:
     step_s : float or None
         The integration step; None: the run's tick.
     mass_scale : float
-        Every mass times this (1: as built; → 0: the quasi-static limit).
+        Every mass times s and the damping times √s (1: as built; → 0: the quasi-static
+        limit): the damping ratio of every mode stays as it is, its period shrinks by √s.
     """
 
     end_mass_fraction: float = END_MASS_FRACTION
@@ -65,7 +66,9 @@ class ArmDynamics:
         c = self.config
         masses = [c.mass_scale * m.mass_kg for m in arm.modules]
         self.Mv = vertex_mass_matrix(masses, c.mass_scale * arm.payload_kg, c.end_mass_fraction)
-        self.elements = arm_elements(arm.model.modules, c.damping)
+        root = math.sqrt(c.mass_scale)          # the same damping ratio at every mass scale
+        self.elements = arm_elements(arm.model.modules, Damping(
+            root * c.damping.thread_ns_per_mm, root * c.damping.muscle_ns_per_mm))
         self.integrator = VariationalIntegrator(arm.model, self.Mv, self.elements)
         self._groups = self._muscle_groups()
 
@@ -154,6 +157,26 @@ class ArmDynamics:
         return modes(self.arm.model, self.Mv, state.x, state.params, n)
 
 
+def _describe_c3(arm: Arm, state: ArmState, z: np.ndarray) -> dict:
+    """A C3 mode: twist or stretch (whichever moves the tip triangle's corners more),
+    and the module whose own shape changes most."""
+    kin = arm.model.kinematics
+    e = 1e-4
+    plus, minus = state.x + e * z, state.x - e * z
+    rp, cp, _ = kin.tip(plus, state.params)
+    rm, cm, _ = kin.tip(minus, state.params)
+    axial = float(abs(cp[2] - cm[2]) / (2 * e))
+    twist = abs(rp - rm) / (2 * e)
+    top = np.vstack(kin.world_vertices(state.x))[-3:]          # the tip triangle (A22 B22 C22)
+    radius = float(np.linalg.norm(top - top.mean(axis=0), axis=1).mean())
+    own = []
+    for mm, qp, qm in zip(arm.model.modules, kin.module_coords(plus), kin.module_coords(minus)):
+        own.append(float(np.abs(mm.vertices(qp) - mm.vertices(qm)).max()) / (2 * e))
+    return {"kind": "twist" if twist * radius > axial else "stretch",
+            "direction": [0.0, 0.0, 1.0], "module": arm.modules[int(np.argmax(own))].name,
+            "axial_mm": axial, "twist_deg": math.degrees(twist)}
+
+
 def describe_modes(arm: Arm, state: ArmState, freqs, shapes) -> list[dict]:
     """What each mode does (the same words as the stability report's softest mode)."""
     from .stability import describe_mode
@@ -163,16 +186,29 @@ def describe_modes(arm: Arm, state: ArmState, freqs, shapes) -> list[dict]:
         if arm.family == "full3d":
             d = describe_mode(arm3, state.x, state.params, z)
         else:
-            kin = arm.model.kinematics
-            e = 1e-4
-            rp, cp, _ = kin.tip(state.x + e * z, state.params)
-            rm, cm, _ = kin.tip(state.x - e * z, state.params)
-            d = {"kind": "twist/stretch", "direction": [0.0, 0.0, 1.0],
-                 "axial_mm": float(abs(cp[2] - cm[2]) / (2 * e)),
-                 "twist_deg": math.degrees(abs(rp - rm) / (2 * e))}
+            d = _describe_c3(arm, state, z)
         out.append({"frequency_hz": float(f), **d})
     return out
 
 
-__all__ = ["DynamicsConfig", "ArmDynamics", "describe_modes", "Damping", "ValveFlow",
+def modes_report(arm: Arm, state: ArmState, n: int = 6,
+                 config: DynamicsConfig | None = None) -> list[dict]:
+    """The n lowest natural modes about an equilibrium, for ``modarm arm --modes``'s JSON:
+    per mode ``frequency_hz``, what it does (``kind``, ``direction``, the tip's motion per
+    mm of largest vertex motion, as the stability report's softest mode) and
+    ``vertex_motion_mm`` (every vertex's motion, base frame, module by module in the
+    order of physics.md §1, scaled to 1 mm largest)."""
+    if n < 1:
+        return []
+    dyn = ArmDynamics(arm, config)
+    freqs, shapes = dyn.modes(state, n)
+    out = describe_modes(arm, state, freqs, shapes)
+    _, J = arm.model.kinematics.vertex_jacobian(state.x)
+    for d, z in zip(out, shapes.T):
+        d["vertex_motion_mm"] = [[round(float(v), 6) for v in row] for row in (J @ z).reshape(-1, 3)]
+        d["shape"] = z
+    return out
+
+
+__all__ = ["DynamicsConfig", "ArmDynamics", "describe_modes", "modes_report", "Damping", "ValveFlow",
            "P_ATM_PA", "step_pressure"]

@@ -176,6 +176,13 @@ def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
                              f"modules bent {', '.join(f'{b:.1f}' for b in to['bend_deg'])} deg")
             else:
                 lines.append(f"  in 3D: {report.get('settle_note', 'no stable state near it')}")
+    if report.get("modes"):
+        lines.append("  natural modes (Hz):")
+        for k, m in enumerate(report["modes"], 1):
+            where = f", mostly in {m['module']}" if "module" in m else ""
+            f = m["frequency_hz"]
+            lines.append(f"    {k:2d}  {f:8.3f}{'  (unstable: imaginary)' if f < 0 else ''}  "
+                         f"{m['kind']}{where}")
     return lines
 
 

@@ -15,6 +15,10 @@ def scalar_or_vector(option: str, text: str) -> tuple[float, list[float] | None]
     return 0.0, [finite(option)(t) for t in parts]
 
 
+#: the most natural modes --modes reports
+MAX_MODES = 100
+
+
 def cmd_arm(args) -> int:
     from ..arm.report import arm_report, stability_report, summary_lines
     from ..arm.statics import predict
@@ -33,6 +37,8 @@ def cmd_arm(args) -> int:
             raise ConfigError(f"{name}={value} MPa is outside 0 .. {limit} MPa (the limit of "
                               f"{'valve ' + vid if vid else 'the supply'})", field="--pressure")
         pressures[name] = value
+    if args.modes is not None and not 1 <= args.modes <= MAX_MODES:
+        raise ConfigError(f"{args.modes} modes asked: 1 .. {MAX_MODES}", field="--modes")
     torque, torque_vec = scalar_or_vector("--torque", args.torque)
     force, force_vec = scalar_or_vector("--force", args.force)
     for option, path in (("--json", args.json), ("--rrd", args.rrd)):
@@ -62,29 +68,21 @@ def cmd_arm(args) -> int:
     report["arm"] = loaded.spec.name
     if not args.no_stability:
         report.update(stability_report(arm, state))
+    modes = ()
+    if args.modes:
+        from ..arm.dynamics import modes_report
+        modes = modes_report(arm, state, args.modes, loaded.dynamics_config())
+        report["modes"] = [{k: v for k, v in m.items() if k != "shape"} for m in modes]
     print("\n".join(summary_lines(arm, report, gravity=gravity)))
     if args.json:
         write_json(args.json, report)
         print(f"wrote {args.json}")
     if args.rrd:
-        _write_rrd(args.rrd, arm, rest, state, pressures, loaded.spec.name)
-        print(f"wrote {args.rrd} (t = 0 s: resting pose, t = 1 s: loaded)")
+        from ..api import _write_arm_rrd
+        _write_arm_rrd(args.rrd, arm, rest, state, pressures, loaded.spec.name, modes)
+        swings = f", t = 2 .. {2 + len(modes)} s: the modes" if modes else ""
+        print(f"wrote {args.rrd} (t = 0 s: resting pose, t = 1 s: loaded{swings})")
     return 0
-
-
-def _write_rrd(path, arm, rest, state, pressures, name) -> None:
-    from ..arm.drawing import drawing
-    from ..run.rerun_sink import RerunSink
-    from ..telemetry import ModuleTelemetry, Telemetry
-    sink = RerunSink(path, recording_name=f"modarm arm {name}")
-    for t, st in ((0.0, rest), (1.0, state)):
-        sink.state(t, Telemetry(
-            modules=tuple(ModuleTelemetry(m.name, p, h)
-                          for m, p, h in zip(arm.modules, st.psi_deg, st.height_mm)),
-            tip_rotation_deg=st.tip_rotation_abs_deg - rest.tip_rotation_abs_deg,
-            tip_position_mm=st.tip_position_mm, tip_orientation=st.tip_orientation,
-            drawing=drawing(arm, st, pressures if st is state else {})))
-    sink.close()
 
 
 def add(sub) -> None:
@@ -108,6 +106,9 @@ def add(sub) -> None:
     p.add_argument("--no-stability", action="store_true",
                    help="skip the 3D stability check of the state")
     p.add_argument("--no-gravity", action="store_true")
+    p.add_argument("--modes", metavar="N", type=int, nargs="?", const=6, default=None,
+                   help="the N (default 6) lowest natural frequencies and mode shapes at the "
+                        "state, from the Hessian and the mass matrix (the arm file's dynamics:)")
     p.add_argument("--json", metavar="PATH")
     p.add_argument("--rrd", metavar="PATH")
     p.set_defaults(func=cmd_arm)

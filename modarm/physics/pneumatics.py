@@ -106,7 +106,8 @@ def step_pressure(valve: ValveFlow, p_pa: float, source_pa: float, V_mm3: float,
     dVdt = dV_mm3 * 1e-9 / h
     lo, hi = min(p_pa, source_pa), max(p_pa, source_pa)
     # the volume's own change can push p a little outside [p, source]
-    pad = abs(p_pa * dVdt * h / max(V, 1e-15)) + 1.0
+    # (a fixed volume stays within [p, source]: venting never goes below the atmosphere)
+    pad = abs(p_pa * dVdt * h / max(V, 1e-15)) + (1.0 if dVdt else 0.0)
     lo, hi = max(lo - pad, 1.0), hi + pad
 
     def residual(p):

@@ -2,7 +2,10 @@
 
 Keys of the written document (see ``docs/sequences.md``)::
 
-    steps       [{name, cycle, planned_s, start_s, end_s}]       s from the run start
+    steps       [{name, cycle, planned_s, start_s, end_s, response}]   s from the run start;
+                response: how the tip answered the step (:func:`step_response`):
+                {rotation: {change_deg, overshoot_deg, overshoot_pct, settling_s},
+                 position: {change_mm, overshoot_mm, settling_s}, settled}
     valves      [{t_s, valve, state (true = energised), pressure_mpa}]
     io          [{t_s, dir ("tx"/"rx"), hex, note}]
     messages    [{t_s, text}]
@@ -38,6 +41,50 @@ from modarm.telemetry import Telemetry
 
 #: progress keys of the cycles when the run has no task (kept for a stable format)
 _NO_TASK_KEYS = ("cap_rotation_deg", "cap_angle_deg")
+#: a step's settling band: 2 % of its change, and at least this much (deg, mm)
+SETTLE_FRACTION, SETTLE_MIN_DEG, SETTLE_MIN_MM = 0.02, 0.2, 0.2
+#: a step is settled when its tip stayed within the band for at least its last this long, s
+SETTLED_FOR_S = 0.05
+
+
+def step_response(t, rotation_deg, position_mm, t_start: float, t_end: float) -> dict:
+    """How the tip answered one step, from its samples within the step (the first at the
+    step's start; the last sample's value taken as where the step ends).
+
+    rotation: ``change_deg`` (end − start), ``overshoot_deg`` (the farthest the rotation
+    went beyond its end value in the direction of the change, ≥ 0), ``overshoot_pct``
+    (of the change; None below 0.5 deg), ``settling_s`` (from the step's start to the
+    last sample outside the band ±max(2 % of the change, 0.2 deg) about the end value;
+    0 when none is outside).  position: the same for the tip's position (the overshoot
+    along the direction of the change, the band on the distance to the end point, mm).
+    ``settled``: both stayed within their bands for the step's last 50 ms, so the end
+    value is a resting value and not a point of a swing."""
+    import numpy as np
+    t = np.asarray(t, float)
+    r = np.asarray(rotation_deg, float)
+    P = np.asarray(position_mm, float).reshape(len(t), 3)
+
+    def settling(outside):
+        idx = np.flatnonzero(outside)
+        return 0.0 if len(idx) == 0 else round(float(t[idx[-1]] - t_start), 9)
+
+    dr = float(r[-1] - r[0])
+    beyond = (r - r[-1]) * (1.0 if dr >= 0 else -1.0)
+    over = max(0.0, float(beyond.max()))
+    band_r = max(SETTLE_FRACTION * abs(dr), SETTLE_MIN_DEG)
+    ts_r = settling(np.abs(r - r[-1]) > band_r)
+    dP = P[-1] - P[0]
+    dp = float(np.linalg.norm(dP))
+    dist = np.linalg.norm(P - P[-1], axis=1)
+    over_p = max(0.0, float(((P - P[-1]) @ (dP / dp)).max())) if dp > 1e-9 else 0.0
+    band_p = max(SETTLE_FRACTION * dp, SETTLE_MIN_MM)
+    ts_p = settling(dist > band_p)
+    quiet = t_end - t_start - SETTLED_FOR_S
+    return {"rotation": {"change_deg": dr, "overshoot_deg": over,
+                         "overshoot_pct": 100.0 * over / abs(dr) if abs(dr) >= 0.5 else None,
+                         "settling_s": ts_r},
+            "position": {"change_mm": dp, "overshoot_mm": over_p, "settling_s": ts_p},
+            "settled": bool(ts_r <= quiet and ts_p <= quiet)}
 
 
 class RunLog:
@@ -66,6 +113,8 @@ class RunLog:
         self.aborted: str | None = None
         self._cycle_tip: dict[int, list[float]] = {}
         self._cycle_cap: dict[int, list[float]] = {}
+        #: the current step's tip samples (t, rotation, x, y, z)
+        self._samples: list[tuple[float, float, float, float, float]] = []
         self._cycle = 0
         self._last_t = 0.0
         self._wall0 = time.perf_counter()
@@ -81,7 +130,7 @@ class RunLog:
     # ------------------------------------------------------------------ RunSink
     def step(self, t_s: float, name: str, cycle: int, planned_s: float) -> None:
         if self.steps:
-            self.steps[-1]["end_s"] = t_s
+            self._end_step(t_s)
         self.steps.append({"name": name, "cycle": int(cycle), "planned_s": planned_s,
                            "start_s": t_s, "end_s": None})
         self._cycle = int(cycle)
@@ -102,6 +151,9 @@ class RunLog:
         tip = state.tip_rotation_deg
         if tip is not None and self._cycle > 0:
             self._cycle_tip.setdefault(self._cycle, []).append(float(tip))
+        if tip is not None and state.tip_position_mm is not None and self.steps:
+            x, y, z = state.tip_position_mm
+            self._samples.append((t_s, float(tip), float(x), float(y), float(z)))
         task = state.task
         if task is not None:
             if task.summary is not None:
@@ -142,7 +194,7 @@ class RunLog:
             return
         self._closed = True
         if self.steps and self.steps[-1]["end_s"] is None:
-            self.steps[-1]["end_s"] = self._last_t
+            self._end_step(self._last_t)
         self.wall_s = time.perf_counter() - self._wall0
         if self.json_path is not None:
             self._write(json.dumps(self.as_dict(), indent=1))
@@ -167,6 +219,19 @@ class RunLog:
             raise OutputError(f"{exc}; saved it as '{spare}'") from None
 
     # --------------------------------------------------------------- summaries
+    def _end_step(self, t_s: float) -> None:
+        """Close the current step at t_s, with its tip's response (None: no samples)."""
+        step = self.steps[-1]
+        step["end_s"] = t_s
+        samples = [s for s in self._samples if s[0] <= t_s + 1e-12]
+        # the step's first sample is the state it started from (the sample at its start)
+        step["response"] = None
+        if len(samples) >= 2:
+            import numpy as np
+            a = np.array(samples)
+            step["response"] = step_response(a[:, 0], a[:, 1], a[:, 2:], step["start_s"], t_s)
+        self._samples = self._samples[-1:] if self._samples else []
+
     def _seen(self, t_s: float) -> None:
         self._last_t = max(self._last_t, t_s)
 
