@@ -548,3 +548,61 @@ def test_mocap_is_quiet_on_request(recording, tmp_path, capsys, monkeypatch):
     status, out, err = cli(capsys, "mocap", recording)
     assert status == 0 and err == ""
     assert [a[:3] for a, _ in made] == [(2, "estimating frames", "frame")]
+
+
+# ---------------------------------------------------------------- plugin authors
+PLUGIN_MISTAKES = '''
+import math
+from dataclasses import dataclass
+
+from modarm_modules.torsion import TorsionModule
+
+
+@dataclass
+class LooseParams:
+    strut_length_mm: float = 130.0
+    mass_g: float = 80.0
+
+
+class Loose(TorsionModule):
+    """Params that are not frozen."""
+    type_name = "loose"
+    Params = LooseParams
+
+
+class PythonMath(TorsionModule):
+    """math.sqrt on a CasADi symbol: nan, not an error."""
+    type_name = "python_math"
+
+    def extra_energy(self, q, V, extra):
+        return 0.01 * math.sqrt(q[6])
+'''
+
+
+@pytest.mark.parametrize("type_name, start", [
+    ("loose", "{arm}:5: modules[0].type: module type 'loose' (labmistakes:Loose): its Params "
+              "dataclass must be frozen (@dataclass(frozen=True))"),
+    # the mistake is in the plugin's code, which the message names (module.class), not
+    # in the arm file: the model is built after the file has been read
+    ("python_math", "module type 'python_math' (labmistakes.PythonMath): its extra_energy gives a "
+                    "NaN or infinite energy on CasADi symbols: math.sqrt, math.sin, math.exp, ... "
+                    "turn a symbol into nan; use casadi.sqrt"),
+])
+def test_a_plugin_authors_mistake_is_one_line_naming_the_plugin(tmp_path, monkeypatch, capsys,
+                                                                type_name, start):
+    """Issue 11, "Plugin authors": a non-frozen Params was a traceback, math.sqrt on a
+    symbol a NaN that ended in 'line search failed'; both are one line naming the
+    plugin, exit 2, before anything is solved."""
+    import plugin_package
+    plugin_package.install(tmp_path, monkeypatch, "labmistakes", PLUGIN_MISTAKES,
+                           {"modarm.modules": {"loose": "labmistakes:Loose",
+                                               "python_math": "labmistakes:PythonMath"}})
+    try:
+        arm = tmp_path / "arm.yaml"
+        arm.write_text(f"name: x\nmounting: hanging\nsupply_mpa: 0.4\nmodules:\n"
+                       f"  - {{name: m, type: {type_name}}}\nvalves:\n  V1: {{groups: [m.twist+]}}\n")
+        status, out, err = cli(capsys, "arm", arm, "--no-stability")
+        assert status == 2 and out == ""
+        assert one_line(err).startswith("modarm: " + start.format(arm=arm)), err
+    finally:
+        plugin_package.uninstall("labmistakes")
