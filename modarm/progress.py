@@ -9,6 +9,7 @@ to stdout whether or not it is a terminal, and only ``--quiet`` silences them.
 from __future__ import annotations
 
 import sys
+import weakref
 from typing import Callable
 
 #: seconds of work before a bar appears
@@ -63,8 +64,22 @@ def bar(total: float, desc: str, unit: str = "it", *, show: bool | None = None,
     if not showing(show):
         return _NoBar()
     from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, delay=delay_s,
+    made = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, delay=delay_s,
                 leave=False, dynamic_ncols=True, **options)
+    _OPEN.add(made)
+    return made
+
+
+#: bars not closed yet: work that stopped with an error leaves its bar open
+_OPEN: "weakref.WeakSet" = weakref.WeakSet()
+
+
+def close_all() -> None:
+    """Close (and so erase) every bar still open: before an error's one line, so that it
+    is not printed after a bar on the same terminal line."""
+    for made in list(_OPEN):
+        made.close()
+    _OPEN.clear()
 
 
 def callback(desc: str, unit: str = "it", *, show: bool | None = None
@@ -88,4 +103,4 @@ def callback(desc: str, unit: str = "it", *, show: bool | None = None
     return tell
 
 
-__all__ = ["bar", "callback", "showing", "DELAY_S"]
+__all__ = ["bar", "callback", "close_all", "showing", "DELAY_S"]

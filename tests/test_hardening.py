@@ -606,3 +606,46 @@ def test_a_plugin_authors_mistake_is_one_line_naming_the_plugin(tmp_path, monkey
         assert one_line(err).startswith("modarm: " + start.format(arm=arm)), err
     finally:
         plugin_package.uninstall("labmistakes")
+
+
+# ---------------------------------------------------------------- progress on long work
+def test_calibration_reports_ipopt_iterations(materials):
+    """The calibration's long stage is one IPOPT solve (18 s for three parameters on
+    41 points, and silent: its bar had nothing to show until it ended); each iteration
+    is now reported, counted from 1 in every call (the solver is cached)."""
+    import numpy as np
+    from modarm.experiments.calibrate import DataSet, calibrate
+    from modarm.experiments.module import measured_module, sweep
+    from modarm.physics.arrangements import lookup
+    opt = lookup("(A11 A21, A12 C22)")
+    m = measured_module(opt, materials)
+    P = np.linspace(0.0, 0.4, 9)
+    sw = sweep(m, P, design={"thread.scale": 1.2})
+    data = DataSet("synthetic", opt, P, sw.psi_deg, sw.height_mm / m.rest.height, ("loading",) * P.size)
+    for _ in range(2):
+        seen = []
+        fit = calibrate([data], ["thread.scale"], materials, progress=lambda *a: seen.append(a))
+        assert fit.values["thread.scale"] == pytest.approx(1.2, rel=1e-5)
+        iterations = [w for d, t, w in seen if w.startswith("IPOPT iteration ")]
+        assert seen[0] == (0, 2, "IPOPT") and seen[-2:] == [(1, 2, "verifying"), (2, 2, "done")]
+        assert len(iterations) >= 3 and iterations[0] == "IPOPT iteration 1"
+        assert iterations == [f"IPOPT iteration {n}" for n in range(1, len(iterations) + 1)]
+        assert all(d == 0 for d, _, w in seen if w.startswith("IPOPT"))
+
+
+def test_an_error_closes_the_bar_before_its_line(capsys, monkeypatch):
+    """A bar open when the work fails is closed (erased: leave=False) before the error's
+    one line, which on a terminal was printed after the bar, on its line."""
+    from modarm import progress
+    from modarm.cli import study as study_cli
+    made = []
+
+    def fails(args):
+        made.append(progress.bar(10, "study", "arrangement", show=True, delay_s=0.0))
+        made[-1].update(3)
+        raise ConfigError("no good", field="--pmax")
+    monkeypatch.setattr(study_cli, "cmd_study", fails)
+    status, out, err = cli(capsys, "study")
+    assert status == 2 and made and made[0].disable   # tqdm's own mark of a closed bar
+    assert err.splitlines()[-1] == "modarm: --pmax: no good"
+    assert not list(progress._OPEN)

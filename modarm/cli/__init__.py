@@ -1,4 +1,4 @@
-"""Command line: modarm study | explore | arm | run | mocap | calibrate | demo | ports | emulate.
+"""Command line: modarm study | explore | arm | run | mocap | calibrate | inverse | demo | ports | emulate.
 
 Every deliberate error is a :class:`~modarm.errors.ModarmError` and ends as one line on
 stderr with exit status 2 (bad input) or 1 (a failed run); no tracebacks for users.
@@ -12,6 +12,7 @@ import os
 import re
 import sys
 
+from .. import progress
 from ..checks import one_line
 from ..errors import ConfigError, ModarmError
 
@@ -83,15 +84,18 @@ def main(argv: list[str] | None = None) -> int:
             notify_compilation(_compile_notice())
         return int(args.func(args) or 0)
     except ModarmError as exc:
+        progress.close_all()   # a bar left open would share the error's line
         print(f"modarm: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_status
     except KeyboardInterrupt:
+        progress.close_all()
         print("modarm: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:   # `modarm study | head`: before OSError, which it is one of
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
     except OSError as exc:   # an output path that cannot be written, say
+        progress.close_all()
         where = f"'{exc.filename}': " if exc.filename else ""
         print(f"modarm: cannot use {where}{one_line(exc.strerror or str(exc))}", file=sys.stderr)
         return 2

@@ -277,7 +277,7 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
     groups = {}
     for j, (d, i, model) in enumerate(points):
         groups.setdefault(datasets[d].arrangement.name, []).append(j)
-    solver, layout = _nlp(pb, groups, k)
+    solver, iterations = _nlp(pb, groups, k)
     par = []
     for key, cols in groups.items():
         model = pb.models[key]
@@ -292,8 +292,12 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
     ubx = np.concatenate([np.full(k, 50.0), np.full(8 * N, np.inf)])
     z0 = np.concatenate([x0, np.concatenate(q_start)])
     if progress:
-        progress(0, 2)
-    sol = solver(x0=z0, p=par, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        progress(0, 2, "IPOPT")
+        iterations.n, iterations.tell = 0, lambda n: progress(0, 2, f"IPOPT iteration {n}")
+    try:
+        sol = solver(x0=z0, p=par, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+    finally:
+        iterations.tell = None
     stats = solver.stats()
     status = str(stats.get("return_status"))
     # a direction the data cannot see leaves IPOPT on a flat valley floor: its search
@@ -311,10 +315,10 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
     except ValueError as err:
         raise SolverError(f"calibration ended at values no law can take: {err}") from None
     if progress:
-        progress(1, 2)
+        progress(1, 2, "verifying")
     verified, residuals, J, rvec = _verify_and_jacobian(pb, datasets, points, Qf, x, w_psi, w_h)
     if progress:
-        progress(2, 2)
+        progress(2, 2, "done")
     cost = float(0.5 * rvec @ rvec)
     std, corr, ok, warnings = _uncertainty(pb, J, rvec, x)
     if not verified:
@@ -377,15 +381,48 @@ def _nlp(pb: "_Problem", groups: dict, k: int):
         res.append(ca.vec(wp * (Qg[7, :] * (180.0 / math.pi) - psi)))
         res.append(ca.vec(wh * (Qg[6, :] / h0 - ratio)))
     r = ca.vertcat(*res)
-    nlp = {"x": ca.vertcat(X, ca.vec(Q)), "p": ca.vertcat(*pars), "f": 0.5 * ca.sumsqr(r),
-           "g": ca.vertcat(*cons)}
+    x_all, p_all, g_all = ca.vertcat(X, ca.vec(Q)), ca.vertcat(*pars), ca.vertcat(*cons)
+    nlp = {"x": x_all, "p": p_all, "f": 0.5 * ca.sumsqr(r), "g": g_all}
+    iterations = _Iterations(x_all.numel(), g_all.numel(), p_all.numel())
     solver = ca.nlpsol("calibration", "ipopt", nlp, {
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
-        "ipopt.max_iter": 500})
-    _SOLVERS[key] = (solver, None)
+        "ipopt.max_iter": 500, "iteration_callback": iterations})
+    _SOLVERS[key] = (solver, iterations)   # the callback lives as long as its solver
     if len(_SOLVERS) > 16:
         _SOLVERS.pop(next(iter(_SOLVERS)))
-    return solver, None
+    return solver, iterations
+
+
+class _Iterations(ca.Callback):
+    """IPOPT's iteration callback: ``tell(n)`` after each iteration (the calibration's
+    progress, its long stage), nothing when ``tell`` is None."""
+
+    def __init__(self, nx: int, ng: int, np_: int):
+        ca.Callback.__init__(self)
+        self.sizes = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": np_, "f": 1}
+        self.tell, self.n = None, 0
+        self.construct("calibration_iterations", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.sizes.get(ca.nlpsol_out(i), 0), 1)
+
+    def eval(self, arg):
+        if self.tell is not None:
+            self.n += 1
+            self.tell(self.n)
+        return [0]
 
 
 def _verify_and_jacobian(pb, datasets, points, Qf, x, w_psi, w_h):
