@@ -37,6 +37,7 @@ and a DAE for the gauges, and could not reuse the arm's compiled pieces.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
 
@@ -171,6 +172,32 @@ class VariationalIntegrator:
         self.damped = bool(np.any(elements.c > 0))
         self.iterations = 0
         self.steps = 0
+        self._geometry = None
+
+    def geometry(self, x: np.ndarray):
+        """(V, J, l, J_l) at x: the stacked vertices, their Jacobian, the threads' and
+        muscles' lengths and the lengths' Jacobian, from one compiled call."""
+        if self._geometry is None:
+            import casadi as ca
+
+            from .compiled import Buffered, cache_key, compiled
+            n = len(x)
+            xs = ca.SX.sym("x", n)
+            V = ca.reshape(self.kin.world_vertices_sx(xs).T, -1, 1)        # row by row
+            Vr = ca.reshape(V, 3, -1).T
+            d = Vr[self.el.a.tolist(), :] - Vr[self.el.b.tolist(), :]
+            lengths = ca.sqrt(ca.sum2(d * d)) + ca.DM(self.el.offset)
+            f = ca.Function("arm_geometry", [xs], [V, ca.densify(ca.jacobian(V, xs)), lengths,
+                                                   ca.densify(ca.jacobian(lengths, xs))])
+            # building the graph takes milliseconds, compiling it seconds: the graph itself
+            # is the key (the same arm compiles once per machine)
+            key = cache_key("arm-geometry", hashlib.sha256(f.serialize().encode()).hexdigest())
+            f = compiled("arm_geometry", key, lambda: f)
+            self._geometry = (Buffered(f), n, V.numel(), lengths.numel())
+        fn, n, nv, ne = self._geometry
+        fn.inputs[0][:] = x
+        V, J, l, Jl = fn()
+        return V.copy(), J.reshape(n, nv).T.copy(), l.copy(), Jl.reshape(n, ne).T.copy()
 
     def mass_matrix(self, x: np.ndarray) -> np.ndarray:
         _, J = self.kin.vertex_jacobian(x)
@@ -180,7 +207,7 @@ class VariationalIntegrator:
         """One step of length h with the parameters ``p_mid`` (the loads at the step's
         middle).  Raises ArithmeticError when Newton does not converge."""
         x0, mu0 = st.x, st.mu
-        V0, J0 = self.kin.vertex_jacobian(x0)
+        V0, J0, l0, Jl0 = self.geometry(x0)
         if st.x_prev is None:
             x1 = x0.copy()
         elif st.x_prev2 is None:
@@ -188,20 +215,21 @@ class VariationalIntegrator:
         else:                                     # the parabola through the last three
             x1 = 3.0 * x0 - 3.0 * st.x_prev + st.x_prev2
         A0 = J0.T @ self.Mv                       # (n, 3N)
-        l0 = self.el.lengths(V0) if self.damped else None
         s, L = self.s, self.L
+        damped, c = self.damped, self.el.c
+
         def residual(x1):
-            V1, J1 = self.kin.vertex_jacobian(x1)
-            mid = 0.5 * (x0 + x1)
-            _, g, H = self.assembly(mid, p_mid)
+            V1, J1, l1, Jl1 = self.geometry(x1)
+            _, g, H = self.assembly(0.5 * (x0 + x1), p_mid)
             R = mu0 - A0 @ (V1 - V0) / h - 0.5 * h * g
             extra = None
-            if self.damped:
-                Vm = 0.5 * (V0 + V1)
-                Jl = self.el.jacobian(Vm, 0.5 * (J0 + J1))
-                ldot = (self.el.lengths(V1) - l0) / h
-                R = R - 0.5 * h * (Jl.T @ (self.el.c * ldot))
-                extra = (Jl, ldot)
+            if damped:
+                # the damping impulse with the length rate over the step and the lengths'
+                # Jacobian at its middle (the mean of its ends')
+                Jl = 0.5 * (Jl0 + Jl1)
+                ldot = (l1 - l0) / h
+                R = R - 0.5 * h * (Jl.T @ (c * ldot))
+                extra = (Jl, ldot, Jl1)
             return R, (V1, J1, g, H, extra)
 
         R, parts = residual(x1)
@@ -214,8 +242,8 @@ class VariationalIntegrator:
             if extra is not None:
                 # the damping's derivative with the element directions held (their turn
                 # within a step is second order: Newton converges a little slower)
-                Jl, _ = extra
-                K = K - 0.5 * (Jl.T @ (self.el.c[:, None] * Jl))
+                Jl, _, Jl1 = extra
+                K = K - 0.5 * (Jl.T @ (c[:, None] * Jl1))
             dx = np.linalg.solve(K, -R)
             # a poor guess cannot fly off: at most a tenth of a strut length (or radian)
             big = float(np.abs(dx / s).max())
@@ -238,8 +266,8 @@ class VariationalIntegrator:
         self.steps += 1
         mu1 = J1.T @ (self.Mv @ (V1 - V0)) / h - 0.5 * h * g
         if extra is not None:
-            Jl, ldot = extra
-            mu1 = mu1 - 0.5 * h * (Jl.T @ (self.el.c * ldot))
+            Jl, ldot, _ = extra
+            mu1 = mu1 - 0.5 * h * (Jl.T @ (c * ldot))
         same_h = st.h is not None and abs(st.h - h) <= 1e-12 * h
         return DynamicState(st.t + h, x1, mu1, x0, st.x_prev if same_h else None, h)
 

@@ -43,6 +43,8 @@ FILL_TAU_S = 0.08
 VENT_TAU_S = 0.06
 #: the pneumatics' integration step within a tick, s
 PNEUMATIC_STEP_S = 0.002
+#: a valve group this close to its source's pressure is stepped once per tick, Pa
+NEAR_SOURCE_PA = 1000.0
 
 
 class _Valve:
@@ -205,10 +207,13 @@ class SimBackend:
                     source = supply
                 V0, V1 = self._volumes[vid], volumes[vid]
                 p, q = self._abs[vid], 0.0
-                for j in range(n):
-                    Va = V0 + (V1 - V0) * (j + 1) / n
-                    p, qj = step_pressure(flow, p, source, Va, (V1 - V0) / n, dt / n)
-                    q += qj / n
+                # within 1 kPa of its source the flow is linear in p: one implicit step
+                # over the tick is as good as many (and most ticks are such)
+                k = 1 if abs(p - source) < NEAR_SOURCE_PA else n
+                for j in range(k):
+                    Va = V0 + (V1 - V0) * (j + 1) / k
+                    p, qj = step_pressure(flow, p, source, Va, (V1 - V0) / k, dt / k)
+                    q += qj / k
                 self._abs[vid], self._flow[vid] = p, q
         self._volumes = volumes
         # a volume that grows while venting dips a hair below the atmosphere, one that
