@@ -246,7 +246,9 @@ def test_cli_paper_arm_twists_positive(tmp_path, capsys):
     status, out, err = run_cli(capsys, ["arm", str(ARM_PATH), "--pressure", "torsion_1.twist+=0.4",
                                         "--pressure", "torsion_2.twist+=0.4", "--json", str(out_json)])
     assert status == 0, err
-    assert err == ""
+    # nothing on stderr but, on a cold compile cache, the one-time compile notice
+    assert [line for line in err.splitlines()
+            if not line.startswith("modarm: compiling the module energies to C")] == []
     assert out.startswith("cap_opener: 4 modules, hanging, 339 g")
     report = json.loads(out_json.read_text())
     assert report["tip"]["rotation_deg"] > 30

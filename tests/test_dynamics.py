@@ -87,6 +87,16 @@ def test_c3_modes_are_3d_modes(arm, rest):
 
 
 # ---------------------------------------------------------------------- the integrator
+def test_predictor_is_exact_on_a_parabola_for_any_step_lengths():
+    from modarm.physics.dynamics import DynamicState, VariationalIntegrator
+    x = lambda t: np.array([1.0 + 2.0 * t - 3.0 * t * t, 0.5 * t * t])   # noqa: E731
+    st = DynamicState(0.0, x(0.0), np.zeros(2), x(-0.003), x(-0.0035), 0.003, 0.0005)
+    assert np.allclose(VariationalIntegrator.predict(st, 0.002), x(0.002), atol=1e-14)
+    line = DynamicState(0.0, x(0.0), np.zeros(2), x(-0.001), None, 0.001)
+    assert np.allclose(VariationalIntegrator.predict(line, 0.001),
+                       2 * x(0.0) - x(-0.001), atol=1e-14)
+
+
 def test_undamped_energy_is_conserved_over_10_s(arm, rest):
     """Without damping the scheme is symplectic: over 10 s (5000 steps of 2 ms) of a free
     oscillation the energy stays within 1e-6 of the oscillation's energy, and it does not

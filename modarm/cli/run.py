@@ -18,7 +18,8 @@ def add(subparsers: argparse._SubParsersAction) -> None:
         "run", help="run a valve sequence on the simulated arm or real valves",
         description="modarm run [ARM.yaml] SEQ.yaml: the arm defaults to the sequence's `arm:`")
     p.add_argument("files", nargs="+", metavar="[ARM.yaml] SEQ.yaml")
-    p.add_argument("--backend", choices=("sim", "serial"), default="sim")
+    p.add_argument("--backend", choices=("sim", "serial"), default="sim",
+                   help="sim: the simulated arm (default); serial: real valves on --port")
     timing = p.add_mutually_exclusive_group()
     timing.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
                         help="wall-clock timing (default for --backend serial)")
@@ -29,9 +30,11 @@ def add(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", metavar="URL", help="stream to a running rerun viewer")
     p.add_argument("--json", metavar="PATH", help="write the run log (JSON)")
     p.add_argument("--port", metavar="URL", help="serial port or pyserial URL (serial backend)")
-    p.add_argument("--protocol", choices=plugins.names(plugins.LINKS))
-    p.add_argument("--baud", type=int)
-    p.add_argument("--tick-hz", type=float, default=100.0)
+    p.add_argument("--protocol", choices=plugins.names(plugins.LINKS),
+                   help="the valve controller's serial protocol (default: the arm file's)")
+    p.add_argument("--baud", type=int, help="serial baud rate (default: the arm file's)")
+    p.add_argument("--tick-hz", type=float, default=100.0,
+                   help="state updates per second (default 100)")
     p.add_argument("--dynamics", action="store_true",
                    help="simulate the motion within each step (masses, damping, valve and tube "
                         "flow; the arm file's dynamics: section) instead of an equilibrium per tick")
@@ -77,6 +80,16 @@ def summary(log, run_s: float) -> str:
     return text + (f"; {log.outcome}" if log.outcome else "")
 
 
+def viewer_command(path) -> str:
+    """How to open a recording here: ``rerun`` on PATH, else the venv's, else the module."""
+    import shutil
+    import sys
+    if shutil.which("rerun"):
+        return f"rerun {path}"
+    beside = Path(sys.executable).parent / "rerun"
+    return f"{os.path.relpath(beside)} {path}" if beside.exists() else f"{sys.executable} -m rerun_cli {path}"
+
+
 def run_demo(out_dir: str | os.PathLike = "out") -> int:
     """``make demo``: the cap opening on the simulated arm, fast; files in ``out_dir``."""
     from ..api import load_sequence, run_sequence
@@ -105,5 +118,5 @@ def run_demo(out_dir: str | os.PathLike = "out") -> int:
         print(f"cap NOT removed ({cap['rotation_deg']:.0f} deg turned)")
     wall = d["wall_s"]
     print(f"{seq.duration_s:.1f} s of run in {wall:.2f} s wall: {seq.duration_s / wall:.1f}× real time")
-    print(f"wrote {rrd} (rerun {rrd}) and {js}")
+    print(f"wrote {rrd} (open it: {viewer_command(rrd)}) and {js}")
     return 0 if cap["removed"] else 1

@@ -47,6 +47,9 @@ from .topology import STRUTS, THREAD_INDEX, VERTEX_INDEX
 
 #: share of a module's mass in its 12 strut ends (an assumption, see the module docstring)
 END_MASS_FRACTION = 0.3
+#: the Jacobians' size up to which the geometry is compiled to C (the 4-module C3 arm
+#: has 7600 entries and compiles in seconds; its 3D twin, 30 000, takes gcc minutes)
+COMPILE_GEOMETRY_ENTRIES = 12_000
 #: a mass in kg as N·s²/mm, the unit that makes ½ v·M·v (v in mm/s) an energy in N·mm
 KG_TO_NS2_PER_MM = 1e-3
 
@@ -140,8 +143,9 @@ class DynamicState:
     mu: np.ndarray
     x_prev: np.ndarray | None = None
     x_prev2: np.ndarray | None = None
-    #: the step that led here (the predictor extrapolates only over equal steps)
+    #: the step that led here and the one before it (for the predictor)
     h: float | None = None
+    h_prev: float | None = None
 
 
 class VariationalIntegrator:
@@ -191,8 +195,11 @@ class VariationalIntegrator:
                                                    ca.densify(ca.jacobian(lengths, xs))])
             # building the graph takes milliseconds, compiling it seconds: the graph itself
             # is the key (the same arm compiles once per machine)
-            key = cache_key("arm-geometry", hashlib.sha256(f.serialize().encode()).hexdigest())
-            f = compiled("arm_geometry", key, lambda: f)
+            # (a 3D arm's dense Jacobians are ~30 000 entries: gcc takes minutes on that
+            # one function, and the interpreted call is a small part of a 3D step)
+            if (V.numel() + lengths.numel()) * n <= COMPILE_GEOMETRY_ENTRIES:
+                key = cache_key("arm-geometry", hashlib.sha256(f.serialize().encode()).hexdigest())
+                f = compiled("arm_geometry", key, lambda: f)
             self._geometry = (Buffered(f), n, V.numel(), lengths.numel())
         fn, n, nv, ne = self._geometry
         fn.inputs[0][:] = x
@@ -208,12 +215,7 @@ class VariationalIntegrator:
         middle).  Raises ArithmeticError when Newton does not converge."""
         x0, mu0 = st.x, st.mu
         V0, J0, l0, Jl0 = self.geometry(x0)
-        if st.x_prev is None:
-            x1 = x0.copy()
-        elif st.x_prev2 is None:
-            x1 = 2.0 * x0 - st.x_prev
-        else:                                     # the parabola through the last three
-            x1 = 3.0 * x0 - 3.0 * st.x_prev + st.x_prev2
+        x1 = self.predict(st, h)
         A0 = J0.T @ self.Mv                       # (n, 3N)
         s, L = self.s, self.L
         damped, c = self.damped, self.el.c
@@ -268,8 +270,24 @@ class VariationalIntegrator:
         if extra is not None:
             Jl, ldot, _ = extra
             mu1 = mu1 - 0.5 * h * (Jl.T @ (c * ldot))
-        same_h = st.h is not None and abs(st.h - h) <= 1e-12 * h
-        return DynamicState(st.t + h, x1, mu1, x0, st.x_prev if same_h else None, h)
+        return DynamicState(st.t + h, x1, mu1, x0, st.x_prev, h, st.h)
+
+    @staticmethod
+    def predict(st: DynamicState, h: float) -> np.ndarray:
+        """Where the step of length h from ``st`` starts its Newton iteration: the
+        parabola through the last three states (any step lengths), or the line through
+        two, or the state."""
+        x0 = st.x
+        if st.x_prev is None:
+            return x0.copy()
+        if st.x_prev2 is None or st.h_prev is None:
+            return x0 + (h / st.h) * (x0 - st.x_prev)
+        h1, h2 = st.h, st.h_prev
+        # Lagrange basis at +h of the nodes 0, -h1, -(h1 + h2)
+        la = (h + h1) * (h + h1 + h2) / (h1 * (h1 + h2))
+        lb = -h * (h + h1 + h2) / (h1 * h2)
+        lc = h * (h + h1) / ((h1 + h2) * h2)
+        return la * x0 + lb * st.x_prev + lc * st.x_prev2
 
     # --------------------------------------------------------------- what it conserves
     def velocity(self, st: DynamicState) -> np.ndarray:

@@ -137,8 +137,9 @@ class SimBackend:
             air = (f"ISO 6358 valves C {v.c_dm3_per_s_bar:g} dm³/(s·bar), b {v.b:g}, tube "
                    f"{v.tube_volume_mm3 / 1000:g} cm³")
         motion = "dynamic (masses, damping)" if self.dyn is not None else "quasi-static"
-        log.message(0.0, f"simulated arm: {len(self.arm.modules)} modules, {motion}, "
-                    f"{len(valves)} valves vented ({air})")
+        n, v = len(self.arm.modules), len(valves)
+        log.message(0.0, f"simulated arm: {n} module{'s' if n != 1 else ''}, {motion}, "
+                    f"{v} valve{'s' if v != 1 else ''} vented ({air})")
 
     def apply(self, t_s: float, commands: Mapping[str, ValveCommand]) -> None:
         if not self._open:
