@@ -119,6 +119,22 @@ def test_small_oscillation_has_the_modal_frequency(arm, rest):
     assert measured == pytest.approx(freqs[0], rel=1e-3)      # the scheme's own: (ωh)²/24
 
 
+def test_3d_sway_has_the_modal_frequency():
+    """The 3D model in motion: the hanging arm's sideways sway (the mode the C3 model
+    cannot see) swings at its modal frequency, and the energy stays put."""
+    arm3 = modarm.load_arm(ARM, model="3d")
+    rest3 = resting(arm3)
+    freqs, E, E0, E_osc, q = free_oscillation(arm3, rest3, UNDAMPED, 2.0, 0.01, 2.0)
+    t = 0.01 * np.arange(1, len(q) + 1)
+    s = np.sign(q)
+    i = np.flatnonzero(s[1:] != s[:-1])
+    crossings = t[i] - q[i] * (t[i + 1] - t[i]) / (q[i + 1] - q[i])
+    assert len(crossings) >= 3 and freqs[0] < 1.5
+    measured = (len(crossings) - 1) / (2 * (crossings[-1] - crossings[0]))
+    assert measured == pytest.approx(freqs[0], rel=0.01)
+    assert np.abs(E - E0).max() / E_osc < 1e-3
+
+
 def test_damped_motion_settles_on_the_statics_equilibrium(arm, rest):
     """A pressure step left alone: the motion overshoots, then comes to rest exactly where
     the statics put the arm (to the step's Newton tolerance)."""
