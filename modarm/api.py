@@ -146,8 +146,8 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
 
     Parameters
     ----------
-    seq : LoadedSequence
-        From :func:`load_sequence`.
+    seq : LoadedSequence or path
+        From :func:`load_sequence` (a path is loaded with its own ``arm:``).
     backend : {"sim", "serial"}
     mode : {"fast", "realtime"}, optional
         Default fast in simulation, real time on hardware (which refuses fast).
@@ -187,6 +187,11 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
     """
     from .run.runlog import RunLog
     from .run.sequencer import Sequencer
+    if isinstance(seq, (str, Path)):
+        seq = load_sequence(seq)
+    if arm is not None and not hasattr(arm, "model"):
+        raise ConfigError(f"expected an Arm (modarm.load_arm) or None, got {type(arm).__name__}; "
+                          f"for another arm file use load_sequence(SEQ, arm=PATH)", field="arm")
     mode = mode or ("fast" if backend == "sim" else "realtime")
     if mode not in ("fast", "realtime"):
         raise ConfigError(f"unknown mode {checks.shorten(repr(mode))} (known: fast, realtime)",
@@ -523,6 +528,15 @@ def solve(arm, pressures: Mapping[str, float] | None = None, *, torque_nmm: floa
     from .arm.statics import predict as _predict
     if isinstance(arm, (str, Path)):
         arm = load_arm(arm, model)
+    elif not hasattr(arm, "model"):
+        raise ConfigError(f"expected an Arm (modarm.load_arm) or an arm file, got "
+                          f"{type(arm).__name__}", field="arm")
+    elif model is not None and {"c3": "c3", "3d": "full3d"}.get(model) != arm.family:
+        known = {"c3", "3d"}
+        raise ConfigError(f"this Arm is built in the {'3d' if arm.family == 'full3d' else 'c3'} "
+                          f"model; load it with load_arm(PATH, model={model!r})" if model in known
+                          else f"unknown model {checks.shorten(repr(model))} (known: c3, 3d)",
+                          field="model")
     with single_threaded():
         rest, state = _predict(arm, pressures, torque_nmm, force_n, gravity, extra, **loads)
         report = arm_report(arm, rest, state, pressures=dict(pressures or {}),
@@ -763,6 +777,9 @@ def solve_inverse(arm, targets, *, torque_nmm: float = 0.0, force_n: float = 0.0
     from .config.arm import LoadedArm, load_arm as _load
     from .config.sequence import valve_specs
     from .inverse import Targets, inverse_statics, valve_commands
+    if not isinstance(arm, (LoadedArm, str, Path)):
+        raise ConfigError(f"expected an arm file or a loaded arm file (its valve map is needed), "
+                          f"got {type(arm).__name__}", field="arm")
     loaded = arm if isinstance(arm, LoadedArm) else _load(str(arm))
     targets = Targets.of(targets, tolerance_deg=tolerance_deg, tolerance_mm=tolerance_mm)
 

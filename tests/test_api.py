@@ -172,3 +172,32 @@ def test_docs_examples_run(tmp_path, monkeypatch):
     scope: dict = {}
     for block in blocks:
         exec(compile(block.replace("out/", f"{tmp_path}/"), "docs/api.md", "exec"), scope)
+
+
+def test_misused_calls_are_config_errors(arm):
+    """Calls a notebook user gets wrong are one ConfigError naming the argument, not an
+    AttributeError from inside (or a model silently ignored)."""
+    cases = [
+        (lambda: modarm.solve(arm, {}, model="3d"),
+         "model: this Arm is built in the c3 model; load it with load_arm(PATH, model='3d')"),
+        (lambda: modarm.solve(arm, model="4d"), "model: unknown model '4d' (known: c3, 3d)"),
+        (lambda: modarm.solve(arm, [0.2]),
+         "pressures: expected a mapping of 'module.group' to MPa, got list"),
+        (lambda: modarm.solve(3.0), "arm: expected an Arm (modarm.load_arm) or an arm file, got float"),
+        (lambda: modarm.run_sequence(ROOT / "sequences" / "cap_opening.yaml", arm=str(ARM)),
+         "arm: expected an Arm (modarm.load_arm) or None, got str; for another arm file use "
+         "load_sequence(SEQ, arm=PATH)"),
+        (lambda: modarm.solve_inverse(arm, {"tip.rotation_deg": 10}),
+         "arm: expected an arm file or a loaded arm file (its valve map is needed), got Arm"),
+    ]
+    for call, message in cases:
+        with pytest.raises(modarm.ConfigError) as err:
+            call()
+        assert str(err.value) == message
+
+
+def test_run_sequence_takes_a_path(tmp_path):
+    seq = tmp_path / "short.yaml"
+    seq.write_text(f"arm: {ARM}\nsteps:\n  - {{name: twist, duration_s: 0.2, valves: {{V1: on}}}}\n")
+    log = modarm.run_sequence(seq, progress=False)
+    assert [s["name"] for s in log.steps][-1] == "twist" and log.aborted is None

@@ -183,6 +183,9 @@ class Arm:
         """
         idx = self._indices
         p = idx["base"].copy()
+        if pressures is not None and not isinstance(pressures, Mapping):
+            raise ConfigError(f"pressures: expected a mapping of 'module.group' to MPa, got "
+                              f"{type(pressures).__name__}")
         if pressures:
             groups, limits = idx["group"], self.limits_mpa
             for name, value in pressures.items():
