@@ -582,9 +582,10 @@ class PythonMath(TorsionModule):
 @pytest.mark.parametrize("type_name, start", [
     ("loose", "{arm}:5: modules[0].type: module type 'loose' (labmistakes:Loose): its Params "
               "dataclass must be frozen (@dataclass(frozen=True))"),
-    # the mistake is in the plugin's code, which the message names (module.class), not
-    # in the arm file: the model is built after the file has been read
-    ("python_math", "module type 'python_math' (labmistakes.PythonMath): its extra_energy gives a "
+    # the mistake is in the plugin's code, which the message names (module.class), at
+    # the arm file's line that uses the type
+    ("python_math", "{arm}:5: modules[0].type: module type 'python_math' (labmistakes.PythonMath): "
+                    "its extra_energy gives a "
                     "NaN or infinite energy on CasADi symbols: math.sqrt, math.sin, math.exp, ... "
                     "turn a symbol into nan; use casadi.sqrt"),
 ])

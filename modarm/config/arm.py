@@ -13,7 +13,7 @@ from typing import Any, Literal
 from .. import plugins
 from ..checks import MAX_PAYLOAD_G, contact_message, range_text
 from ..errors import ConfigError
-from ..module import ModuleContext, ModuleType, load_type
+from ..module import ModuleContext, ModuleType, load_type, probe_terms
 from ..physics.materials import Materials
 from ..arm import Arm, build_arm
 from .loader import (Deferred, check, error_at, in_range, load_deferred, load_file,
@@ -224,7 +224,12 @@ def load_arm(path: str) -> LoadedArm:
         params = load_deferred(m.params, cls.Params) if m.params is not None else _defaults(spec, i, cls)
         mats = (_load_materials_at(spec, f"modules[{i}].materials", _resolve(base, m.materials))
                 if m.materials else arm_materials)
-        modules.append(cls(ModuleContext(m.name, mats), params))
+        module = cls(ModuleContext(m.name, mats), params)
+        try:   # a plugin's terms that turn a symbol into NaN: said at the arm file's line
+            probe_terms(module)
+        except ConfigError as exc:
+            raise error_at(spec, f"modules[{i}].type", exc.detail) from None
+        modules.append(module)
     for m in modules:   # the study's rule too (modarm.checks): one rule per quantity
         why = contact_message(spec.contact_mm, m.strut_length)
         if why:
