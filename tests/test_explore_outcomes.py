@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from modarm import errors as modarm_errors
 from modarm.explore.design import GraphCache, compile_plan, design_study
 from modarm.explore.outcomes import _end_params, torsion_compliance
 from modarm.explore.spec import load_spec
@@ -147,3 +148,38 @@ def test_arm_outcome_is_modarm_predict_with_the_designs_materials(tmp_path):
     assert stiffer["arm_twist_loss_deg"] == pytest.approx(
         stiffer["arm_tip_rotation_unloaded_deg"] - stiffer["arm_tip_rotation_deg"])
     assert not np.isclose(stiffer["arm_tip_rotation_deg"], default["arm_tip_rotation_deg"])
+
+
+def test_arm_outcome_runs_the_cap_sequence_on_each_designs_arm(tmp_path):
+    """``arm.sequence``: the simulated cap opening on the design's arm; with the default
+    materials it is `modarm run sequences/cap_opening.yaml`'s own cap turn per cycle."""
+    import modarm
+    from modarm.shipped import shipped
+    path = tmp_path / "s.yaml"
+    path.write_text("axes:\n  thread.scale: [1.0, 1.3]\narrangements: ['(A11 A21, A12 C22)']\n"
+                    "outcomes: [arm]\narm: {file: cap_opener.yaml, torque_nmm: -461,\n"
+                    "      pressures: {torsion_1.twist+: 0.4}, sequence: cap_opening.yaml}\n")
+    sw = load_spec(path)
+    job = Job.of(sw, compile_plan(sw))
+    default, stiffer = (run_design(job, d)[0] for d in sw.designs)
+    log = modarm.run_sequence(shipped("sequences", "cap_opening.yaml"), progress=False)
+    turns = [c["cap_rotation_deg"] for c in log.cycles()]
+    assert default["arm_cap_turn_deg_per_cycle"] == pytest.approx(float(np.median(turns[:-1])), abs=1e-9)
+    assert default["arm_cap_turn_deg_per_cycle"] == pytest.approx(106.4, abs=0.1)   # README
+    assert default["arm_cap_removed_at_s"] == log.cap["removed_at_s"]
+    # stiffer threads: the torsion modules lose less twist to the cap, the cap turns more
+    assert stiffer["arm_cap_turn_deg_per_cycle"] != default["arm_cap_turn_deg_per_cycle"]
+    assert stiffer["arm_error"] is None
+
+
+def test_arm_sequence_without_a_task_is_refused(tmp_path):
+    seq = tmp_path / "plain.yaml"
+    seq.write_text("steps:\n  - {name: a, duration_s: 0.5, valves: {V1: on}}\n")
+    path = tmp_path / "s.yaml"
+    path.write_text("axes:\n  thread.scale: [1.0]\noutcomes: [arm]\n"
+                    "arm: {file: cap_opener.yaml, pressures: {torsion_1.twist+: 0.4},\n"
+                    "      sequence: plain.yaml}\n")
+    with pytest.raises(modarm_errors.ConfigError) as err:
+        load_spec(path)
+    assert str(err.value) == (f"{path}:5: arm.sequence: 'plain.yaml' has no task: the cap's turn "
+                              f"per cycle needs one (task: bottle_cap)")

@@ -39,7 +39,8 @@ ALLOWED: dict[str, set[str]] = {
     # inverse statics (modarm inverse, target steps): the arm's statics and valve map
     "inverse": BASE | {"physics", "module", "arm", "plan"},
     "study": BASE | CHECKS | {"physics", "plots"},
-    "explore": BASE | CHECKS | {"physics", "module", "arm", "config", "study", "plots", "shipped"},
+    "explore": BASE | CHECKS | {"physics", "module", "arm", "config", "study", "plots", "shipped",
+                                "run"},   # the arm outcome's simulated cap opening
     "plots": BASE | CHECKS,
     "experiments": BASE | CHECKS | {"physics", "module", "config", "run", "telemetry"},
     "tasks": BASE | {"plugins", "telemetry"},

@@ -37,6 +37,9 @@ STIFFNESS = (("torsion_compliance_deg_per_nmm", "float"), ("torsional_stiffness_
 STABILITY_3D = (("stable_3d", "bool"), ("min_eigenvalue_3d", "float"), ("unstable_3d_from_mpa", "float"))
 ARM = (("arm_tip_rotation_deg", "float"), ("arm_tip_rotation_unloaded_deg", "float"),
        ("arm_twist_loss_deg", "float"), ("arm_error", "str"))
+#: with ``arm.sequence``: the simulated cap's turn per full cycle (the median) and when
+#: it came off (None: it did not)
+CAP = (("arm_cap_turn_deg_per_cycle", "float"), ("arm_cap_removed_at_s", "float"))
 TAIL = (("error", "str"),)
 
 
@@ -50,6 +53,8 @@ def columns(sweep: Sweep) -> tuple[tuple[str, str], ...]:
         out += STABILITY_3D
     if "arm" in sweep.outcomes:
         out += ARM
+        if sweep.arm is not None and sweep.arm.sequence is not None:
+            out += CAP
     return out + TAIL
 
 
@@ -178,11 +183,32 @@ def arm_columns(sweep: Sweep, materials, strut_length_mm: float) -> dict:
             unloaded = free.tip_rotation_abs_deg - rest.tip_rotation_abs_deg
         else:
             unloaded = turned
+        cap = {} if setup.sequence is None else cap_columns(arm, setup.sequence)
     except (ModarmError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
-        return {"arm_tip_rotation_deg": None, "arm_tip_rotation_unloaded_deg": None,
-                "arm_twist_loss_deg": None, "arm_error": f"{type(exc).__name__}: {exc}"}
+        out = {"arm_tip_rotation_deg": None, "arm_tip_rotation_unloaded_deg": None,
+               "arm_twist_loss_deg": None, "arm_error": f"{type(exc).__name__}: {exc}"}
+        if setup.sequence is not None:
+            out.update({"arm_cap_turn_deg_per_cycle": None, "arm_cap_removed_at_s": None})
+        return out
     return _plain({"arm_tip_rotation_deg": turned, "arm_tip_rotation_unloaded_deg": unloaded,
-                   "arm_twist_loss_deg": unloaded - turned, "arm_error": None})
+                   "arm_twist_loss_deg": unloaded - turned, "arm_error": None, **cap})
 
 
-__all__ = ["columns", "study_rows", "error_rows", "arm_columns", "torsion_compliance"]
+def cap_columns(arm, sequence) -> dict:
+    """The sequence run on the design's arm (simulated, quasi-static, fast, no geometry):
+    the median cap turn of its full cycles and when the cap came off."""
+    from ..run.runlog import RunLog
+    from ..run.sequencer import Sequencer
+    from ..run.sim import SimBackend
+    _, plan, valves, group_valve, task_cls, task_params, supply = sequence
+    backend = SimBackend(arm, dict(group_valve), task_cls(task_params), geometry=False)
+    log = RunLog()
+    Sequencer(list(plan), backend, [log], "fast", valves=valves, supply_mpa=supply).run()
+    turns = [c["cap_rotation_deg"] for c in log.cycles() if c["cap_rotation_deg"] is not None]
+    summary = log.task_summary or {}
+    removed = summary.get("removed_at_s") if summary.get("removed") else None
+    return {"arm_cap_turn_deg_per_cycle": float(np.median(turns[:-1] or turns)) if turns else None,
+            "arm_cap_removed_at_s": removed}
+
+
+__all__ = ["columns", "study_rows", "error_rows", "arm_columns", "cap_columns", "torsion_compliance"]

@@ -14,7 +14,8 @@ values are ``file:line: field: ...`` errors)::
     study: {pmax_mpa: 0.4, dp_mpa: 0.05, contact_mm: 9, strut_length_mm: 130}
     arrangements: ["(A11 A21, A12 C22)"]      # rows reported (default: all 27)
     outcomes: [stiffness, stability_3d, arm]  # besides the branch (always)
-    arm: {file: cap_opener.yaml, pressures: {torsion_1.twist+: 0.4}, torque_nmm: -461}
+    arm: {file: cap_opener.yaml, pressures: {torsion_1.twist+: 0.4}, torque_nmm: -461,
+          sequence: cap_opening.yaml}         # optional: the simulated cap's turn per cycle
 
 An axis is a study setting (``strut_length_mm``, ``contact_mm``, ``pmax_mpa``,
 ``dp_mpa``) or a path into the materials file (``thread.natural_length_mm``,
@@ -138,6 +139,9 @@ class ArmSpec:
     torque_nmm: float = 0.0
     force_n: float = 0.0
     gravity: bool = True
+    #: a sequence with a task (the bottle cap), run quasi-statically on the design's arm:
+    #: the cap's turn per cycle and when it came off (relative to the SPEC, or shipped)
+    sequence: str | None = None
 
     def __validate__(self, ctx):
         if not self.pressures:
@@ -226,6 +230,9 @@ class ArmSetup:
     torque_nmm: float
     force_n: float
     gravity: bool
+    #: the sequence run on the design's arm, or None: (file digest, plan, valves,
+    #: group -> valve, task class, task params, supply MPa)
+    sequence: tuple | None = None
 
 
 # ---------------------------------------------------------------- loading
@@ -433,10 +440,31 @@ def _arm_setup(spec: ExploreFile, folder: Path) -> ArmSetup:
                 ("contact_mm", s.contact_mm), ("contact_stiffness", s.contact_stiffness_n_per_mm),
                 ("limits_mpa", tuple(sorted(loaded.limits_mpa.items()))), ("name", s.name))
     digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    sequence = None
+    if a.sequence is not None:
+        from ..config.sequence import load_sequence
+        seq_path = _resolve(folder, a.sequence)
+        if not seq_path.is_file() and os.sep not in a.sequence and shipped("sequences", a.sequence).is_file():
+            seq_path = shipped("sequences", a.sequence)
+        try:   # the SPEC's arm file replaces the sequence's own arm:
+            seq = load_sequence(os.fspath(seq_path), os.fspath(path))
+        except ConfigError as exc:
+            if exc.file == os.fspath(seq_path) and exc.line is not None:
+                raise
+            raise error_at(spec, "arm.sequence", exc.detail) from None
+        if seq.task is None:
+            raise error_at(spec, "arm.sequence", f"'{a.sequence}' has no task: the cap's turn per "
+                                                 f"cycle needs one (task: bottle_cap)")
+        if getattr(seq, "targets", None):
+            raise error_at(spec, "arm.sequence", "target steps are resolved for one design's arm; "
+                                                 "give valve states")
+        sequence = (hashlib.sha256(Path(seq_path).read_bytes()).hexdigest()[:16], tuple(seq.plan),
+                    seq.valves, tuple(sorted(loaded.group_valve.items())), type(seq.task),
+                    seq.task.params, loaded.spec.supply_mpa)
     return ArmSetup(os.fspath(path), digest,
                     tuple((type(m), m.name, m.params) for m in loaded.modules),
                     tuple(loaded.interfaces), build_kw, tuple(sorted(a.pressures.items())),
-                    a.torque_nmm, a.force_n, a.gravity)
+                    a.torque_nmm, a.force_n, a.gravity, sequence)
 
 
 # ---------------------------------------------------------------- designs
@@ -531,6 +559,8 @@ def design_id(sweep: Sweep, values) -> str:
                                                sweep.arm.torque_nmm, sweep.arm.force_n,
                                                sweep.arm.gravity],
     }
+    if sweep.arm is not None and sweep.arm.sequence is not None:
+        blob["arm_sequence"] = sweep.arm.sequence[0]
     text = json.dumps(blob, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
