@@ -3,7 +3,7 @@ arm in the same process.
 
     .venv/bin/python bench/inverse_bench.py [--repeat N]
 
-Cases: the cap opener as shipped (on/off valves: the 16 combinations scanned, the best
+Cases: the cap opener as shipped (on/off valves: the 16 combinations solved top down, the best
 verified) for a rotation it cannot reach and a height it can; the same arm with
 proportional valves (forward Gauss-Newton steps, then the NLP) for a rotation, a height
 and a rotation under a tip torque.  Each case's baseline is one forward solve

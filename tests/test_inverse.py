@@ -225,6 +225,34 @@ def test_onoff_best_combination_is_the_best_forward_one(cap):
     assert res.misfit.rotation_deg == pytest.approx(best[0], abs=1e-6)
 
 
+@pytest.mark.parametrize("targets, torque, force", [
+    ({"tip.position_mm": [0.0, 0.0, 372.0]}, 0.0, 0.0),
+    ({"tip.rotation_deg": 90.0}, -150.0, 0.0),
+    ({"tip.rotation_deg": -30.0}, 150.0, 0.0),
+    ({"tip.rotation_deg": 10.0}, 80.0, 1.0),
+    ({"tip.rotation_deg": 10.0}, 0.0, -2.0),
+])
+def test_onoff_table_entries_are_the_forward_solves(cap, targets, torque, force):
+    """The on/off table is solved top down by warm-started Newton (modarm/inverse/solve.py
+    _table): each of its 16 entries must still be the state the forward solve from the
+    resting pose reaches (``predict``, what ``modarm arm --pressure`` reports), under tip
+    loads too; the bistable combinations (V1 and V2 both on: a co-contracted twist with a
+    second, twisted branch near +17 deg) are where a warm start can go wrong."""
+    loaded, arm = cap
+    res = modarm.solve_inverse(CAP, targets, torque_nmm=torque, force_n=force)
+    assert len(res.combinations) == 16
+    for combo in res.combinations:
+        pressures = {g: 0.4 for g, v in loaded.group_valve.items() if combo["energised"][v]}
+        rest, state = predict(arm, pressures, torque, force)
+        rot = state.tip_rotation_abs_deg - rest.tip_rotation_abs_deg
+        assert combo["rotation_deg"] == pytest.approx(rot, abs=1e-6), combo["energised"]
+        assert combo["position_mm"] == pytest.approx(list(state.tip_position_mm), abs=1e-6)
+    chosen = {g: 0.4 for g, v in loaded.group_valve.items() if res.valves[v].energised}
+    rest, state = predict(arm, chosen, torque, force)
+    assert res.rotation_deg == pytest.approx(state.tip_rotation_abs_deg - rest.tip_rotation_abs_deg,
+                                             abs=1e-9)
+
+
 def test_onoff_reachable_within_tolerance(cap):
     loaded, arm = cap
     rot, _ = forward(arm, {"torsion_1.twist+": 0.4, "torsion_2.twist+": 0.4, "hand.grip": 0.4})

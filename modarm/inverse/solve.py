@@ -8,8 +8,9 @@ found in four stages (docs/inverse.md):
    pressure.  A proportional valve (``proportional: true``) takes any pressure from 0 to
    min(limit, supply); an on/off valve is vented or at the supply.
 2. **On/off valves: every combination.**  The arms have few valves: the 2^k combinations
-   of the free on/off valves are solved forward, one after the other in Gray-code order
-   (each from the last, one valve changed), and ranked.
+   of the free on/off valves are solved top down (:func:`_table`: all energised by the
+   forward solve, then each with one valve fewer by Newton from a solved one), and
+   ranked.
 3. **Proportional valves: forward solves, then the NLP.**  For each on/off combination
    (fewest changes from the reference first), a few Gauss–Newton steps on forward solves
    (the quasi-static statics of :func:`modarm.arm.statics.follow`, sensitivities from the
@@ -316,6 +317,94 @@ def _scan(pb: _Problem, base_u: np.ndarray, valves: Sequence[int]) -> list[tuple
         if state is not None:
             prev = state
     return out
+
+
+#: a warm Newton solve of the on/off table that needs more iterations than this is not
+#: trusted (it travelled far, where another branch may lie): that combination is solved
+#: by the forward solve from the start instead.  Venting one valve from a solved
+#: combination takes 6-17 iterations on the cap opener (any tip load tried)
+TABLE_NEWTON_ITER = 25
+
+
+def _table(pb: _Problem, base_u: np.ndarray, valves: Sequence[int]) -> list[tuple]:
+    """Every combination of the on/off ``valves`` (the others at ``base_u``), top down:
+    all of them energised by the forward solve from the start (the quasi-static
+    continuation, :meth:`_Problem.forward`), then each combination with one valve fewer
+    by Newton from a solved combination with that valve energised too (the valve last in
+    the arm's order first), level by level down to all vented.  Any combination whose
+    Newton fails, lands on an inadmissible or unstable state or needs more than
+    :data:`TABLE_NEWTON_ITER` iterations is solved by the forward solve from the start.
+    [(combination, pressures, state or None)] in Gray-code order (the table's).
+
+    Why top down: venting a valve from a solved combination is a short Newton solve
+    (6-17 iterations on the cap opener, under any tip load tried) that stayed on the
+    branch the continuation from the start reaches in every case measured, where
+    energising one can carry a twisted state onto the twisted branch of a bistable
+    combination: on the cap opener V1 V4 -> V1 V2 V4 lands at +17.3 deg where the
+    forward solve from rest gives +0.95 deg, and V1 V3 V4 -> V1 V2 V3 V4 does not
+    converge at all (the Gray-code scan this replaces energised a valve in half of its
+    steps).  This is measured, not proven: every entry of the table is checked against
+    the forward solve from rest in tests/test_inverse.py (no load and under tip loads),
+    and the answer itself is always re-solved forward (and every combination re-solved
+    forward if that disagrees with the table)."""
+    arm = pb.arm
+    model = arm.model
+    k = len(valves)
+
+    def pressures(combo):
+        u = base_u.copy()
+        for bit, j in zip(combo, valves):
+            u[j] = pb.u_max[j] * bit
+        return u
+
+    solved: dict[tuple, ArmState | None] = {}
+    for combo in sorted(_gray(k), key=lambda c: -sum(c)):     # stable: Gray order per level
+        u = pressures(combo)
+        p = pb.params(u)
+        if np.array_equal(p, pb.start.params):
+            solved[combo] = pb.start
+            continue
+        parent, vented = None, None
+        for b in reversed(range(k)):
+            if not combo[b]:
+                up = combo[:b] + (1,) + combo[b + 1:]
+                if solved.get(up) is not None:
+                    parent, vented = solved[up], b
+                    break
+        state = None
+        if parent is not None:
+            p_try = p.copy()
+            p_try[pb._ref] = math.radians(parent.tip_rotation_abs_deg) if model.lateral_loads else p[pb._ref]
+            x0 = parent.x + _venting_step(solved, combo, vented)
+            eq = newton(model.problem, x0, p_try, max_iter=TABLE_NEWTON_ITER)
+            pb.forward_solves += 1
+            if eq.ok and model.kinematics.admissible(eq.x):
+                state = state_of(arm, eq.x, p_try, eq)
+        if state is None:
+            try:
+                state = pb.forward(pb.start, u)
+            except SolverError:
+                state = None
+        solved[combo] = state
+    return [(c, pressures(c), solved[c]) for c in _gray(k)]
+
+
+def _venting_step(solved: Mapping[tuple, "ArmState | None"], combo: tuple, b: int) -> np.ndarray:
+    """The state change venting valve ``b`` gave in another solved pair of combinations
+    (the one most like ``combo``), or zero: the table's Newton starts from the parent
+    plus this (the modules respond to one valve much alike whatever the others do; on
+    the cap opener it halves the table's Newton iterations)."""
+    best = None
+    for a, low in solved.items():
+        if a[b] or a == combo or low is None:
+            continue
+        high = solved.get(a[:b] + (1,) + a[b + 1:])
+        if high is None:
+            continue
+        d = sum(x != y for x, y in zip(a, combo))
+        if best is None or d < best[0]:
+            best = (d, low.x - high.x)
+    return 0.0 if best is None else best[1]
 
 
 def _same(a: ArmState, b: ArmState) -> bool:
@@ -693,10 +782,10 @@ def inverse_statics(arm, valves: Sequence[ValveSpec], supply_mpa: float, targets
 
 
 def _onoff(pb: _Problem, base_u: np.ndarray):
-    """Every combination of on/off valves: ranked on the Gray-code scan, the best one(s)
+    """Every combination of on/off valves: ranked on the table (:func:`_table`), the best one
     re-solved from the start and verified; if the verification lands elsewhere than the
     scan (another branch) every combination is re-solved from the start."""
-    scan = _scan(pb, base_u, pb.onoff)
+    scan = _table(pb, base_u, pb.onoff)
 
     def key(item):
         combo, u, state = item
