@@ -13,7 +13,7 @@ import re
 import sys
 
 from .. import progress
-from ..checks import one_line
+from ..checks import one_line, shorten
 from ..errors import ConfigError, ModarmError
 
 
@@ -34,8 +34,31 @@ class Parser(argparse.ArgumentParser):
 def cmd_demo(args) -> int:
     """The main job on the embedded default: the paper's cap opening on the simulated
     arm (no hardware), with a rerun recording and the run log written to ``--out``."""
+    _demo_out(args.out)
     from .run import run_demo
     return run_demo(args.out)
+
+
+def _demo_out(path: str) -> None:
+    """``--out`` is a folder the demo can write into, or one it can make (missing parents
+    included, as before): checked before the run, so that a file in its place, a folder
+    that cannot be made or a name too long is ``--out: ...`` in one line, not the OS's
+    bare complaint about some path."""
+    from pathlib import Path
+
+    from ..checks import output_dir
+    p = Path(path)
+    try:
+        ancestor = next(a for a in (p, *p.parents) if a.exists())
+        if ancestor != p and not ancestor.is_dir():
+            raise ConfigError(f"'{shorten(ancestor)}' is a file, not a folder (for "
+                              f"{shorten(p)})", field="--out")
+        output_dir(ancestor, "--out")   # a folder, and a file can be made in it
+        if ancestor != p:
+            os.makedirs(p, exist_ok=True)
+    except OSError as exc:   # a name too long for the file system, say
+        raise ConfigError(f"cannot use '{shorten(p)}': {exc.strerror or exc}",
+                          field="--out") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except OSError as exc:   # an output path that cannot be written, say
         progress.close_all()
-        where = f"'{exc.filename}': " if exc.filename else ""
+        where = f"'{shorten(exc.filename)}': " if exc.filename else ""   # 5000 characters: cut
         print(f"modarm: cannot use {where}{one_line(exc.strerror or str(exc))}", file=sys.stderr)
         return 2
     finally:
