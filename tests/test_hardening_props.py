@@ -13,19 +13,23 @@ about a minute.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
 import warnings
 from pathlib import Path
+from unittest import mock
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from modarm.checks import MESSAGE_CHARS
 from modarm.cli import main
 from yaml_mutations import PAYLOADS, mutated_yaml
 
@@ -130,6 +134,7 @@ def run_cli(argv: list[str], folder: Path) -> tuple[int, str]:
     assert len(lines) <= 2, (argv, err)
     assert all(ln.startswith("modarm: ") for ln in lines), (argv, err)
     assert "Traceback" not in err, (argv, err)
+    assert all(len(ln) <= len("modarm: ") + MESSAGE_CHARS for ln in lines), (argv, err)
     assert not res["warnings"], (argv, res["warnings"])
     return status, lines[0] if lines else ""
 
@@ -266,3 +271,202 @@ def test_every_flag_with_odd_values(workdir, argv):
     if "--dp=1e-300" in argv or ("--realtime" in argv and "--backend=serial" not in argv):
         argv = [a for a in argv if a != "--realtime"]   # real time is covered elsewhere
     run_cli(argv, workdir)    # the files are valid: any refusal is the flags'
+
+
+# ---------------------------------------------------------------- the other commands
+#: a recording (5 frames, generic CSV), calibration points, a one-design sweep
+OPT_NAME = "(A11 A21, A12 C22)"
+POINTS_TEXT = "pressure_mpa,psi_deg,height_ratio\n0.1,10,0.99\n0.2,20,0.98\n"
+SPEC_TEXT = f'axes:\n  muscle.r0_mm: [1.4]\narrangements: ["{OPT_NAME}"]\n'
+
+
+@functools.cache
+def recording_text() -> str:
+    """5 frames of the torsion module from 0 to 0.2 MPa and back, as a generic CSV."""
+    from modarm.config.materials import load_materials
+    from modarm.experiments.module import measured_module
+    from modarm.experiments.recording import write_generic_csv
+    from modarm.experiments.synthetic import make_recording, up_and_down
+    from modarm.physics.arrangements import lookup
+    module = measured_module(lookup(OPT_NAME), load_materials(None))
+    with tempfile.TemporaryDirectory() as tmp:
+        write_generic_csv(make_recording(module, up_and_down(0.2, 0.1, 1), seed=7).recording,
+                          Path(tmp) / "rec.csv")
+        return (Path(tmp) / "rec.csv").read_text()
+
+
+def write_all_inputs(folder: Path, **texts: str) -> None:
+    """:func:`write_inputs` and the other commands' files: rec.csv, points.csv, spec.yaml."""
+    files = {"rec_csv": recording_text(), "points_csv": POINTS_TEXT, "spec_yaml": SPEC_TEXT}
+    files.update(texts)
+    write_inputs(folder, **files)
+
+
+#: the command's file (FILE, DATA, SPEC.yaml, ARM.yaml) replaced, or a stray word
+POSITIONAL = "POSITIONAL"
+OTHER_FLAGS = {
+    "mocap": {"--format": True, "--mapping": True, "--marker-offset-mm": True,
+              "--strut-length": True, "--units": True, "--reference-frame": True,
+              "--min-markers": True, "--arrangement": True, "--materials": True, "--json": True,
+              "--csv": True, "--plots": True, "--rrd": True, "--quiet": False, POSITIONAL: True},
+    "calibrate": {"--arrangement": True, "--fit": True, "--materials": True,
+                  "--strut-length": True, "--out": True, "--json": True, "--plots": True,
+                  "--quiet": False, POSITIONAL: True},
+    "explore": {"--workers": True, "--scheduler": True, "--scheduler-timeout": True,
+                "--out": True, "--resume": False, "--limit": True, "--batch": True,
+                "--csv": True, "--json": True, "--plots": True, "--quiet": False,
+                POSITIONAL: True},
+    "inverse": {"--target": True, "--torque": True, "--force": True, "--model": True,
+                "--use": True, "--fix": True, "--proportional": False, "--tolerance-deg": True,
+                "--tolerance-mm": True, "--json": True, POSITIONAL: True},
+    "emulate": {"--protocol": True, "--drop": True, "--corrupt": True, "--delay-ms": True,
+                "--disconnect-after": True, "--record": True, POSITIONAL: True},
+    "ports": {POSITIONAL: True, "--zz-unknown": True, "--quiet": False},
+}
+#: valid command lines that are quick: the one-design sweep in this process, a rotation the
+#: cap opener reaches
+OTHER_BASE = {
+    "mocap": ["mocap", "rec.csv", "--quiet"],
+    "calibrate": ["calibrate", "points.csv", f"--arrangement={OPT_NAME}", "--fit=thread.scale",
+                  "--quiet"],
+    "explore": ["explore", "spec.yaml", "--workers=1", "--limit=1", "--quiet",
+                "--out=out/r.parquet"],
+    "inverse": ["inverse", "arm.yaml", "--target=tip.rotation_deg=3"],
+    "emulate": ["emulate"],
+    "ports": ["ports"],
+}
+#: values that mean something to one command
+OTHER_VALUES = {
+    "mocap": ("csv", "motive", "c3d", "auto", "m", "mm", "rec.csv", "points.csv", "seq.yaml",
+              "12", "6", "5", "23.5", OPT_NAME, "thread.csv"),
+    "calibrate": ("thread.scale", "muscle.k", "thread.scale,muscle.k", "thread.nope", "muscle",
+                  "points.csv", "rec.csv", "out/fitted.yaml", OPT_NAME, "muscle_materials.yaml"),
+    "explore": ("1", "2", "tcp://", "tcp://host", "spec.yaml", "out/r.csv", "out/r.parquet"),
+    "inverse": ("tip.rotation_deg=nan", "tip.rotation_deg=1e300", "tip.position_mm=1,2",
+                "tip.position_mm=0,0,100", "tip.nope=1", "rotation_deg=3", "V1", "V9",
+                "V1=on", "V1=off", "V1=0.2", "V1=-0.2", "V1=nan", "V2=maybe", "hand.grip",
+                "torsion_1.twist", "torsion_1.twist=on", "=on", "c3", "3d"),
+    "emulate": ("firmata", "modarm", "3", "1e3", "2.5", "out/timeline.json"),
+    "ports": (),
+}
+
+
+def other_command_lines(command: str) -> st.SearchStrategy[list[str]]:
+    flags_of = OTHER_FLAGS[command]
+    values = st.sampled_from(VALUES + OTHER_VALUES[command])
+
+    @st.composite
+    def lines(draw):
+        argv = list(OTHER_BASE[command])
+        for flag in draw(st.lists(st.sampled_from(sorted(flags_of)), min_size=1, max_size=3,
+                                  unique=True)):
+            if flag == POSITIONAL and command in ("ports", "emulate"):
+                argv.append(draw(values))        # a stray word: they take none
+            elif flag == POSITIONAL:
+                argv[1] = draw(values)           # the command's file: missing, a folder, ...
+            elif flags_of[flag]:
+                argv.append(f"{flag}={draw(values)}")
+            else:
+                argv.append(flag)
+        return argv
+    return lines()
+
+
+def other_settings(n: int):
+    return settings(SETTINGS, max_examples=max(SETTINGS.max_examples * n // 30, 3))
+
+
+@pytest.mark.slow
+@other_settings(20)
+@given(argv=other_command_lines("mocap"))
+def test_every_mocap_flag(workdir, argv):
+    write_all_inputs(workdir)
+    run_cli(argv, workdir)
+
+
+@pytest.mark.slow
+@other_settings(15)
+@given(argv=other_command_lines("calibrate"))
+def test_every_calibrate_flag(workdir, argv):
+    write_all_inputs(workdir)
+    run_cli(argv, workdir)
+
+
+@pytest.mark.slow
+@other_settings(12)
+@given(argv=other_command_lines("explore"))
+def test_every_explore_flag(workdir, argv):
+    write_all_inputs(workdir)
+    run_cli(argv, workdir)
+
+
+@pytest.mark.slow
+@other_settings(12)
+@given(argv=other_command_lines("inverse"))
+def test_every_inverse_flag(workdir, argv):
+    write_all_inputs(workdir)
+    run_cli(argv, workdir)
+
+
+@pytest.mark.slow
+@other_settings(5)
+@given(argv=other_command_lines("ports"))
+def test_ports_with_stray_arguments(workdir, argv):
+    write_all_inputs(workdir)
+    run_cli(argv, workdir)
+
+
+@contextlib.contextmanager
+def emulator_stops_at_once():
+    """``modarm emulate`` with a device whose loop ends as if Ctrl-C came at once: every
+    flag is read and the emulator made (a pseudo-terminal, then stopped), never run; the
+    signal handlers it sets are put back."""
+    from modarm.hw.emulator import DeviceEmulator
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with mock.patch.object(DeviceEmulator, "run", interrupted):
+            yield
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+
+
+#: what ``modarm emulate`` tells on stderr when it runs (not errors)
+EMULATOR_NOTES = re.compile(r"^(emulating a \S+ valve bank; Ctrl-C to stop|timeline written to .*)$")
+
+
+@pytest.mark.slow
+@other_settings(20)
+@given(argv=other_command_lines("emulate"))
+def test_every_emulate_flag(workdir, argv):
+    write_all_inputs(workdir)
+    cwd = os.getcwd()
+    os.chdir(workdir)
+    try:
+        with emulator_stops_at_once(), captured() as res:
+            status = main(argv)
+    finally:
+        os.chdir(cwd)
+    err = "\n".join(ln for ln in res["err"].strip().splitlines()
+                    if not (status == 0 and EMULATOR_NOTES.match(ln)))
+    assert status in (0, 1, 2), (argv, status, err)
+    lines = err.splitlines()
+    assert len(lines) <= 2 and all(ln.startswith("modarm: ") for ln in lines), (argv, err)
+    assert "Traceback" not in err and not res["warnings"], (argv, err, res["warnings"])
+
+
+#: ``--out`` values demo cannot use: a file, a folder under a file, a name too long, a
+#: folder that cannot be made (a good value would run the whole demo)
+BAD_DEMO_OUT = ("arm.yaml", "arm.yaml/sub", "k" * 5000, "out/" + "k" * 300, "/proc/modarm-x",
+                "/proc/modarm-x/y")   # no NUL: a command line cannot hold one
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("out", BAD_DEMO_OUT, ids=range(len(BAD_DEMO_OUT)))
+def test_demo_with_an_out_it_cannot_use(workdir, out):
+    write_all_inputs(workdir)
+    status, line = run_cli(["demo", f"--out={out}"], workdir)
+    assert status == 2 and re.match(r"modarm: --out: ", line), line
