@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .newton import _solve
 from .topology import STRUTS, THREAD_INDEX, VERTEX_INDEX
 
 #: share of a module's mass in its 12 strut ends (an assumption, see the module docstring)
@@ -169,6 +170,10 @@ class VariationalIntegrator:
         # masses in kg, lengths in mm, energy in N·mm: the kinetic energy in N·mm is
         # ½ V̇ᵀ (1e-3 M_v) V̇ with V̇ in mm/s (kg·mm²/s² = 1e-3 N·mm)
         self.model, self.Mv, self.el = model, KG_TO_NS2_PER_MM * Mv, elements
+        # every vertex has the same mass in x, y and z: M_v = M_s ⊗ I₃, and a product with
+        # M_v is one with the vertices' (N × N) M_s (a fifth of the work of the dense one)
+        Ms = self.Mv[::3, ::3]
+        self._Ms = Ms if np.array_equal(self.Mv, np.kron(Ms, np.eye(3))) else None
         self.kin = model.kinematics
         self.assembly = model.assembly
         self.s = model.scale
@@ -210,13 +215,21 @@ class VariationalIntegrator:
         _, J = self.kin.vertex_jacobian(x)
         return J.T @ self.Mv @ J
 
+    def _times_mass(self, A: np.ndarray) -> np.ndarray:
+        """M_v @ A for A of shape (3N,) or (3N, n)."""
+        Ms = self._Ms
+        if Ms is None:
+            return self.Mv @ A
+        N = Ms.shape[0]
+        return (Ms @ A.reshape(N, -1)).reshape(A.shape)
+
     def step(self, st: DynamicState, p_mid: np.ndarray, h: float, max_iter: int = 40) -> DynamicState:
         """One step of length h with the parameters ``p_mid`` (the loads at the step's
         middle).  Raises ArithmeticError when Newton does not converge."""
         x0, mu0 = st.x, st.mu
         V0, J0, l0, Jl0 = self.geometry(x0)
         x1 = self.predict(st, h)
-        A0 = J0.T @ self.Mv                       # (n, 3N)
+        A0 = self._times_mass(J0).T               # (n, 3N): J0ᵀ M_v
         s, L = self.s, self.L
         damped, c = self.damped, self.el.c
 
@@ -246,7 +259,10 @@ class VariationalIntegrator:
                 # within a step is second order: Newton converges a little slower)
                 Jl, _, Jl1 = extra
                 K = K - 0.5 * (Jl.T @ (c[:, None] * Jl1))
-            dx = np.linalg.solve(K, -R)
+            with np.errstate(all="ignore"):     # a singular matrix is caught, not printed
+                dx = _solve(K, -R)
+            if not np.all(np.isfinite(dx)):
+                raise ArithmeticError("the dynamic step's Newton matrix is singular")
             # a poor guess cannot fly off: at most a tenth of a strut length (or radian)
             big = float(np.abs(dx / s).max())
             if big > 0.1:
@@ -266,7 +282,7 @@ class VariationalIntegrator:
         V1, J1, g, H, extra = parts
         self.iterations += it
         self.steps += 1
-        mu1 = J1.T @ (self.Mv @ (V1 - V0)) / h - 0.5 * h * g
+        mu1 = J1.T @ self._times_mass(V1 - V0) / h - 0.5 * h * g
         if extra is not None:
             Jl, ldot, _ = extra
             mu1 = mu1 - 0.5 * h * (Jl.T @ (c * ldot))
