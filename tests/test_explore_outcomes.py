@@ -114,19 +114,26 @@ def test_a_design_that_cannot_stand_is_one_row_with_its_error(tmp_path):
                                    "these materials and a 130 mm strut")
 
 
+def _arm_rows(tmp_path, scales, arm_fields: str) -> list[dict]:
+    """The optimum's row of each design of a thread-scale sweep with the 'arm' outcome on
+    the shipped cap opener under -461 N·mm (``arm_fields``: the rest of its ``arm:``)."""
+    path = tmp_path / "s.yaml"
+    path.write_text(f"axes:\n  thread.scale: {list(scales)}\narrangements: ['(A11 A21, A12 C22)']\n"
+                    f"outcomes: [arm]\narm: {{file: cap_opener.yaml, torque_nmm: -461,\n"
+                    f"      {arm_fields}}}\n")
+    sw = load_spec(path)
+    job = Job.of(sw, compile_plan(sw))
+    return [run_design(job, d)[0] for d in sw.designs]
+
+
 def test_arm_outcome_is_modarm_predict_with_the_designs_materials(tmp_path):
     import modarm
     from modarm.arm import build_arm
     from modarm.config.arm import load_arm
     from modarm.module import ModuleContext
     from modarm.shipped import shipped
-    path = tmp_path / "s.yaml"
-    path.write_text("axes:\n  thread.scale: [1.0, 1.2]\narrangements: ['(A11 A21, A12 C22)']\n"
-                    "outcomes: [arm]\narm: {file: cap_opener.yaml, torque_nmm: -461,\n"
-                    "      pressures: {torsion_1.twist+: 0.4, torsion_2.twist+: 0.4}}\n")
-    sw = load_spec(path)
-    job = Job.of(sw, compile_plan(sw))
-    default, stiffer = (run_design(job, d)[0] for d in sw.designs)
+    default, stiffer = _arm_rows(tmp_path, [1.0, 1.2],
+                                 "pressures: {torsion_1.twist+: 0.4, torsion_2.twist+: 0.4}")
     pressures = {"torsion_1.twist+": 0.4, "torsion_2.twist+": 0.4}
     rest, loaded = modarm.predict(modarm.load_arm(shipped("arms", "cap_opener.yaml")), pressures,
                                   torque_nmm=-461)
@@ -155,13 +162,8 @@ def test_arm_outcome_runs_the_cap_sequence_on_each_designs_arm(tmp_path):
     materials it is `modarm run sequences/cap_opening.yaml`'s own cap turn per cycle."""
     import modarm
     from modarm.shipped import shipped
-    path = tmp_path / "s.yaml"
-    path.write_text("axes:\n  thread.scale: [1.0, 1.3]\narrangements: ['(A11 A21, A12 C22)']\n"
-                    "outcomes: [arm]\narm: {file: cap_opener.yaml, torque_nmm: -461,\n"
-                    "      pressures: {torsion_1.twist+: 0.4}, sequence: cap_opening.yaml}\n")
-    sw = load_spec(path)
-    job = Job.of(sw, compile_plan(sw))
-    default, stiffer = (run_design(job, d)[0] for d in sw.designs)
+    default, stiffer = _arm_rows(tmp_path, [1.0, 1.3],
+                                 "pressures: {torsion_1.twist+: 0.4}, sequence: cap_opening.yaml")
     log = modarm.run_sequence(shipped("sequences", "cap_opening.yaml"), progress=False)
     turns = [c["cap_rotation_deg"] for c in log.cycles()]
     assert default["arm_cap_turn_deg_per_cycle"] == pytest.approx(float(np.median(turns[:-1])), abs=1e-9)

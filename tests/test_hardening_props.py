@@ -377,43 +377,17 @@ def other_settings(n: int):
 
 
 @pytest.mark.slow
-@other_settings(20)
-@given(argv=other_command_lines("mocap"))
-def test_every_mocap_flag(workdir, argv):
-    write_all_inputs(workdir)
-    run_cli(argv, workdir)
-
-
-@pytest.mark.slow
-@other_settings(15)
-@given(argv=other_command_lines("calibrate"))
-def test_every_calibrate_flag(workdir, argv):
-    write_all_inputs(workdir)
-    run_cli(argv, workdir)
-
-
-@pytest.mark.slow
-@other_settings(12)
-@given(argv=other_command_lines("explore"))
-def test_every_explore_flag(workdir, argv):
-    write_all_inputs(workdir)
-    run_cli(argv, workdir)
-
-
-@pytest.mark.slow
-@other_settings(12)
-@given(argv=other_command_lines("inverse"))
-def test_every_inverse_flag(workdir, argv):
-    write_all_inputs(workdir)
-    run_cli(argv, workdir)
-
-
-@pytest.mark.slow
-@other_settings(5)
-@given(argv=other_command_lines("ports"))
-def test_ports_with_stray_arguments(workdir, argv):
-    write_all_inputs(workdir)
-    run_cli(argv, workdir)
+@pytest.mark.parametrize("command, examples", [
+    ("mocap", 20), ("calibrate", 15), ("explore", 12), ("inverse", 12),
+    ("ports", 5),                    # ports takes no flag: stray arguments only
+])
+def test_every_flag_of_the_other_commands(workdir, command, examples):
+    @other_settings(examples)
+    @given(argv=other_command_lines(command))
+    def check(argv):
+        write_all_inputs(workdir)
+        run_cli(argv, workdir)
+    check()
 
 
 @contextlib.contextmanager

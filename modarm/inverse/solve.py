@@ -253,6 +253,34 @@ class _Problem:
             self._from_start[key] = state
         return state
 
+    def solve_near(self, neighbour: ArmState | None, x0: np.ndarray, u: np.ndarray,
+                   max_iter: int = 60) -> ArmState | None:
+        """Pressures ``u`` solved by Newton from ``x0`` (near the solved ``neighbour``'s
+        state, whose tip rotation is the unwrapping reference), or, where there is no
+        neighbour or Newton fails or ends inadmissible, by the forward solve from the
+        start; None when that fails too."""
+        p = self.params(u)
+        model = self.arm.model
+        if neighbour is not None:
+            p_try = p.copy()
+            if model.lateral_loads:
+                p_try[self._ref] = math.radians(neighbour.tip_rotation_abs_deg)
+            eq = newton(model.problem, x0, p_try, max_iter=max_iter)
+            self.forward_solves += 1
+            if eq.ok and model.kinematics.admissible(eq.x):
+                return state_of(self.arm, eq.x, p_try, eq)
+        try:
+            return self.forward(self.start, u)
+        except SolverError:
+            return None
+
+    def combination(self, base_u: np.ndarray, valves: Sequence[int], combo) -> np.ndarray:
+        """``base_u`` with each of ``valves`` vented (0) or at full pressure (1) as ``combo``."""
+        u = base_u.copy()
+        for bit, j in zip(combo, valves):
+            u[j] = self.u_max[j] * bit
+        return u
+
     def commands(self, u: np.ndarray) -> dict[str, ValveCommand]:
         out = {}
         free = {v: j for j, v in enumerate(self.free)}
@@ -287,32 +315,16 @@ def _scan(pb: _Problem, base_u: np.ndarray, valves: Sequence[int]) -> list[tuple
     ``base_u``) solved by Newton from the combination before it (Gray-code order), the
     first and any where Newton fails by the quasi-static forward solve from the start;
     [(combination, pressures, state or None)]."""
-    arm = pb.arm
     out = []
     prev = pb.start
     for combo in _gray(len(valves)):
-        u = base_u.copy()
-        for bit, j in zip(combo, valves):
-            u[j] = pb.u_max[j] * bit
-        p = pb.params(u)
-        state = None
-        if prev is pb.start:
-            # until one is found: the forward solve itself (the loads and pressures
-            # applied together from the start, as every verification does), below
-            if np.array_equal(p, pb.start.params):
-                state = pb.start
+        u = pb.combination(base_u, valves, combo)
+        if prev is pb.start and np.array_equal(pb.params(u), pb.start.params):
+            state = pb.start
         else:
-            p_try = p.copy()
-            p_try[pb._ref] = math.radians(prev.tip_rotation_abs_deg) if arm.model.lateral_loads else p[pb._ref]
-            eq = newton(arm.model.problem, prev.x, p_try)
-            pb.forward_solves += 1
-            if eq.ok and arm.model.kinematics.admissible(eq.x):
-                state = state_of(arm, eq.x, p_try, eq)
-        if state is None:
-            try:
-                state = pb.forward(pb.start, u)
-            except SolverError:
-                state = None
+            # until one is found: the forward solve itself (the loads and pressures
+            # applied together from the start, as every verification does)
+            state = pb.solve_near(None if prev is pb.start else prev, prev.x, u)
         out.append((combo, u, state))
         if state is not None:
             prev = state
@@ -347,15 +359,10 @@ def _table(pb: _Problem, base_u: np.ndarray, valves: Sequence[int]) -> list[tupl
     the forward solve from rest in tests/test_inverse.py (no load and under tip loads),
     and the answer itself is always re-solved forward (and every combination re-solved
     forward if that disagrees with the table)."""
-    arm = pb.arm
-    model = arm.model
     k = len(valves)
 
     def pressures(combo):
-        u = base_u.copy()
-        for bit, j in zip(combo, valves):
-            u[j] = pb.u_max[j] * bit
-        return u
+        return pb.combination(base_u, valves, combo)
 
     solved: dict[tuple, ArmState | None] = {}
     for combo in sorted(_gray(k), key=lambda c: -sum(c)):     # stable: Gray order per level
@@ -371,21 +378,8 @@ def _table(pb: _Problem, base_u: np.ndarray, valves: Sequence[int]) -> list[tupl
                 if solved.get(up) is not None:
                     parent, vented = solved[up], b
                     break
-        state = None
-        if parent is not None:
-            p_try = p.copy()
-            p_try[pb._ref] = math.radians(parent.tip_rotation_abs_deg) if model.lateral_loads else p[pb._ref]
-            x0 = parent.x + _venting_step(solved, combo, vented)
-            eq = newton(model.problem, x0, p_try, max_iter=TABLE_NEWTON_ITER)
-            pb.forward_solves += 1
-            if eq.ok and model.kinematics.admissible(eq.x):
-                state = state_of(arm, eq.x, p_try, eq)
-        if state is None:
-            try:
-                state = pb.forward(pb.start, u)
-            except SolverError:
-                state = None
-        solved[combo] = state
+        x0 = None if parent is None else parent.x + _venting_step(solved, combo, vented)
+        solved[combo] = pb.solve_near(parent, x0, u, TABLE_NEWTON_ITER)
     return [(c, pressures(c), solved[c]) for c in _gray(k)]
 
 
