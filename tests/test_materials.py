@@ -255,7 +255,7 @@ def test_missing_muscle_table(tmp_path):
 def test_unknown_and_missing_keys(tmp_path):
     p = write_files(tmp_path, THREAD_HEADER + good_thread_rows(), colour="red")
     with raises(f"{p['yaml']}:7: thread: unknown key 'colour' (known: natural_length_mm, table, "
-                "branch, max_order, tolerance, scale, reversal_stiffness_n)"):
+                "branch, max_order, tolerance, scale, reversal_stiffness_n, hysteresis_scale)"):
         load_materials(p["yaml"])
     p = write_files(tmp_path, THREAD_HEADER + good_thread_rows(),
                     yaml="thread:\n  table: thread.csv\nmuscle:\n  model: tondu_lopez\n")

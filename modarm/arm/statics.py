@@ -329,7 +329,7 @@ def _follow(arm: Arm, start: ArmState, p0: np.ndarray, target: np.ndarray, guess
 def advanced_history(arm: Arm, state: ArmState) -> np.ndarray:
     """The arm's thread-anchor block moved to ``state`` (physics/hysteresis.py: each
     thread orbit's anchor goes to its stretch there, the tension unchanged)."""
-    from ..physics.hysteresis import crossings, tension
+    from ..physics.hysteresis import PER_ORBIT, crossings, tension
     model = arm.model
     hs = model.layout.slices["history"]
     out = np.array(state.params[hs], float)
@@ -339,17 +339,17 @@ def advanced_history(arm: Arm, state: ArmState) -> np.ndarray:
         mm = model.modules[k]
         law = mm.law_values(model.module_params(k, state.params))
         lam = mm.thread_orbit_lengths(state.q[k]) / float(law.natural_length)
-        block = state.params[start:start + size].reshape(-1, 4)
+        block = state.params[start:start + size].reshape(-1, PER_ORBIT)
         groups.setdefault(id(mm.materials.thread), [mm.materials.thread, []])[1].append(
-            (start - hs.start, size, lam, block[:, 0], block[:, 1]))
+            (start - hs.start, size, lam, block))
     for th, parts in groups.values():
         lam = np.concatenate([p[2] for p in parts])
-        fa = tension(th.fit, th.unloading, th.reversal_n, lam, np.concatenate([p[3] for p in parts]),
-                     np.concatenate([p[4] for p in parts]))
-        ldn, lup = crossings(th.fit, th.unloading, th.reversal_n, lam, fa)
-        rows = np.column_stack([lam, fa, ldn, lup])
+        la, fa, K, h = (np.concatenate([p[3][:, c] for p in parts]) for c in (0, 1, 4, 5))
+        fa = tension(th.fit, th.unloading, K, lam, la, fa, h)
+        ldn, lup = crossings(th.fit, th.unloading, K, lam, fa, h)
+        rows = np.column_stack([lam, fa, ldn, lup, K, h])
         at = 0
-        for offset, size, part_lam, _, _ in parts:
+        for offset, size, part_lam, _ in parts:
             n = len(part_lam)
             out[offset:offset + size] = rows[at:at + n].ravel()
             at += n

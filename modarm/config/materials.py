@@ -62,9 +62,12 @@ class ThreadSpec:
     natural_length_mm : float, mm (> 0).
     table : str, CSV path relative to the YAML file, or ``default``.
     scale : float, a factor on the whole force curve (> 0, default 1: as measured).
-    branch : ``loading`` | ``unloading`` | ``mean``.
+    branch : ``loading`` | ``unloading`` | ``mean`` | ``hysteresis``.
     max_order : int, highest polynomial order tried (1 … 12, the paper's limit).
     tolerance : float, error-norm limit as a fraction of the largest load (0 < t < 1).
+    reversal_stiffness_n, hysteresis_scale : ``branch: hysteresis`` only: the slope (N per
+        unit normalised length) between the curves, and the factor on their gap (1: the
+        table's unloading curve; 0: none).
     """
 
     natural_length_mm: float = field(metadata={"check": positive()})
@@ -75,6 +78,7 @@ class ThreadSpec:
                                                                      "must be in (0, 1)")})
     scale: float = field(default=1.0, metadata={"check": positive()})
     reversal_stiffness_n: float = field(default=200.0, metadata={"check": positive()})
+    hysteresis_scale: float = field(default=1.0, metadata={"check": non_negative()})
 
 
 @dataclass(frozen=True)
@@ -392,9 +396,17 @@ def load_materials(path: str | os.PathLike | None = None) -> Materials:
                            ) from None
     if th.branch == "hysteresis":
         fit, unloading = fitted("loading"), fitted("unloading")
-        _check_reversal(th, fit, unloading)
-        thread = RubberThread(th.natural_length_mm, fit, th.scale, unloading, th.reversal_stiffness_n)
+        thread = RubberThread(th.natural_length_mm, fit, th.scale, unloading, th.reversal_stiffness_n,
+                              th.hysteresis_scale)
+        try:
+            thread.check_hysteresis()
+        except ValueError as err:
+            name, _, message = str(err).partition(": ")
+            raise error_at(th, name.split(".", 1)[1], message) from None
     else:
+        if th.hysteresis_scale != 1.0:
+            raise error_at(th, "hysteresis_scale", f"only with branch: hysteresis (branch is "
+                                                   f"{th.branch})")
         fit = fitted(th.branch)
         thread = RubberThread(th.natural_length_mm, fit, th.scale)
 
@@ -413,7 +425,9 @@ def load_materials(path: str | os.PathLike | None = None) -> Materials:
     scaled = f" x {th.scale:g}" if th.scale != 1.0 else ""
     torsion = spec.module.torsion_stiffness_nmm_per_rad
     extra = f"; module torsion {torsion:g} N·mm/rad" if torsion else ""
-    source = (f"{os.fspath(yaml_path)}{note}: thread {table.name} branch {th.branch} "
+    branch = th.branch if th.branch != "hysteresis" else (
+        f"hysteresis (reversal {th.reversal_stiffness_n:g} N, gap x {th.hysteresis_scale:g})")
+    source = (f"{os.fspath(yaml_path)}{note}: thread {table.name} branch {branch} "
               f"order {fit.order}{scaled}; muscle {muscle_desc}{extra}")
     return Materials(thread, muscle, source, ModuleStructure(torsion))
 
@@ -425,16 +439,6 @@ def default_materials() -> Materials:
 
 
 # ---------------------------------------------------------------- writing
-
-
-def _check_reversal(th, fit_l: ThreadFit, fit_u: ThreadFit) -> None:
-    """The reversal stiffness must exceed both curves' slopes (the law stays increasing)."""
-    lam = np.linspace(1.0, max(fit_l.lambda_max, fit_u.lambda_max) + 0.5, 401)
-    slope = max(float(np.max(np.diff(f.load(lam)) / np.diff(lam))) for f in (fit_l, fit_u))
-    if not th.reversal_stiffness_n > slope:
-        raise error_at(th, "reversal_stiffness_n", f"must exceed the thread curves' steepest slope "
-                                                   f"({slope:.3g} N per unit length), got "
-                                                   f"{th.reversal_stiffness_n:g}")
 
 
 def write_materials(path: str | os.PathLike, design: dict[str, float], base: str | os.PathLike | None = None,
@@ -453,7 +457,9 @@ def write_materials(path: str | os.PathLike, design: dict[str, float], base: str
     values = {"thread.natural_length_mm": spec.thread.natural_length_mm, "thread.scale": spec.thread.scale,
               "muscle.r0_mm": spec.muscle.r0_mm, "muscle.a": spec.muscle.a, "muscle.b": spec.muscle.b,
               "muscle.k": spec.muscle.k, "muscle.passive.stiffness_n": spec.muscle.passive.stiffness_n,
-              "module.torsion_stiffness_nmm_per_rad": spec.module.torsion_stiffness_nmm_per_rad}
+              "module.torsion_stiffness_nmm_per_rad": spec.module.torsion_stiffness_nmm_per_rad,
+              "thread.reversal_stiffness_n": spec.thread.reversal_stiffness_n,
+              "thread.hysteresis_scale": spec.thread.hysteresis_scale}
     for name, value in design.items():
         if name not in values:
             raise ValueError(f"{name}: not a value of the materials file")
@@ -484,7 +490,8 @@ def write_materials(path: str | os.PathLike, design: dict[str, float], base: str
         f"  max_order: {th.max_order}",
         f"  tolerance: {th.tolerance!r}",
         f"  scale: {values['thread.scale']!r}",
-        f"  reversal_stiffness_n: {th.reversal_stiffness_n!r}",
+        f"  reversal_stiffness_n: {values['thread.reversal_stiffness_n']!r}",
+        f"  hysteresis_scale: {values['thread.hysteresis_scale']!r}",
         "muscle:",
         f"  model: {mu.model}",
         f"  r0_mm: {values['muscle.r0_mm']!r}",

@@ -54,6 +54,7 @@ class Sweep:
     psi_deg, height_mm : (N,) ndarray
         C3 ψ and h.
     ok : (N,) bool
+    step_of : (N,) int ndarray
     """
 
     pressure_mpa: np.ndarray
@@ -61,6 +62,8 @@ class Sweep:
     psi_deg: np.ndarray
     height_mm: np.ndarray
     ok: np.ndarray
+    #: per point, the index of its last solve in the ``steps`` list given to :func:`sweep`
+    step_of: np.ndarray | None = None
 
 
 def module_params(model: C3Model, pressure: float, design=None, **loads) -> np.ndarray:
@@ -69,23 +72,32 @@ def module_params(model: C3Model, pressure: float, design=None, **loads) -> np.n
     return model.params(pr, design=design, **loads)
 
 
-def sweep(model: C3Model, pressures, design=None, q0=None, history=None) -> Sweep:
+#: the largest pressure step of a sweep (MPa): longer steps are subdivided
+SWEEP_STEP_MPA = 0.02
+
+
+def sweep(model: C3Model, pressures, design=None, q0=None, history=None, steps=None) -> Sweep:
     """Equilibria along ``pressures`` in order, each warm-started from the last
-    (steps larger than 0.02 MPa are subdivided); ``history`` (a
+    (steps larger than :data:`SWEEP_STEP_MPA` are subdivided); ``history`` (a
     :class:`~modarm.physics.hysteresis.ThreadHistory`) makes the threads follow their
-    loading or unloading curve by the direction they move."""
+    loading or unloading curve by the direction they move.  ``steps``, a list, receives
+    one ``(pressure, q, regime)`` per solve on the way (``regime`` the threads' per orbit,
+    :meth:`~modarm.physics.hysteresis.ThreadHistory.regime`, None without history) and
+    the index of each point's last solve is :attr:`Sweep.step_of`."""
     P = np.asarray(pressures, float)
     q = np.array(model.rest.q if q0 is None else q0, float)
     out = np.full((len(P), 8), np.nan)
     ok = np.zeros(len(P), bool)
     last_p = 0.0 if q0 is None else None
     problem = model.problem
+    step_of = np.full(len(P), -1)
     for k, p in enumerate(P):
         if k > 0 and p == P[k - 1] and ok[k - 1]:
             out[k], ok[k] = out[k - 1], True
+            step_of[k] = step_of[k - 1]
             continue
         start = last_p if last_p is not None else p
-        n = max(1, int(math.ceil(abs(p - start) / 0.02)))
+        n = max(1, int(math.ceil(abs(p - start) / SWEEP_STEP_MPA)))
         good = True
         for s in range(1, n + 1):
             ps = start + (p - start) * s / n
@@ -97,12 +109,15 @@ def sweep(model: C3Model, pressures, design=None, q0=None, history=None) -> Swee
                 good = False
                 break
             q = eq.x
+            if steps is not None:
+                steps.append((ps, q.copy(), None if history is None else history.regime(q, par)))
+                step_of[k] = len(steps) - 1
             if history is not None:
                 history.advance(q, par)
         last_p = p
         if good:
             out[k], ok[k] = q, True
-    return Sweep(P, out, np.degrees(out[:, 7]), out[:, 6], ok)
+    return Sweep(P, out, np.degrees(out[:, 7]), out[:, 6], ok, step_of)
 
 
 def rest_height(model: C3Model, design=None) -> tuple[np.ndarray, float]:

@@ -26,7 +26,7 @@ from typing import Any, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-__all__ = ["DESIGN_NAMES", "TONDU_LOPEZ_NAMES", "LawValues", "check_design_value", "ThreadFit",
+__all__ = ["DESIGN_NAMES", "TONDU_LOPEZ_NAMES", "HYSTERESIS_NAMES", "LawValues", "check_design_value", "ThreadFit",
            "RubberThread", "default_thread_law", "PassiveTube", "TonduLopezMuscle", "TableMuscle",
            "ModuleStructure", "Materials", "design_block"]
 
@@ -45,6 +45,11 @@ DESIGN_NAMES: tuple[str, ...] = (
 )
 #: the Tondu–Lopez constants: meaningless for a measured muscle table
 TONDU_LOPEZ_NAMES = ("muscle.a", "muscle.b", "muscle.k", "muscle.r0_mm")
+#: the hysteretic thread law's parameters (``thread.branch: hysteresis`` only): in the
+#: history block of the parameter vector (:mod:`modarm.physics.hysteresis`), not in the
+#: design block, so :meth:`Materials.with_design` takes them but a model's
+#: ``params(design=...)`` does not
+HYSTERESIS_NAMES = ("thread.hysteresis_scale", "thread.reversal_stiffness_n")
 
 
 def check_design_value(name: str, value: float) -> None:
@@ -219,6 +224,46 @@ class RubberThread:
     #: reversal stiffness K, N per unit normalised length: how steeply the tension moves
     #: from one curve to the other when the thread turns (an assumption)
     reversal_n: float = 200.0
+    #: hysteresis scale h: the unloading curve used is f_l − h (f_l − f_u) with f_u the
+    #: table's (1: as measured, 0: no gap; a calibration's knob)
+    hysteresis_scale: float = 1.0
+
+    def check_hysteresis(self) -> None:
+        """Refuse a hysteresis law that is not increasing (ValueError naming the
+        parameter): the unloading curve f_u,h must not fall with the length nor go
+        negative, and K must exceed both curves' steepest slope."""
+        if self.unloading is None:
+            return
+        h, K = self.hysteresis_scale, self.reversal_n
+        if not (math.isfinite(h) and h >= 0):
+            raise ValueError(f"thread.hysteresis_scale: must be >= 0, got {h:g}")
+        h_max, _ = self.hysteresis_limits()
+        if h > h_max:
+            raise ValueError(f"thread.hysteresis_scale: {h:g} makes the unloading curve "
+                             f"f_l - h (f_l - f_u) fall or go negative: at most {h_max:.3g} "
+                             f"for this table")
+        slope = self._steepest(h)
+        if not (math.isfinite(K) and K > slope):
+            raise ValueError(f"thread.reversal_stiffness_n: must exceed the thread curves' "
+                             f"steepest slope ({slope:.3g} N per unit length), got {K:g}")
+
+    def hysteresis_limits(self) -> tuple[float, float]:
+        """(largest hysteresis scale, smallest reversal stiffness for any scale up to it)
+        that keep the law increasing (:meth:`check_hysteresis`), on a grid of the
+        tables' range."""
+        lam, f_l, f_u = self._curves()
+        h_max = _max_scale(f_l, f_u, lam)
+        # the unloading curve's slope is linear in h: its steepest is at h = 0 or h_max
+        return h_max, max(self._steepest(0.0), self._steepest(h_max))
+
+    def _curves(self):
+        lam = np.linspace(1.0, max(self.fit.lambda_max, self.unloading.lambda_max) + 0.5, 401)
+        return lam, self.fit.load(lam), self.unloading.load(lam)
+
+    def _steepest(self, h: float) -> float:
+        lam, f_l, f_u = self._curves()
+        f_h = f_l - h * (f_l - f_u)
+        return max(float(np.max(np.diff(f_l) / np.diff(lam))), float(np.max(np.diff(f_h) / np.diff(lam))))
 
     def tension(self, length, law: LawValues | None = None):
         l0, s = self._values(law)
@@ -235,6 +280,21 @@ class RubberThread:
         if law is None:
             return self.natural_length_mm, self.scale
         return law.natural_length, law.thread_scale
+
+
+def _max_scale(f_l, f_u, lam) -> float:
+    """The largest hysteresis scale that keeps f_l − h (f_l − f_u) ≥ 0 and non-decreasing
+    on the samples (bisection)."""
+    lo, hi = 0.0, 1.0
+    def ok(h):
+        f = f_l - h * (f_l - f_u)
+        return (f >= -1e-12).all() and (np.diff(f) / np.diff(lam) >= -1e-9).all()
+    while ok(hi) and hi < 1e6:
+        lo, hi = hi, 2 * hi
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
 
 
 def default_thread_law(stretch: np.ndarray, k: float = 5.231) -> np.ndarray:
@@ -440,10 +500,15 @@ class Materials:
             mu.passive.stiffness_n, self.structure.torsion_stiffness_nmm_per_rad], float)
 
     def design(self) -> dict[str, float]:
-        """The materials' own design parameters by name (the strut length is the module's)."""
+        """The materials' own design parameters by name (the strut length is the module's),
+        with the hysteresis law's (:data:`HYSTERESIS_NAMES`) when the thread has one."""
         values = self.design_values(0.0)
-        return {n: float(v) for n, v in zip(DESIGN_NAMES, values)
-                if n != "strut_length_mm" and self.applies(n)}
+        out = {n: float(v) for n, v in zip(DESIGN_NAMES, values)
+               if n != "strut_length_mm" and self.applies(n)}
+        if self.thread.unloading is not None:
+            out["thread.hysteresis_scale"] = float(self.thread.hysteresis_scale)
+            out["thread.reversal_stiffness_n"] = float(self.thread.reversal_n)
+        return out
 
     def applies(self, name: str) -> bool:
         """Whether design parameter ``name`` means anything for these materials."""
@@ -451,7 +516,7 @@ class Materials:
 
     def with_design(self, values: Mapping[str, float], source: str | None = None) -> "Materials":
         """These materials with some design parameters replaced (names from
-        :data:`DESIGN_NAMES` but the strut length).  Their :meth:`graph_key` is the same,
+        :data:`DESIGN_NAMES` but the strut length, or :data:`HYSTERESIS_NAMES`).  Their :meth:`graph_key` is the same,
         so a model of them shares this one's compiled energy.
 
         Raises
@@ -462,6 +527,14 @@ class Materials:
         """
         th, mu, st = self.thread, self.muscle, self.structure
         for name, value in values.items():
+            if name in HYSTERESIS_NAMES:
+                if th.unloading is None:
+                    raise ValueError(f"{name}: the thread has no hysteresis (thread.branch: "
+                                     f"hysteresis uses it)")
+                v = float(value)
+                th = replace(th, **{"hysteresis_scale" if name == "thread.hysteresis_scale"
+                                    else "reversal_n": v})
+                continue
             check_design_value(name, value)
             v = float(value)
             if name == "strut_length_mm":
@@ -483,6 +556,7 @@ class Materials:
         if isinstance(mu, TonduLopezMuscle) and not mu.a > mu.b:
             raise ValueError(f"muscle.a: must be > muscle.b ({mu.b:g}) so that a pressurised "
                              f"muscle pulls, got {mu.a:g}")
+        th.check_hysteresis()
         return replace(self, thread=th, muscle=mu, structure=st,
                        source=self.source if source is None else source)
 
@@ -495,7 +569,8 @@ class Materials:
         else:
             muscle = ("table", mu.pressures_mpa, mu.contraction, mu.tension_n)
         th = self.thread
-        hyst = () if th.unloading is None else ("hysteresis", th.unloading, th.reversal_n)
+        # the reversal stiffness and the hysteresis scale are parameters (history block)
+        hyst = () if th.unloading is None else ("hysteresis", th.unloading)
         return (("thread", th.fit) + hyst, muscle,
                 ("passive", mu.passive.braid_angle_deg, mu.passive.lock_stiffness_n))
 

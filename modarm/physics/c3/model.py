@@ -24,6 +24,7 @@ import numpy as np
 from .. import contact
 from ..arrangements import Orbit
 from ..compiled import Buffered, cache_key, compiled, source_digest
+from ..hysteresis import PER_ORBIT
 from ..materials import DESIGN_NAMES, LawValues, Materials, design_block
 from ..newton import GatedFGH, Problem
 from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout
@@ -110,7 +111,7 @@ class C3Model:
             ("pressure", self.n_groups), ("installed", len(self.orbits)),
             ("torque", 1), ("axial", 1), ("weight", 1), ("contact_mm", 1), ("contact_stiffness", 1),
             ("design", len(DESIGN_NAMES)),
-            ("history", len(THREAD_ORBITS) * 4 if self.hysteretic else 0),
+            ("history", len(THREAD_ORBITS) * PER_ORBIT if self.hysteretic else 0),
             ("extra", len(extra.names))])
         self.scale = np.where(LENGTH_COORDS, self.L, 1.0)
         self.default_params = self.params()
@@ -165,9 +166,9 @@ class C3Model:
             hist = p[lay.slices["history"]]
             for k, (a, b) in enumerate(THREAD_ORBITS):
                 lam = ca.sqrt(ca.sumsqr(V[a, :] - V[b, :])) / law.natural_length
-                anchor = [hist[4 * k + j] for j in range(4)]
+                anchor = [hist[PER_ORBIT * k + j] for j in range(PER_ORBIT)]
                 U += 3 * law.thread_scale * law.natural_length * law_energy(
-                    th.fit, th.unloading, th.reversal_n, lam, anchor)
+                    th.fit, th.unloading, lam, anchor)
         else:
             for a, b in THREAD_ORBITS:
                 d = V[a, :] - V[b, :]
@@ -352,13 +353,15 @@ class C3Model:
 
     def rest_history(self, design_values) -> np.ndarray:
         """The history block of threads loaded to the rest shape (anchors on the loading
-        curve at the rest stretch)."""
+        curve at the rest stretch; the reversal stiffness and hysteresis scale the
+        materials')."""
         from ..hysteresis import crossings
         th = self.materials.thread
         lam = self.thread_orbit_lengths(self.rest.q) / float(design_values[DESIGN_NAMES.index("thread.natural_length_mm")])
         fa = th.fit.load(lam)
-        ldn, lup = crossings(th.fit, th.unloading, th.reversal_n, lam, fa)
-        return np.column_stack([lam, fa, ldn, lup]).ravel()
+        K, h = th.reversal_n, th.hysteresis_scale
+        ldn, lup = crossings(th.fit, th.unloading, K, lam, fa, h)
+        return np.column_stack([lam, fa, ldn, lup, np.full(len(lam), K), np.full(len(lam), h)]).ravel()
 
     # ------------------------------------------------------------------ numbers
     def vertices(self, q: np.ndarray) -> np.ndarray:
