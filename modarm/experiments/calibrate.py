@@ -8,11 +8,25 @@ One CasADi NLP over every data point of every data set, solved with IPOPT:
 
 (each point's state is a variable, its equilibrium an equality), warm-started from
 forward solves along each data set's pressure path.  Afterwards every point is solved
-forward again from the fitted state and must be a verified minimum (scaled gradient,
-positive-definite Hessian) next to it: a saddle the NLP may have settled on is refused.
+forward again from the fitted state (hysteretic: the whole path again from rest) and
+must be a verified minimum (scaled gradient, positive-definite Hessian) next to it: a
+saddle the NLP may have settled on is refused.
+
+Hysteresis (``thread.branch: hysteresis``): a state depends on the path to it, so the
+NLP's equilibria are every solve of each data set's forward path (the data points and
+the sweep's substeps, :data:`~modarm.experiments.module.SWEEP_STEP_MPA`), chained: the
+history block of each is the stretch and tension of the one before it, as
+:class:`~modarm.physics.hysteresis.ThreadHistory` advances it.  The tensions are
+variables tied to the law by equalities (the Hessian stays banded), and each thread
+orbit's regime (loading curve, reversal line, unloading curve) is fixed in one NLP by
+parameters, taken from the forward path; after a solve the path is followed forward at
+the fitted values and, if any regime changed, solved again (at most
+:data:`REGIME_ROUNDS`).  The hysteresis scale and the reversal stiffness
+(``thread.hysteresis_scale``, ``thread.reversal_stiffness_n``) are then fittable, from
+data with both branches.
 
 Uncertainty: the residuals' Jacobian with respect to θ at the optimum (through the
-equilibria: dq/dθ = −H_qq⁻¹ H_qθ) gives the covariance s² (JᵀJ)⁻¹ with s² the residual
+equilibria, G(q, θ) = 0: dq/dθ = −G_q⁻¹ G_θ) gives the covariance s² (JᵀJ)⁻¹ with s² the residual
 variance (σ's are only units; the data's own scatter scales the errors), hence
 standard errors and correlations.  A near-null direction of J (a singular value below
 ``IDENTIFIABLE`` of the largest) is a combination the data cannot identify; it is named
@@ -25,7 +39,7 @@ import csv
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import casadi as ca
@@ -34,15 +48,20 @@ import numpy as np
 from ..errors import ConfigError, SolverError
 from ..physics.arrangements import Arrangement
 from ..physics.c3 import C3Model
-from ..physics.materials import DESIGN_NAMES, Materials
+from ..physics.c3.geometry import LENGTH_COORDS, vertices
+from ..physics.hysteresis import LINE, UNLOADING, history_for, tension, unloading_load
+from ..physics.materials import DESIGN_NAMES, HYSTERESIS_NAMES, Materials
 from ..physics.newton import solve
-from .module import measured_module, module_params, sweep
+from ..physics.topology import THREAD_ORBITS
+from .module import Sweep, measured_module, module_params, sweep
 
 #: parameters a calibration may fit (by their materials-file path), with a typical size
 #: used to scale a parameter whose start value is 0
 FITTABLE = {n: 1.0 for n in DESIGN_NAMES if n != "strut_length_mm"}
 FITTABLE["module.torsion_stiffness_nmm_per_rad"] = 100.0
 FITTABLE["muscle.passive.stiffness_n"] = 3.0
+FITTABLE["thread.hysteresis_scale"] = 1.0        # thread.branch: hysteresis only
+FITTABLE["thread.reversal_stiffness_n"] = 200.0
 SIGMA_PSI_DEG = 1.0
 SIGMA_RATIO = 0.01
 #: a singular value of the scaled Jacobian below this fraction of the largest: not identifiable
@@ -215,20 +234,71 @@ class _Problem:
     def __init__(self, datasets, names, materials: Materials, strut_length_mm: float):
         self.names = tuple(names)
         self.materials = materials
-        self.models = {}
-        for ds in datasets:
-            key = ds.arrangement.name
-            if key not in self.models:
-                self.models[key] = measured_module(ds.arrangement, materials, strut_length_mm)
+        self.strut_length = strut_length_mm
+        self.hysteretic = materials.thread.unloading is not None
+        self.arrangements = {ds.arrangement.name: ds.arrangement for ds in datasets}
+        self.models = {key: measured_module(arr, materials, strut_length_mm)
+                       for key, arr in self.arrangements.items()}
         self.start = materials.design()
         self.scale = np.array([abs(self.start[n]) if self.start[n] != 0 else FITTABLE[n] for n in self.names])
-        self.idx = [DESIGN_NAMES.index(n) for n in self.names]
+        #: per fitted name: its row in the design block, or None (a hysteresis-law entry)
+        self.idx = [DESIGN_NAMES.index(n) if n in DESIGN_NAMES else None for n in self.names]
+        #: per fitted name: its column in an orbit's history row (K: 4, h: 5), or None
+        self.hist_col = [HIST_COLUMN.get(n) for n in self.names]
 
     def design(self, x) -> dict:
         return {n: float(v) for n, v in zip(self.names, np.asarray(x) * self.scale)}
 
     def params(self, model: C3Model, pressure: float, x=None):
-        return module_params(model, pressure, self.design(x) if x is not None else None)
+        """Group 0 at ``pressure``, the design block at ``x`` (the hysteresis law's values
+        are in the history block: :meth:`model_at` carries them)."""
+        design = None if x is None else {n: v for n, v in self.design(x).items() if n in DESIGN_NAMES}
+        return module_params(model, pressure, design)
+
+    def materials_at(self, x) -> Materials:
+        return self.materials.with_design(self.design(x))
+
+    def model_at(self, key: str, x) -> C3Model:
+        """The module with the materials at ``x`` (the same compiled energy: design and
+        hysteresis-law values are parameters)."""
+        return measured_module(self.arrangements[key], self.materials_at(x), self.strut_length)
+
+    def path(self, ds: DataSet, x) -> tuple[Sweep, list]:
+        """The forward sweep along ``ds``'s pressures at ``x`` (with the threads' history
+        when hysteretic) and its steps (:func:`~modarm.experiments.module.sweep`)."""
+        model = self.model_at(ds.arrangement.name, x)
+        steps: list = []
+        return sweep(model, ds.pressure_mpa, history=history_for(model), steps=steps), steps
+
+
+#: the history-row column of each hysteresis-law parameter (physics/hysteresis.py)
+HIST_COLUMN = {"thread.reversal_stiffness_n": 4, "thread.hysteresis_scale": 5}
+#: rounds of "NLP with the threads' regimes fixed, then the forward sweep's regimes"
+REGIME_ROUNDS = 5
+
+
+@dataclass
+class _Column:
+    """One equilibrium of the NLP: a data point, or (hysteretic) one solve of the path."""
+
+    pressure: float
+    q: np.ndarray
+    prev: int = -1            # the column before it on its path (within its group), -1: rest
+    regime: np.ndarray | None = None
+    tension: np.ndarray | None = None     # hysteretic: the thread orbits' tensions (fit units)
+
+
+@dataclass
+class _Group:
+    """The NLP's columns of one model, and where its data points are observed."""
+
+    cols: list = field(default_factory=list)
+    #: per data point of this model: (data set, point index, column)
+    points: list = field(default_factory=list)
+
+    def structure(self, hysteretic: bool) -> tuple:
+        return (len(self.cols), tuple(c for _, _, c in self.points),
+                tuple(c.prev for c in self.cols) if hysteretic else None)
 
 
 def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float = 130.0,
@@ -245,12 +315,19 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
         verified minimum on its branch.
     """
     names = list(dict.fromkeys(names))
+    hysteretic = materials.thread.unloading is not None
     for n in names:
         if n not in FITTABLE:
             raise ConfigError(f"unknown parameter '{n}' (fittable: {', '.join(FITTABLE)})", field="--fit")
         if not materials.applies(n):
             raise ConfigError(f"{n}: the muscle is a measured table, it has no Tondu–Lopez constants",
                               field="--fit")
+        if n in HYSTERESIS_NAMES and not hysteretic:
+            raise ConfigError(f"{n}: the materials' thread has no hysteresis (give materials with "
+                              f"thread.branch: hysteresis)", field="--fit")
+        if n in HYSTERESIS_NAMES and not any("unloading" in ds.branch for ds in datasets):
+            raise ConfigError(f"{n}: the data have no unloading points; the hysteresis shows only "
+                              f"when the pressure falls again", field="--fit")
     if not names:
         raise ConfigError("nothing to fit: give --fit PARAM", field="--fit")
     n_obs = sum(int(np.isfinite(ds.psi_deg).sum() + np.isfinite(ds.height_ratio).sum()) for ds in datasets)
@@ -260,63 +337,68 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
     k = len(names)
     x0 = np.where(np.array([pb.start[n] for n in names]) != 0, 1.0, 0.0)
     # warm start: forward solves along each data set's path, at the start values
-    points = []      # (dataset index, point index, model)
-    q_start = []
-    for d, ds in enumerate(datasets):
-        model = pb.models[ds.arrangement.name]
-        sw = sweep(model, ds.pressure_mpa, design=pb.design(x0))
-        if not sw.ok.all():
-            bad = ds.pressure_mpa[~sw.ok][0]
-            raise SolverError(f"{ds.source}: no stable equilibrium of the start materials at "
-                              f"{bad:g} MPa")
-        for i in range(len(ds.pressure_mpa)):
-            points.append((d, i, model))
-            q_start.append(sw.q[i])
-    N = len(points)
+    groups = _columns(pb, datasets, x0)
     w_psi, w_h = 1.0 / sigma_psi_deg, 1.0 / sigma_ratio
-    groups = {}
-    for j, (d, i, model) in enumerate(points):
-        groups.setdefault(datasets[d].arrangement.name, []).append(j)
-    solver, iterations = _nlp(pb, groups, k)
-    par = []
-    for key, cols in groups.items():
-        model = pb.models[key]
-        P = np.array([datasets[points[j][0]].pressure_mpa[points[j][1]] for j in cols])
-        psi = np.array([datasets[points[j][0]].psi_deg[points[j][1]] for j in cols])
-        ratio = np.array([datasets[points[j][0]].height_ratio[points[j][1]] for j in cols])
-        par += [pb.params(model, 0.0), P, np.nan_to_num(psi), np.nan_to_num(ratio),
-                w_psi * np.isfinite(psi), w_h * np.isfinite(ratio), [model.rest.height]]
-    par.append(pb.scale)
-    par = np.concatenate([np.ravel(np.asarray(v, float)) for v in par])
-    lbx = np.concatenate([np.where(x0 > 0, 0.02, 0.0), np.full(8 * N, -np.inf)])
-    ubx = np.concatenate([np.full(k, 50.0), np.full(8 * N, np.inf)])
-    z0 = np.concatenate([x0, np.concatenate(q_start)])
+    solver, iterations, pieces = _nlp(pb, groups, k)
+    N = sum(len(g.cols) for g in groups.values())
+    n_state = (16 if pb.hysteretic else 8) * N      # states, and the threads' tensions
+    lo, hi = _bounds(pb, x0)
+    lbx = np.concatenate([lo, np.full(n_state, -np.inf)])
+    ubx = np.concatenate([hi, np.full(n_state, np.inf)])
+    x, status, n_iter = x0, "", 0
     if progress:
         progress(0, 2, "IPOPT")
         iterations.n, iterations.tell = 0, lambda n: progress(0, 2, f"IPOPT iteration {n}")
     try:
-        sol = solver(x0=z0, p=par, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        for _ in range(REGIME_ROUNDS if pb.hysteretic else 1):
+            par = _parameters(pb, datasets, groups, w_psi, w_h)
+            cols = [c for g in groups.values() for c in g.cols]
+            z0 = np.concatenate([x] + [c.q for c in cols] + ([c.tension for c in cols] if pb.hysteretic else []))
+            sol = solver(x0=z0, p=par, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+            stats = solver.stats()
+            status = str(stats.get("return_status"))
+            n_iter += int(stats.get("iter_count", 0))
+            # a direction the data cannot see leaves IPOPT on a flat valley floor: its search
+            # direction vanishes there; the identifiability check below says which one
+            if not stats.get("success", False) and status not in ("Search_Direction_Becomes_Too_Small",
+                                                                  "Solved_To_Acceptable_Level"):
+                raise SolverError(f"calibration: IPOPT did not converge ({status})")
+            z = np.asarray(sol["x"]).ravel()
+            x = z[:k]
+            Q = z[k:k + 8 * N].reshape(N, 8)
+            F = z[k + 8 * N:].reshape(-1, 8)
+            at = 0
+            for g in groups.values():
+                for c in g.cols:
+                    c.q = Q[at]
+                    if pb.hysteretic:
+                        c.tension = F[at]
+                    at += 1
+            if not pb.hysteretic:
+                break
+            # the threads' regimes along the forward paths at the fitted values: the NLP's
+            # were those of the start; another round if any thread changed regime
+            new = _columns(pb, datasets, x)
+            changed = any(not np.array_equal(a.regime, b.regime)
+                          for key in groups for a, b in zip(groups[key].cols, new[key].cols))
+            if not changed:
+                break
+            for key in groups:        # the fitted states stay the next round's start
+                for a, b in zip(groups[key].cols, new[key].cols):
+                    a.regime = b.regime
     finally:
         iterations.tell = None
-    stats = solver.stats()
-    status = str(stats.get("return_status"))
-    # a direction the data cannot see leaves IPOPT on a flat valley floor: its search
-    # direction vanishes there; the identifiability check below says which one
-    if not stats.get("success", False) and status not in ("Search_Direction_Becomes_Too_Small",
-                                                          "Solved_To_Acceptable_Level"):
-        raise SolverError(f"calibration: IPOPT did not converge ({status})")
-    z = np.asarray(sol["x"]).ravel()
-    x = z[:k]
-    Qf = z[k:].reshape(N, 8)
     design = pb.design(x)
     try:
-        fitted = materials.with_design(design, source=f"{materials.source}; calibrated: " +
-                                       ", ".join(f"{n}={v:.6g}" for n, v in design.items()))
+        fitted = pb.materials_at(x)
+        fitted = replace(fitted, source=f"{materials.source}; calibrated: " +
+                         ", ".join(f"{n}={v:.6g}" for n, v in design.items()))
     except ValueError as err:
         raise SolverError(f"calibration ended at values no law can take: {err}") from None
     if progress:
         progress(1, 2, "verifying")
-    verified, residuals, J, rvec = _verify_and_jacobian(pb, datasets, points, Qf, x, w_psi, w_h)
+    verified, residuals = _verify(pb, datasets, groups, x)
+    J, rvec = _jacobian(pieces, z, _parameters(pb, datasets, groups, w_psi, w_h), k)
     if progress:
         progress(2, 2, "done")
     cost = float(0.5 * rvec @ rvec)
@@ -325,72 +407,218 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
         raise SolverError("calibration: a fitted point is not a verified minimum on its branch "
                           "(the NLP settled on a saddle or jumped branches)")
     return Fit(tuple(names), {n: pb.start[n] for n in names}, design, std, corr, ok, tuple(warnings),
-               fitted, tuple(datasets), residuals, cost, verified, str(stats.get("return_status")),
-               int(stats.get("iter_count", 0)))
+               fitted, tuple(datasets), residuals, cost, verified, status, n_iter)
+
+
+def _bounds(pb: _Problem, x0) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the scaled parameters: 1/50 to 50 times the start (0 to 50 × the typical
+    size from 0), and the hysteresis law kept increasing (the scale at most what keeps the
+    unloading curve rising, the reversal stiffness above every curve's slope)."""
+    lo, hi = np.where(x0 > 0, 0.02, 0.0), np.full(len(x0), 50.0)
+    if pb.hysteretic:
+        h_max, k_min = pb.materials.thread.hysteresis_limits()
+        for m, n in enumerate(pb.names):
+            if n == "thread.hysteresis_scale":
+                hi[m] = min(hi[m], h_max / pb.scale[m])
+            elif n == "thread.reversal_stiffness_n":
+                lo[m] = max(lo[m], 1.01 * k_min / pb.scale[m])
+    return lo, hi
+
+
+def _columns(pb: _Problem, datasets, x) -> dict:
+    """The NLP's equilibria by model (a data point each; hysteretic: every solve of each
+    data set's path, chained through the threads' history) from forward sweeps at ``x``,
+    and the column each data point is observed at."""
+    groups: dict[str, _Group] = {}
+    for d, ds in enumerate(datasets):
+        sw, steps = pb.path(ds, x)
+        if not sw.ok.all():
+            bad = ds.pressure_mpa[~sw.ok][0]
+            raise SolverError(f"{ds.source}: no stable equilibrium of the materials at "
+                              f"{bad:g} MPa ({', '.join(f'{n}={v:.6g}' for n, v in pb.design(x).items())})")
+        g = groups.setdefault(ds.arrangement.name, _Group())
+        first = len(g.cols)
+        if pb.hysteretic:
+            tensions = _tensions(pb.model_at(ds.arrangement.name, x), [q for _, q, _ in steps])
+            for j, (p, q, regime) in enumerate(steps):
+                g.cols.append(_Column(p, q, first + j - 1 if j else -1, regime, tensions[j]))
+            g.points += [(d, i, first + int(s)) for i, s in enumerate(sw.step_of)]
+        else:
+            for i, p in enumerate(ds.pressure_mpa):
+                g.cols.append(_Column(float(p), sw.q[i]))
+            g.points += [(d, i, first + i) for i in range(len(ds.pressure_mpa))]
+    return groups
+
+
+def _tensions(model: C3Model, path) -> list:
+    """The thread orbits' tensions (fit units) along a path of states from rest, by the
+    hysteretic law (:func:`~modarm.physics.hysteresis.tension`)."""
+    th = model.materials.thread
+    l0 = th.natural_length_mm
+    la = model.thread_orbit_lengths(model.rest.q) / l0
+    fa = th.fit.load(la)
+    out = []
+    for q in path:
+        lam = model.thread_orbit_lengths(q) / l0
+        fa = tension(th.fit, th.unloading, th.reversal_n, lam, la, fa, th.hysteresis_scale)
+        la = lam
+        out.append(fa)
+    return out
+
+
+def _parameters(pb: _Problem, datasets, groups: dict, w_psi: float, w_h: float) -> np.ndarray:
+    """The NLP's parameter vector (the layout of :func:`_nlp`)."""
+    par = []
+    for key, g in groups.items():
+        model = pb.models[key]
+        psi = np.array([datasets[d].psi_deg[i] for d, i, _ in g.points])
+        ratio = np.array([datasets[d].height_ratio[i] for d, i, _ in g.points])
+        par += [pb.params(model, 0.0), [c.pressure for c in g.cols], np.nan_to_num(psi),
+                np.nan_to_num(ratio), w_psi * np.isfinite(psi), w_h * np.isfinite(ratio),
+                [model.rest.height]]
+        if pb.hysteretic:
+            R = np.array([c.regime for c in g.cols]).T            # (8, n)
+            par += [np.ravel(R == LINE, order="F"), np.ravel(R == UNLOADING, order="F"),
+                    model.rest.q, [pb.start[n] for n in HIST_COLUMN]]
+    par.append(pb.scale)
+    return np.concatenate([np.ravel(np.asarray(v, float)) for v in par])
 
 
 _SOLVERS: dict = {}
 
 
 def _nlp(pb: "_Problem", groups: dict, k: int):
-    """The calibration NLP for these models, point counts and fitted names, built once per
-    process (the data, the start values and the scales are its parameters): every
-    point's equilibrium ∇_q U = 0 through one mapped gradient Function per model (its
-    derivatives, the Lagrangian's Hessian included, are those of one point, mapped)."""
-    key = (tuple((name, pb.models[name]._key, pb.models[name].layout.size, len(cols))
-                 for name, cols in groups.items()), pb.names)
+    """The calibration NLP for these models, column structure and fitted names, built once
+    per process (the data, the start values, the scales and the threads' regimes are its
+    parameters): every column's equilibrium ∇_q U = 0 through one mapped gradient
+    Function per model (its derivatives, the Lagrangian's Hessian included, are those of
+    one point, mapped).  Hysteretic threads: each column's history block follows from the
+    column before it on its path (anchor λ_a its stretch there, f_a its tension there by
+    that column's regime), the regimes fixed by parameters (physics/hysteresis.py: the
+    loading curve, the reversal line or the unloading curve).
+
+    Returns the IPOPT solver, its iteration callback and a Function of (x, p) giving the
+    Jacobians of the constraints and of the residuals with respect to the states and the
+    fitted parameters, and the residuals (:func:`_jacobian`)."""
+    key = (tuple((name, pb.models[name]._key, pb.models[name].layout.size, g.structure(pb.hysteretic))
+                 for name, g in groups.items()), pb.names)
     if key in _SOLVERS:
         return _SOLVERS[key]
-    N = sum(len(c) for c in groups.values())
+    N = sum(len(g.cols) for g in groups.values())
     X = ca.MX.sym("theta", k)
     Q = ca.MX.sym("Q", 8, N)
-    pars, cons, res = [], [None] * N, []
-    n_par = 0
-    blocks = []
-    for name, cols in groups.items():
+    # hysteretic: each column's thread tensions (fit units) are variables too, tied to the
+    # law by equalities, so every constraint reads only its column and the one before
+    # (a banded Hessian; the tension written as a recursion would couple every column)
+    F = ca.MX.sym("F", 8, N)
+    pars, syms = [], []
+    for name, g in groups.items():
         model = pb.models[name]
-        n = len(cols)
-        q = ca.SX.sym("q", 8)
-        p = ca.SX.sym("p", model.layout.size)
-        scale = np.where([True, False, False, True, False, False, True, False], model.L, 1.0)
-        # the gradient in N (lengths by L, angles by 1): a well-scaled constraint
-        grad = ca.Function("grad", [q, p], [ca.gradient(model.core_expression(q, p), q) * scale / model.L])
-        base = ca.MX.sym("base", model.layout.size)
-        P = ca.MX.sym("P", 1, n)
-        psi, ratio = ca.MX.sym("psi", 1, n), ca.MX.sym("ratio", 1, n)
-        wp, wh = ca.MX.sym("wpsi", 1, n), ca.MX.sym("wh", 1, n)
-        h0 = ca.MX.sym("h0")
-        pars += [base, ca.vec(P), ca.vec(psi), ca.vec(ratio), ca.vec(wp), ca.vec(wh), h0]
-        blocks.append((model, cols, base, P, psi, ratio, wp, wh, h0, grad))
+        n, m = len(g.cols), len(g.points)
+        S = {"base": ca.MX.sym("base", model.layout.size), "P": ca.MX.sym("P", 1, n)}
+        for s in ("psi", "ratio", "wpsi", "wh"):
+            S[s] = ca.MX.sym(s, 1, m)
+        S["h0"] = ca.MX.sym("h0")
+        if pb.hysteretic:
+            S["wline"], S["wunload"] = ca.MX.sym("wline", 8, n), ca.MX.sym("wunload", 8, n)
+            S["qrest"], S["law0"] = ca.MX.sym("qrest", 8), ca.MX.sym("law0", 2)
+        pars += [ca.vec(v) for v in S.values()]
+        syms.append(S)
     sc = ca.MX.sym("scale", k)
     pars.append(sc)
-    for model, cols, base, P, psi, ratio, wp, wh, h0, grad in blocks:
-        n = len(cols)
-        sl = model.layout.slices["design"]
-        e_p = np.zeros(model.layout.size)
-        e_p[model.layout.slices["pressure"].start] = 1.0
-        rows = [base[r] for r in range(model.layout.size)]
+    cons, res = [], []
+    at = 0
+    for (name, g), S in zip(groups.items(), syms):
+        model = pb.models[name]
+        n = len(g.cols)
+        q = ca.SX.sym("q", 8)
+        p = ca.SX.sym("p", model.layout.size)
+        scale = np.where(LENGTH_COORDS, model.L, 1.0)
+        # the gradient in N (lengths by L, angles by 1): a well-scaled constraint
+        grad = ca.Function("grad", [q, p], [ca.gradient(model.core_expression(q, p), q) * scale / model.L])
+        lay = model.layout
+        e_p = np.zeros(lay.size)
+        e_p[lay.slices["pressure"].start] = 1.0
+        rows = [S["base"][r] for r in range(lay.size)]
         for m, di in enumerate(pb.idx):
-            rows[sl.start + di] = X[m] * sc[m]
+            if di is not None:
+                rows[lay.slices["design"].start + di] = X[m] * sc[m]
         fixed = ca.vertcat(*rows)
-        Pm = ca.repmat(fixed, 1, n) + ca.mtimes(ca.DM(e_p), P)
-        Qg = Q[:, cols]
-        G = grad.map(n)(Qg, Pm)
-        for c, col in enumerate(cols):
-            cons[col] = G[:, c]
-        res.append(ca.vec(wp * (Qg[7, :] * (180.0 / math.pi) - psi)))
-        res.append(ca.vec(wh * (Qg[6, :] / h0 - ratio)))
+        Qg = Q[:, at:at + n]
+        Pm = ca.repmat(fixed, 1, n) + ca.mtimes(ca.DM(e_p), S["P"])
+        if pb.hysteretic:
+            law = [S["law0"][j] for j in range(2)]
+            for m, col in enumerate(pb.hist_col):
+                if col is not None:
+                    law[col - 4] = X[m] * sc[m]
+            hist, ties = _chained_history(model, g.cols, S, fixed, Qg, F[:, at:at + n], law[0], law[1])
+            cons.append(ca.vec(ties))
+            hs = lay.slices["history"]
+            Pm = ca.vertcat(Pm[:hs.start, :], hist, Pm[hs.stop:, :])
+        cons.append(ca.vec(grad.map(n)(Qg, Pm)))
+        Qo = ca.horzcat(*[Qg[:, c] for _, _, c in g.points])
+        res.append(ca.vec(S["wpsi"] * (Qo[7, :] * (180.0 / math.pi) - S["psi"])))
+        res.append(ca.vec(S["wh"] * (Qo[6, :] / S["h0"] - S["ratio"])))
+        at += n
     r = ca.vertcat(*res)
-    x_all, p_all, g_all = ca.vertcat(X, ca.vec(Q)), ca.vertcat(*pars), ca.vertcat(*cons)
+    states = ca.vertcat(ca.vec(Q), ca.vec(F)) if pb.hysteretic else ca.vec(Q)
+    x_all, p_all, g_all = ca.vertcat(X, states), ca.vertcat(*pars), ca.vertcat(*cons)
     nlp = {"x": x_all, "p": p_all, "f": 0.5 * ca.sumsqr(r), "g": g_all}
     iterations = _Iterations(x_all.numel(), g_all.numel(), p_all.numel())
     solver = ca.nlpsol("calibration", "ipopt", nlp, {
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
-        "ipopt.max_iter": 500, "iteration_callback": iterations})
-    _SOLVERS[key] = (solver, iterations)   # the callback lives as long as its solver
+        "ipopt.max_iter": 500, "iteration_callback": iterations,
+        # hysteretic: the exact Hessian of the chained history costs ~5 s to build and
+        # ~3x the time per fit (measured); quasi-Newton reaches the same optimum
+        **({"ipopt.hessian_approximation": "limited-memory"} if pb.hysteretic else {})})
+    pieces = ca.Function("calibration_pieces", [x_all, p_all],
+                         [ca.jacobian(g_all, states), ca.jacobian(g_all, X), ca.jacobian(r, states),
+                          ca.jacobian(r, X), r])
+    _SOLVERS[key] = (solver, iterations, pieces)   # the callback lives as long as its solver
     if len(_SOLVERS) > 16:
         _SOLVERS.pop(next(iter(_SOLVERS)))
-    return solver, iterations
+    return solver, iterations, pieces
+
+
+def _chained_history(model: C3Model, cols, S: dict, fixed, Qg, Fg, K, h):
+    """(history size × n) the history block of every column of a hysteretic model's
+    paths, and the equalities tying the tension variables ``Fg`` to the law: the anchors
+    of column j are the stretch and tension of the column before it
+    (the rest shape's, on the loading curve, for a path's first), its crossings replaced
+    by values that put each orbit in the regime the parameters ``wline``/``wunload``
+    say (a law's energy then is that of its regime,
+    :func:`~modarm.physics.hysteresis.law_energy`), and K, h the law's (symbols when
+    fitted)."""
+    th = model.materials.thread
+    q, p = ca.SX.sym("q", 8), ca.SX.sym("p", model.layout.size)
+    law = model.law_values(p)
+    V = vertices(q, law.strut_length)
+    lam = ca.vertcat(*[ca.sqrt(ca.sumsqr(V[a, :] - V[b, :])) for a, b in THREAD_ORBITS]) / law.natural_length
+    stretch = ca.Function("stretch", [q, p], [lam])
+    # one step of the law: the tension at λ in each regime, and the history row it reads
+    lam_, la, fa, wl, wu = (ca.SX.sym(s, 8) for s in ("lam", "la", "fa", "wline", "wunload"))
+    Ks, hs = ca.SX.sym("K"), ca.SX.sym("h")
+    w0 = 1 - wl - wu
+    T = (w0 * th.fit.load(lam_) + wu * unloading_load(th.fit, th.unloading, hs, lam_)
+         + wl * (fa + Ks * (lam_ - la)))
+    # crossings that select the regime: loading λ ≥ λ_up = 0; the line λ_dn = 0 < λ <
+    # λ_up = 10; unloading λ ≤ λ_dn = 10 < λ_up = 11
+    ldn, lup = -w0 + 10 * wu, 10 * wl + 11 * wu
+    one = ca.DM.ones(8)
+    block = ca.vec(ca.horzcat(la, fa, ldn, lup, Ks * one, hs * one).T)
+    step = ca.Function("law_step", [lam_, la, fa, wl, wu, Ks, hs], [T, block])
+    n = len(cols)
+    L = stretch.map(n)(Qg, ca.repmat(fixed, 1, n))
+    lam_rest = stretch(S["qrest"], fixed)
+    x = ca.SX.sym("x", 8)
+    f_rest = ca.Function("loading_tension", [x], [th.fit.load(x)])(lam_rest)
+    ties, blocks = [], []
+    for j, c in enumerate(cols):
+        a, f = (lam_rest, f_rest) if c.prev < 0 else (L[:, c.prev], Fg[:, c.prev])
+        T, blk = step(L[:, j], a, f, S["wline"][:, j], S["wunload"][:, j], K, h)
+        ties.append(Fg[:, j] - T)
+        blocks.append(blk)
+    return ca.horzcat(*blocks), ca.horzcat(*ties)
 
 
 class _Iterations(ca.Callback):
@@ -425,50 +653,55 @@ class _Iterations(ca.Callback):
         return [0]
 
 
-def _verify_and_jacobian(pb, datasets, points, Qf, x, w_psi, w_h):
-    """Re-solve every point forward from its fitted state (verified minimum, next to it),
-    and the residual Jacobian dr/dx through the equilibria."""
-    k = len(pb.names)
+def _verify(pb: _Problem, datasets, groups: dict, x) -> tuple[bool, list]:
+    """Every fitted column re-solved forward: without hysteresis each from its fitted
+    state, with it the whole path again from rest at the fitted values (the threads'
+    history as the model carries it); each a verified minimum next to the NLP's state.
+    Returns that and, per data set, the model's ψ and h/h0 at every point and the
+    residuals."""
     residuals = [{"model_psi_deg": np.full(len(ds.pressure_mpa), np.nan),
                   "model_height_ratio": np.full(len(ds.pressure_mpa), np.nan),
                   "residual_psi_deg": np.full(len(ds.pressure_mpa), np.nan),
                   "residual_height_ratio": np.full(len(ds.pressure_mpa), np.nan)} for ds in datasets]
-    rows, rvec = [], []
     verified = True
-    sens = {}
-    for key, model in pb.models.items():
-        q = ca.SX.sym("q", 8)
-        p = ca.SX.sym("p", model.layout.size)
-        U = model.core_expression(q, p)
-        g = ca.gradient(U, q)
-        sens[key] = ca.Function("sens", [q, p], [ca.jacobian(g, q), ca.jacobian(g, p)])
-    for j, (d, i, model) in enumerate(points):
-        ds = datasets[d]
-        par = pb.params(model, float(ds.pressure_mpa[i]), x)
-        eq = solve(model.problem, Qf[j], par)
-        scale = np.where([True, False, False, True, False, False, True, False], model.L, 1.0)
-        if not eq.ok or np.abs((eq.x - Qf[j]) / scale).max() > 1e-3:
-            verified = False
-        qv = eq.x if eq.ok else Qf[j]
-        Hqq, Hqp = (np.asarray(m) for m in sens[ds.arrangement.name](qv, par))
-        sl = model.layout.slices["design"]
-        dp_dx = np.zeros((model.layout.size, k))
-        for m, di in enumerate(pb.idx):
-            dp_dx[sl.start + di, m] = pb.scale[m]
-        dq_dx = -np.linalg.solve(Hqq, Hqp @ dp_dx)
-        psi_m = math.degrees(qv[7])
-        ratio_m = qv[6] / model.rest.height
-        R = residuals[d]
-        R["model_psi_deg"][i], R["model_height_ratio"][i] = psi_m, ratio_m
-        if np.isfinite(ds.psi_deg[i]):
-            R["residual_psi_deg"][i] = ds.psi_deg[i] - psi_m
-            rvec.append(w_psi * (psi_m - ds.psi_deg[i]))
-            rows.append(w_psi * math.degrees(1) * dq_dx[7])
-        if np.isfinite(ds.height_ratio[i]):
-            R["residual_height_ratio"][i] = ds.height_ratio[i] - ratio_m
-            rvec.append(w_h * (ratio_m - ds.height_ratio[i]))
-            rows.append(w_h * dq_dx[6] / model.rest.height)
-    return verified, residuals, np.array(rows), np.array(rvec)
+    forward = {}
+    if pb.hysteretic:
+        try:
+            again = _columns(pb, datasets, x)
+        except SolverError:
+            return False, residuals
+        forward = {key: [c.q for c in g.cols] for key, g in again.items()}
+    for key, g in groups.items():
+        model = pb.models[key]
+        scale = np.where(LENGTH_COORDS, model.L, 1.0)
+        states = []
+        for j, c in enumerate(g.cols):
+            if pb.hysteretic:
+                qv = forward[key][j]
+            else:
+                eq = solve(model.problem, c.q, pb.params(model, c.pressure, x))
+                verified &= bool(eq.ok)
+                qv = eq.x if eq.ok else c.q
+            verified &= bool(np.abs((qv - c.q) / scale).max() <= 1e-3)
+            states.append(qv)
+        for d, i, col in g.points:
+            ds, R, qv = datasets[d], residuals[d], states[col]
+            R["model_psi_deg"][i] = math.degrees(qv[7])
+            R["model_height_ratio"][i] = qv[6] / model.rest.height
+            R["residual_psi_deg"][i] = ds.psi_deg[i] - R["model_psi_deg"][i]
+            R["residual_height_ratio"][i] = ds.height_ratio[i] - R["model_height_ratio"][i]
+    return verified, residuals
+
+
+def _jacobian(pieces, z, par, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The measured residuals r and their Jacobian with respect to the fitted parameters
+    through the equilibria: dr/dθ = r_θ − r_Q G_Q⁻¹ G_θ (G the NLP's equilibrium
+    constraints; with hysteresis each state depends on the ones before it on its path)."""
+    GQ, GX, RQ, RX, r = (np.asarray(ca.DM(m)) for m in pieces(z, par))
+    J = RX - RQ @ np.linalg.solve(GQ, GX)
+    r = r.ravel()
+    measured = np.any(RQ != 0, axis=1)          # a missing value has weight 0: no row
+    return J[measured], r[measured]
 
 
 def _uncertainty(pb, J, r, x):
