@@ -221,6 +221,10 @@ def _build(family: str, module: ModuleType) -> ModuleModel:
         return C3Model(module.strut_length, module.materials, tuple(orbits), tuple(groups),
                        module.extra_terms())
     from .physics.full3d import Full3DModel, MuscleSet, sets_from_orbits
+    if module.materials.thread.unloading is not None:
+        raise ConfigError(f"module '{module.name}': thread hysteresis (branch: hysteresis) is "
+                          f"modelled in the C3 model only; use thread branch loading, unloading "
+                          f"or mean for the 3D model")
     if module.c3_symmetric:
         from .physics.full3d.check import extra_symmetry_defect
         orbits, groups = module.orbits()

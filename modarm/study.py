@@ -133,6 +133,12 @@ def study_energy(config: StudyConfig) -> tuple[C3Model, list]:
     return C3Model(config.strut_length_mm, config.materials, orbits), orbits
 
 
+def checks_3d(config: StudyConfig) -> bool:
+    """Whether the study's states can be checked in 3D with these materials (not with
+    thread hysteresis: the 3D model has none)."""
+    return config.materials.thread.unloading is None
+
+
 def study_check_3d(config: StudyConfig, orbits) -> ModuleCheck:
     """The 3D check of the study's states: one 3D graph over the same 18 orbits."""
     return ModuleCheck(Full3DModel(config.strut_length_mm, config.materials,
@@ -161,7 +167,9 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
     check_3d : bool or ModuleCheck
         Check every state for stability in 3D (physics.md §10: a minimum among C3 shapes
         can be a saddle once the module may bend, tilt or shear); a ModuleCheck from
-        :func:`study_check_3d` reuses its graph.
+        :func:`study_check_3d` reuses its graph.  Materials with thread hysteresis
+        (modelled in the C3 model only) are not checked: ``check_3d`` is then False
+        whatever it says (:func:`checks_3d`).
 
     Raises
     ------
@@ -171,6 +179,8 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
     """
     arrangements = all_arrangements()
     active = [a for a in arrangements if not a.degenerate]
+    if check_3d is True and not checks_3d(config):
+        check_3d = False
     tell = _StudyProgress(progress, len(arrangements), [a.name for a in active], config.pmax_mpa,
                           sweep_share=0.4 if check_3d else 1.0)   # the 3D checks: ~60 % of the time
     E, orbits = energy or study_energy(config)

@@ -65,9 +65,13 @@ def arm_report(arm: Arm, rest: ArmState, state: ArmState, *, pressures: Mapping[
 def stability_report(arm: Arm, state: ArmState) -> dict:
     """``{"stability": {stable_3d, min_eigenvalue, grad_norm_n, mode}, "settles_to": ...}``:
     the 3D check of the state and, when it is unstable, the nearest 3D minimum (its tip,
-    modules' bends) or null with the reason."""
+    modules' bends) or null with the reason; ``{"stability": None, "stability_note":
+    why}`` for an arm the 3D model cannot hold (thread hysteresis)."""
     from ..errors import SolverError
-    from .stability import lateral_stiffness, settle, stability
+    from .stability import lateral_stiffness, not_checkable, settle, stability
+    why_not = not_checkable(arm)
+    if why_not is not None:
+        return {"stability": None, "stability_note": why_not}
     check = stability(arm, state)
     out = {"stability": check.as_dict()}
     lat = lateral_stiffness(arm, state, check)
@@ -156,7 +160,9 @@ def summary_lines(arm: Arm, report: dict, *, gravity: bool) -> list[str]:
     if abs(tip["twist_deg"] - tip["rotation_deg"]) > 0.01:
         lines.append(f"  (off the axis: that is its turn about the arm axis; about its own "
                      f"normal it turned {tip['twist_deg']:+.2f} deg)")
-    if "stability" in report:
+    if report.get("stability_note") and report.get("stability") is None:
+        lines.append(f"  {report['stability_note']}")
+    if report.get("stability") is not None:
         st = report["stability"]
         mode = st["mode"]
         soft = f"softest mode {mode['kind']}, mostly in {mode['module']}"

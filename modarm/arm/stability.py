@@ -67,6 +67,16 @@ class Stability:
                 "grad_norm_n": self.grad_norm, "mode": self.mode}
 
 
+def not_checkable(arm: Arm) -> str | None:
+    """Why the arm's states cannot be checked in 3D (None when they can): thread
+    hysteresis exists in the C3 model only."""
+    for m in arm.modules:
+        if m.materials.thread.unloading is not None:
+            return (f"no 3D stability check: module '{m.name}' has thread hysteresis, modelled "
+                    f"in the C3 model only")
+    return None
+
+
 def in_3d(arm: Arm, state: ArmState) -> tuple[Arm, np.ndarray, np.ndarray]:
     """(the arm's 3D model, the state's 3D coordinates, its parameters)."""
     arm3 = arm.in_family("3d")

@@ -1,6 +1,7 @@
 """``modarm study``: the paper's study of the 27 arrangements (§II-C)."""
 from __future__ import annotations
 
+import sys
 import time
 
 from ..errors import ConfigError
@@ -38,6 +39,9 @@ def cmd_study(args) -> int:
         writable_dir(args.plots, "--plots")
         from ..plots import require_matplotlib
         require_matplotlib()
+    if not args.no_stability and not study.checks_3d(cfg):
+        print("modarm: note: no 3D stability check: the materials' thread hysteresis is "
+              "modelled in the C3 model only", file=sys.stderr)
     t0 = time.perf_counter()
     res = study.run_study(cfg, progress=progress_callback(args, "study", "arrangement"),
                           check_3d=not args.no_stability)
