@@ -175,3 +175,18 @@ def test_bad_hysteresis_values_in_a_materials_file(tmp_path):
                                           r"f_l - h \(f_l - f_u\) fall or go negative: at most 9\.99 for this table$"):
         load("branch: hysteresis, hysteresis_scale: 20")
     assert load("branch: hysteresis, hysteresis_scale: 0").thread.hysteresis_scale == 0.0
+
+
+def test_an_arm_of_hysteretic_threads_is_c3_only_and_says_so(hyst_file, tmp_path):
+    from modarm.shipped import shipped
+    arm = tmp_path / "arm.yaml"
+    arm.write_text(f"materials: {hyst_file}\n" + shipped("arms", "cap_opener.yaml").read_text())
+    code, out, err = _run("arm", arm, "--pressure", "torsion_1.twist+=0.3")
+    assert code == 0
+    assert ("  no 3D stability check: module 'torsion_1' has thread hysteresis, modelled in the C3 "
+            "model only") in out.splitlines()
+    code, out, err = _run("arm", arm, "--model", "3d")
+    assert code == 2
+    assert err.splitlines()[-1] == ("modarm: module 'torsion_1': thread hysteresis (branch: hysteresis) "
+                                    "is modelled in the C3 model only; use thread branch loading, "
+                                    "unloading or mean for the 3D model")
