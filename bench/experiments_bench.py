@@ -13,6 +13,10 @@
   of the same model (the same data, start and residuals).  Target: <= 2 s.  The first
   calibration in a process also builds the NLP (reported apart); later ones with the
   same models, point count and parameters reuse it (data and start are parameters).
+* calibration of the thread hysteresis (``thread.hysteresis_scale`` and ``thread.scale``)
+  on 17 points 0 -> 0.4 -> 0 MPa, both branches: the chained NLP against
+  ``least_squares`` with finite differences over forward sweeps carrying the threads'
+  history.
 
 Medians of ``--repeats`` runs after a warm-up (compiled functions loaded); reports,
 never fails.
@@ -122,6 +126,55 @@ def bench_calibration(repeats: int) -> None:
                                     f" (truth {truth[n]:g})" for n in names))
 
 
+def bench_hysteretic_calibration(repeats: int) -> None:
+    """The hysteresis gap and the thread scale on 17 points 0 -> 0.4 -> 0 MPa (both
+    branches), the chained NLP against least_squares + FD over forward sweeps that carry
+    the threads' history."""
+    import tempfile
+    from scipy.optimize import least_squares
+    from modarm.config.materials import load_materials
+    from modarm.experiments.calibrate import DataSet, calibrate
+    from modarm.experiments.module import measured_module, sweep
+    from modarm.physics.arrangements import lookup
+    from modarm.physics.hysteresis import history_for
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "m.yaml"
+        path.write_text("thread: {natural_length_mm: 60, table: default, branch: hysteresis}\n"
+                        "muscle: {model: tondu_lopez}\n")
+        mat = load_materials(path)
+    arr = lookup("(A11 A21, A12 C22)")
+    truth = {"thread.hysteresis_scale": 0.6, "thread.scale": 1.2}
+    P = np.concatenate([np.linspace(0, .4, 9), np.linspace(.35, 0, 8)])
+
+    def forward(design):
+        m = measured_module(arr, mat.with_design(design))
+        return m, sweep(m, P, history=history_for(m))
+    m, sw = forward(truth)
+    rng = np.random.default_rng(3)
+    psi = sw.psi_deg + rng.normal(scale=0.1, size=17)
+    ratio = sw.height_mm / m.rest.height + rng.normal(scale=0.0005, size=17)
+    ds = DataSet("bench", arr, P, psi, ratio, ("loading",) * 9 + ("unloading",) * 8)
+    names = list(truth)
+    ours, fit = timed(lambda: calibrate([ds], names, mat), repeats)
+
+    def residuals(x):
+        mm, s = forward(dict(zip(names, x)))
+        if not s.ok.all():
+            return np.full(34, 1e3)
+        return np.concatenate([s.psi_deg - psi, (s.height_mm / mm.rest.height - ratio) / 0.01])
+
+    def scipy_fit():
+        return least_squares(residuals, np.array([1.0, 1.0]), jac="2-point",
+                             bounds=([0.0, 0.02], [9.0, 50.0]), xtol=1e-10, ftol=1e-10)
+    base, sol = timed(scipy_fit, repeats)
+    agree = max(abs(fit.values[n] - v) / abs(v) for n, v in zip(names, sol.x))
+    print(f"hysteretic calibration modarm {ours:6.3f} s ({fit.iterations} IPOPT iterations)   "
+          f"scipy least_squares + FD over forward sweeps {base:6.3f} s ({sol.nfev} residual "
+          f"evaluations)   {base / ours:5.1f}x   same optimum to {agree:.1e} (relative)")
+    print("   fitted " + ", ".join(f"{n} = {fit.values[n]:.4g} ± {fit.std_errors[n]:.2g}"
+                                    f" (truth {truth[n]:g})" for n in names))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=10000)
@@ -131,6 +184,7 @@ def main() -> None:
     blas.set_threads(1)
     bench_analysis(args.frames, args.repeats)
     bench_calibration(args.repeats)
+    bench_hysteretic_calibration(args.repeats)
 
 
 if __name__ == "__main__":
