@@ -707,7 +707,8 @@ def analyse_recording(recording, settings=None, *, arrangement=None, materials=N
 
 def calibrate(data, arrangement, fit, *, materials=None, strut_length_mm: float = 130.0,
               progress=None):
-    """Fit design parameters (``fit``: names such as ``thread.scale``, ``muscle.a``) to
+    """Fit design parameters (``fit``: names such as ``thread.scale``, ``muscle.a``; with
+    hysteretic materials and data on both branches ``thread.hysteresis_scale``) to
     measured points (``data``: paths of ``modarm mocap`` JSON or CSV
     ``pressure_mpa, psi_deg, height_ratio[, branch]`` files, or loaded data sets) with
     one CasADi NLP (``modarm calibrate``): a :class:`modarm.experiments.calibrate.Fit`."""

@@ -76,7 +76,9 @@ def add(sub) -> None:
                    help="the measured module's pressurised arrangement (once, or once per DATA)")
     p.add_argument("--fit", action="append", required=True, metavar="PARAM",
                    help="a parameter by its path in the materials file, e.g. thread.scale, "
-                        "muscle.k (repeatable, or comma-separated)")
+                        "muscle.k; with thread.branch: hysteresis and data on both branches also "
+                        "thread.hysteresis_scale, thread.reversal_stiffness_n (repeatable, or "
+                        "comma-separated)")
     p.add_argument("--materials", metavar="BASE", help="the materials to start from (default: packaged)")
     p.add_argument("--strut-length", default="130", metavar="MM")
     p.add_argument("--out", metavar="FITTED.yaml", help="write the fitted materials file")
