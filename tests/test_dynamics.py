@@ -210,6 +210,40 @@ def test_choked_filling_follows_iso_6358():
         choked_fill_time(valve, V, P_ATM_PA, 0.5 * supply, supply)
 
 
+@pytest.mark.parametrize("source, p", [(5e5, 3e5), (5e5, 4.9e5), (P_ATM_PA, 3e5), (P_ATM_PA, 1.2e5),
+                                       (5e5, 1e5), (P_ATM_PA, 6e5)])
+def test_the_flows_slope_is_its_derivative(source, p):
+    """step_pressure's Newton uses the analytic slope of the ISO 6358 flow: it is the flow's
+    central difference (filling and venting, subsonic and choked)."""
+    v = ValveFlow()
+    q, dq = v.flow_and_slope(source, p)
+    assert q == v.flow(source, p)
+    d = 1e-2
+    fd = (v.flow(source, p + d) - v.flow(source, p - d)) / (2 * d)
+    assert dq == pytest.approx(fd, rel=1e-6, abs=1e-16)
+    assert v.flow_and_slope(source, source) == (0.0, -math.inf)   # infinite at the source
+
+
+def test_group_volumes_and_tensions_are_every_muscles(arm, rest):
+    """The tick's vectorised volumes and mean tensions are the per-muscle laws summed."""
+    from modarm.physics.pneumatics import muscle_volume_mm3
+    dyn = ArmDynamics(arm)
+    p = arm.params({"torsion_1.twist+": 0.3, "hand.grip": 0.2})
+    state = follow(arm, rest, p)
+    lengths = dyn.elements.lengths(np.concatenate(arm.model.kinematics.world_vertices(state.x)))
+    vols, tens = dyn.group_volumes_mm3(state.x), dyn.muscle_tension_n(state)
+    pressures = arm.pressures_of(state.params)
+    for name, (idx, rest_l, r0, braid) in dyn._groups.items():
+        module = next(m for m in arm.modules if name.startswith(m.name + "."))
+        law = module.materials.muscle
+        eps = 1.0 - lengths[idx] / rest_l
+        assert vols[name] == pytest.approx(sum(float(muscle_volume_mm3(r, l, e, braid))
+                                               for r, l, e in zip(r0, rest_l, eps)), rel=1e-12)
+        assert tens[name] == pytest.approx(np.mean([law.tension(float(l), float(r), pressures[name])
+                                                    for l, r in zip(lengths[idx], rest_l)]), rel=1e-12)
+    assert tens["torsion_1.twist+"] > 1.0 and tens["torsion_2.twist+"] < tens["torsion_1.twist+"]
+
+
 def test_venting_ends_at_atmospheric_pressure():
     valve = ValveFlow()
     p = P_ATM_PA + 0.4e6

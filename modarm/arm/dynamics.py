@@ -71,6 +71,19 @@ class ArmDynamics:
             root * c.damping.thread_ns_per_mm, root * c.damping.muscle_ns_per_mm))
         self.integrator = VariationalIntegrator(arm.model, self.Mv, self.elements)
         self._groups = self._muscle_groups()
+        # every group's muscles in one array per law (a tick's volumes and tensions are a
+        # few vectorised calls, not one per group or per muscle)
+        self._names = list(self._groups)
+        idx = [v[0] for v in self._groups.values()]
+        self._slot = np.concatenate([np.full(len(i), k) for k, i in enumerate(idx)]).astype(int) \
+            if idx else np.zeros(0, int)
+        self._idx = np.concatenate(idx).astype(int) if idx else np.zeros(0, int)
+        self._rest = np.concatenate([v[1] for v in self._groups.values()]) if idx else np.zeros(0)
+        self._r0 = np.concatenate([v[2] for v in self._groups.values()]) if idx else np.zeros(0)
+        self._braid = np.concatenate([np.full(len(v[0]), v[3]) for v in self._groups.values()]) \
+            if idx else np.zeros(0)
+        self._count = np.bincount(self._slot, minlength=len(self._names))
+        self._laws = self._law_blocks()
 
     # ------------------------------------------------------------------ volumes
     def _muscle_groups(self) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
@@ -88,34 +101,46 @@ class ArmDynamics:
                 out[f"{m.name}.{g}"] = (idx, rest[idx], np.full(len(idx), r0), braid)
         return out
 
+    def _law_blocks(self) -> list:
+        """(muscle law, positions in the group-ordered muscle arrays) per distinct law that
+        gives a tension numerically (Tondu–Lopez)."""
+        blocks: dict[int, list] = {}
+        at = 0
+        for k, m in enumerate(self.arm.modules):
+            for g in m.groups:
+                n = len(self._groups[f"{m.name}.{g}"][0])
+                law = m.materials.muscle
+                if hasattr(law, "tension"):
+                    blocks.setdefault(id(law), [law, []])[1].extend(range(at, at + n))
+                at += n
+        return [(law, np.array(pos, int)) for law, pos in blocks.values()]
+
     def group_volumes_mm3(self, x: np.ndarray) -> dict[str, float]:
         """Every valve group's muscles' inner volume at the state x, mm³."""
-        V, _ = self.arm.model.kinematics.vertex_jacobian(x)
-        lengths = self.elements.lengths(V)
-        out = {}
-        for g, (idx, rest, r0, braid) in self._groups.items():
-            eps = 1.0 - lengths[idx] / rest
-            out[g] = float(np.sum(muscle_volume_mm3(r0, rest, eps, braid)))
-        return out
+        lengths = self.integrator.lengths(x)
+        eps = 1.0 - lengths[self._idx] / self._rest
+        # one braid angle per law: muscle_volume_mm3 takes it as a scalar
+        vol = np.empty(len(eps))
+        for braid in np.unique(self._braid):
+            at = self._braid == braid
+            vol[at] = muscle_volume_mm3(self._r0[at], self._rest[at], eps[at], float(braid))
+        total = np.bincount(self._slot, weights=vol, minlength=len(self._names))
+        return {g: float(v) for g, v in zip(self._names, total)}
 
     def muscle_tension_n(self, state: ArmState) -> dict[str, float]:
         """Mean active + passive tension of each group's muscles at a state (N; laws that
         give a tension numerically: Tondu–Lopez)."""
-        V, _ = self.arm.model.kinematics.vertex_jacobian(state.x)
-        lengths = self.elements.lengths(V)
+        lengths = self.integrator.lengths(state.x)[self._idx]
         pressures = self.arm.pressures_of(state.params)
-        out = {}
-        for k, m in enumerate(self.arm.modules):
-            law = m.materials.muscle
-            if not hasattr(law, "tension"):
-                continue
-            for gi, g in enumerate(m.groups):
-                name = f"{m.name}.{g}"
-                idx, rest, _, _ = self._groups[name]
-                if len(idx):
-                    out[name] = float(np.mean([law.tension(l, r, pressures[name])
-                                               for l, r in zip(lengths[idx], rest)]))
-        return out
+        p = np.array([pressures[g] for g in self._names])[self._slot]
+        total = np.zeros(len(self._names))
+        counted = np.zeros(len(self._names), bool)
+        for law, pos in self._laws:
+            t = law.tension(lengths[pos], self._rest[pos], p[pos])
+            total += np.bincount(self._slot[pos], weights=t, minlength=len(self._names))
+            counted[self._slot[pos]] = True
+        return {g: float(total[k] / self._count[k]) for k, g in enumerate(self._names)
+                if counted[k] and self._count[k]}
 
     # ------------------------------------------------------------------ motion
     def at_rest(self, state: ArmState) -> DynamicState:

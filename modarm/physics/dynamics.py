@@ -211,6 +211,15 @@ class VariationalIntegrator:
         V, J, l, Jl = fn()
         return V.copy(), J.reshape(n, nv).T.copy(), l.copy(), Jl.reshape(n, ne).T.copy()
 
+    def lengths(self, x: np.ndarray) -> np.ndarray:
+        """The threads' and muscles' lengths at x (mm), from the same compiled call as
+        :meth:`geometry` (the run's pneumatics and telemetry ask at every tick)."""
+        if self._geometry is None:
+            self.geometry(x)
+        fn = self._geometry[0]
+        fn.inputs[0][:] = x
+        return fn()[2].copy()
+
     def mass_matrix(self, x: np.ndarray) -> np.ndarray:
         _, J = self.kin.vertex_jacobian(x)
         return J.T @ self.Mv @ J

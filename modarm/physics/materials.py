@@ -363,14 +363,16 @@ class TonduLopezMuscle:
     def free_contraction(self) -> float:
         return (1.0 - math.sqrt(self.b / self.a)) / self.k
 
-    def tension(self, length: float, rest_length: float, pressure_mpa: float) -> float:
-        """Active + passive tension (N), numeric."""
-        e = 1.0 - length / rest_length
+    def tension(self, length, rest_length, pressure_mpa):
+        """Active + passive tension (N), numeric: floats, or arrays of muscles (a float
+        for scalar arguments)."""
+        e = 1.0 - np.asarray(length, float) / rest_length
         active = math.pi * self.r0_mm ** 2 * pressure_mpa * (self.a * (1 - self.k * e) ** 2 - self.b)
-        active = active if e < self.free_contraction else 0.0
+        active = np.where(e < self.free_contraction, active, 0.0)
         p = self.passive
-        passive = p.stiffness_n * max(-e, 0.0) + p.lock_stiffness_n * max(p.lock_strain - e, 0.0)
-        return max(active, 0.0) + passive
+        passive = p.stiffness_n * np.maximum(-e, 0.0) + p.lock_stiffness_n * np.maximum(p.lock_strain - e, 0.0)
+        out = np.maximum(active, 0.0) + passive
+        return float(out) if out.ndim == 0 else out
 
     def energy_density(self, eps, pressure_mpa, law: LawValues | None = None):
         """Energy per unit rest length (N): −∫_0^ε tension dε' (contraction lowers it);

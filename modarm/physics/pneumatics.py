@@ -76,13 +76,36 @@ class ValveFlow:
     def flow(self, p_source_pa: float, p_pa: float) -> float:
         """Mass flow into the volume (kg/s, negative out) from a source at ``p_source_pa``
         (scalars: the simulator's inner loop)."""
-        up, down, sign = (p_source_pa, p_pa, 1.0) if p_source_pa >= p_pa else (p_pa, p_source_pa, -1.0)
-        if up <= 0.0:
-            return 0.0
-        r = down / up
+        return self.flow_and_slope(p_source_pa, p_pa)[0]
+
+
+    def flow_and_slope(self, p_source_pa: float, p_pa: float) -> tuple[float, float]:
+        """:meth:`flow` and its derivative with respect to the volume's pressure (kg/(s·Pa);
+        infinite where the subsonic flow meets its source: r = 1)."""
+        k = self.C * RHO0 * _SQRT_T
         b = self.b
-        psi = 1.0 if r <= b else math.sqrt(max(0.0, 1.0 - ((r - b) / (1.0 - b)) ** 2))
-        return sign * self.C * up * RHO0 * _SQRT_T * psi
+        if p_source_pa >= p_pa:          # filling: up = source, down = p, r = p / source
+            up = p_source_pa
+            if up <= 0.0:
+                return 0.0, 0.0
+            r = p_pa / up
+            if r <= b:
+                return k * up, 0.0
+            u = (r - b) / (1.0 - b)
+            psi = math.sqrt(max(0.0, 1.0 - u * u))
+            if psi == 0.0:
+                return 0.0, -math.inf
+            return k * up * psi, -k * u / ((1.0 - b) * psi)
+        # venting: up = p, down = source, r = source / p; q = −k p ψ(r)
+        r = p_source_pa / p_pa
+        if r <= b:
+            return -k * p_pa, -k
+        u = (r - b) / (1.0 - b)
+        psi = math.sqrt(max(0.0, 1.0 - u * u))
+        if psi == 0.0:
+            return 0.0, -math.inf
+        # d(p ψ(r))/dp = ψ + p ψ'(r) (−r / p) = ψ − r ψ'(r),  ψ'(r) = −u / ((1 − b) ψ)
+        return -k * p_pa * psi, -k * (psi + r * u / ((1.0 - b) * psi))
 
 
 def muscle_volume_mm3(r0_mm: float, rest_length_mm, contraction, braid_angle_deg: float = 30.0):
@@ -117,17 +140,20 @@ def step_pressure(valve: ValveFlow, p_pa: float, source_pa: float, V_mm3: float,
         p = p_pa + h * (R_AIR * T_AIR * valve.flow(source_pa, p_pa) - p_pa * dVdt) / V
         return max(p, 1.0), valve.flow(source_pa, p_pa)
     p = min(max(p_pa, lo), hi)
+    RT_V = h * R_AIR * T_AIR / V
     for _ in range(100):
-        r = residual(p)
+        q, dq = valve.flow_and_slope(source_pa, p)
+        r = p - p_pa - RT_V * q + h * p * dVdt / V
         if abs(r) < 1e-6:        # Pa
             break
         if r > 0:
             hi = p
         else:
             lo = p
-        d = 1e-3 * max(1.0, abs(p) * 1e-6)
-        slope = (residual(p + d) - r) / d
-        p_new = p - r / slope if slope > 0 else 0.5 * (lo + hi)
+        # the residual's slope, 1 − h (R T q'(p) − dV/dt) / V: positive, infinite at the
+        # source (bisect there)
+        slope = 1.0 - RT_V * dq + h * dVdt / V
+        p_new = p - r / slope if 0 < slope < math.inf else 0.5 * (lo + hi)
         if not lo < p_new < hi:
             p_new = 0.5 * (lo + hi)
         p = p_new
