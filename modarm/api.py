@@ -274,7 +274,7 @@ def _progress(progress, desc: str, unit: str):
     return callback(desc, unit, show=True if progress else None)
 
 
-def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: float = 9.0,
+def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: float | None = None,
               pmax_mpa: float = 0.4, dp_mpa: float = 0.05, progress=None, check_3d: bool = True,
               json_path: str | Path | None = None, csv: str | Path | None = None,
               plots: str | Path | None = None):
@@ -285,7 +285,8 @@ def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: flo
     materials : path, Materials or None
         A materials YAML file, loaded materials, or None (the packaged defaults).
     strut_length_mm, contact_mm : float, mm
-        Strut length L and the strut contact distance (below L/4).
+        Strut length L and the strut contact distance (below L/4; None: the materials'
+        ``module.contact_mm``, else 9).
     pmax_mpa, dp_mpa : float, MPa
         Highest pressure (at most 1) and the step (at most 1000 steps).
     progress : bool or callable, optional
@@ -320,8 +321,9 @@ def run_study(materials=None, *, strut_length_mm: float = 130.0, contact_mm: flo
         checks.output_dir(plots, "plots")
         from .plots import require_matplotlib
         require_matplotlib()
-    config = _study.StudyConfig(_materials(materials), strut_length_mm, contact_mm, pmax_mpa,
-                                dp_mpa)
+    mats = _materials(materials)
+    config = _study.StudyConfig(mats, strut_length_mm, mats.contact_mm if contact_mm is None else contact_mm,
+                                pmax_mpa, dp_mpa)
     with single_threaded():
         res = _study.run_study(config, progress=_progress(progress, "study", "arrangement"),
                                check_3d=check_3d)

@@ -14,9 +14,11 @@ FLAGS = {"strut_length_mm": "--strut-length", "contact_mm": "--contact-mm",
 
 def _config(args):
     from ..study import StudyConfig
+    materials = materials_arg(args.materials)   # no such file: the flag's error
+    if args.contact_mm is None:                  # the materials' strut-contact distance
+        args.contact_mm = repr(materials.contact_mm)
     values = {name: positive(flag, "MPa" if name.endswith("mpa") else "mm")(getattr(args, name))
               for name, flag in FLAGS.items()}
-    materials = materials_arg(args.materials)   # no such file: the flag's error
     try:
         return StudyConfig(materials, **values)
     except ConfigError as exc:   # the study's own bounds, named by the flag
@@ -77,9 +79,9 @@ def add(sub) -> None:
     p.add_argument("--materials", metavar="FILE", help="materials YAML (default: the packaged defaults)")
     p.add_argument("--strut-length", dest="strut_length_mm", metavar="MM", default="130",
                    help="strut length L, mm (default 130)")
-    p.add_argument("--contact-mm", dest="contact_mm", metavar="MM", default="9",
-                   help="strut contact distance between axes, mm, below L/4 (default 9: "
-                        "strut and muscle diameters)")
+    p.add_argument("--contact-mm", dest="contact_mm", metavar="MM", default=None,
+                   help="strut contact distance between axes, mm, below L/4 (default: the "
+                        "materials' module.contact_mm, else 9: strut and muscle diameters)")
     p.add_argument("--pmax", dest="pmax_mpa", metavar="MPA", default="0.4",
                    help="highest pressure, MPa, at most 1 (default 0.4)")
     p.add_argument("--dp", dest="dp_mpa", metavar="MPA", default="0.05",

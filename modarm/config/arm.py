@@ -104,7 +104,10 @@ class ArmFile:
     payload_g: float = field(default=0.0, metadata={"check": check(
         lambda v: 0 <= v <= MAX_PAYLOAD_G, range_text(0, MAX_PAYLOAD_G, "g"))})
     materials: str | None = None
-    contact_mm: float = field(default=9.0, metadata={"check": positive()})
+    #: the strut-contact distance, mm; absent: the arm's materials' ``module.contact_mm``
+    #: (9 mm when they do not say)
+    contact_mm: float | None = field(default=None, metadata={"check": check(
+        lambda v: v is None or v > 0, "must be > 0")})
     #: strut-strut contact penalty, N/mm (an assumption: struts bearing through a muscle)
     contact_stiffness_n_per_mm: float = field(default=20.0, metadata={"check": non_negative()})
     hardware: HardwareSpec | None = None
@@ -159,6 +162,8 @@ class LoadedArm:
     modules: list[ModuleType]
     #: ``module.group`` -> valve id
     group_valve: dict[str, str]
+    #: the strut-contact distance in force (the file's, else its materials'), mm
+    contact_mm: float = 9.0
 
     @property
     def interfaces(self) -> list[str]:
@@ -191,7 +196,7 @@ class LoadedArm:
         axis), optionally with another ``mounting``."""
         s = self.spec
         return build_arm(self.modules, self.interfaces, mounting=mounting or s.mounting, base=s.base,
-                         payload_kg=s.payload_g / 1000.0, contact_mm=s.contact_mm,
+                         payload_kg=s.payload_g / 1000.0, contact_mm=self.contact_mm,
                          contact_stiffness=s.contact_stiffness_n_per_mm,
                          limits_mpa=self.limits_mpa, family=family, name=s.name)
 
@@ -230,10 +235,12 @@ def load_arm(path: str) -> LoadedArm:
         except ConfigError as exc:
             raise error_at(spec, f"modules[{i}].type", exc.detail) from None
         modules.append(module)
+    contact_mm = spec.contact_mm if spec.contact_mm is not None else arm_materials.contact_mm
     for m in modules:   # the study's rule too (modarm.checks): one rule per quantity
-        why = contact_message(spec.contact_mm, m.strut_length)
+        why = contact_message(contact_mm, m.strut_length)
         if why:
-            raise error_at(spec, "contact_mm", f"{why} (module '{m.name}')")
+            raise error_at(spec, "contact_mm" if spec.contact_mm is not None else "materials",
+                           f"{why} (module '{m.name}')")
     loaded_interfaces = list(spec.interfaces) if spec.interfaces is not None else ["vertex"] * (len(modules) - 1)
     for i, kind in enumerate(loaded_interfaces):
         a, b = modules[i], modules[i + 1]
@@ -262,7 +269,7 @@ def load_arm(path: str) -> LoadedArm:
                 raise error_at(spec, f"valves.{vid}.groups[{k}]", f"group '{g}' is already fed by "
                                f"valve {group_valve[g]}")
             group_valve[g] = vid
-    return LoadedArm(spec, path, modules, group_valve)
+    return LoadedArm(spec, path, modules, group_valve, contact_mm)
 
 
 def _defaults(spec: ArmFile, i: int, cls: type[ModuleType]):

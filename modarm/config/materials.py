@@ -122,9 +122,13 @@ class ModuleSpec:
 
     torsion_stiffness_nmm_per_rad : float, N·mm/rad (>= 0, default 0): a torsional spring
     between the module's triangles (an assumption until calibrated).
+    contact_mm : float or null, mm (> 0): the strut-contact distance (strut Ø + muscle Ø);
+    null: the arm file's or the study's own (9 mm by default).
     """
 
     torsion_stiffness_nmm_per_rad: float = field(default=0.0, metadata={"check": non_negative()})
+    contact_mm: float | None = field(default=None, metadata={"check": check(
+        lambda v: v is None or v > 0, "must be > 0 (mm)")})
 
 
 @dataclass(frozen=True)
@@ -425,11 +429,13 @@ def load_materials(path: str | os.PathLike | None = None) -> Materials:
     scaled = f" x {th.scale:g}" if th.scale != 1.0 else ""
     torsion = spec.module.torsion_stiffness_nmm_per_rad
     extra = f"; module torsion {torsion:g} N·mm/rad" if torsion else ""
+    if spec.module.contact_mm is not None:
+        extra += f"; strut contact at {spec.module.contact_mm:g} mm"
     branch = th.branch if th.branch != "hysteresis" else (
         f"hysteresis (reversal {th.reversal_stiffness_n:g} N, gap x {th.hysteresis_scale:g})")
     source = (f"{os.fspath(yaml_path)}{note}: thread {table.name} branch {branch} "
               f"order {fit.order}{scaled}; muscle {muscle_desc}{extra}")
-    return Materials(thread, muscle, source, ModuleStructure(torsion))
+    return Materials(thread, muscle, source, ModuleStructure(torsion, spec.module.contact_mm))
 
 
 @functools.cache
@@ -459,7 +465,8 @@ def write_materials(path: str | os.PathLike, design: dict[str, float], base: str
               "muscle.k": spec.muscle.k, "muscle.passive.stiffness_n": spec.muscle.passive.stiffness_n,
               "module.torsion_stiffness_nmm_per_rad": spec.module.torsion_stiffness_nmm_per_rad,
               "thread.reversal_stiffness_n": spec.thread.reversal_stiffness_n,
-              "thread.hysteresis_scale": spec.thread.hysteresis_scale}
+              "thread.hysteresis_scale": spec.thread.hysteresis_scale,
+              "module.contact_mm": spec.module.contact_mm}
     for name, value in design.items():
         if name not in values:
             raise ValueError(f"{name}: not a value of the materials file")
@@ -505,6 +512,7 @@ def write_materials(path: str | os.PathLike, design: dict[str, float], base: str
         f"    lock_stiffness_n: {mu.passive.lock_stiffness_n!r}",
         "module:",
         f"  torsion_stiffness_nmm_per_rad: {values['module.torsion_stiffness_nmm_per_rad']!r}",
+        f"  contact_mm: {'null' if values['module.contact_mm'] is None else repr(float(values['module.contact_mm']))}",
     ]
     text = "\n".join(lines) + "\n"
     out.write_text(text)

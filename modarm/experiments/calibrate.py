@@ -50,7 +50,7 @@ from ..physics.arrangements import Arrangement
 from ..physics.c3 import C3Model
 from ..physics.c3.geometry import LENGTH_COORDS, vertices
 from ..physics.hysteresis import LINE, UNLOADING, history_for, tension, unloading_load
-from ..physics.materials import DESIGN_NAMES, HYSTERESIS_NAMES, Materials
+from ..physics.materials import CONTACT_NAME, DESIGN_NAMES, HYSTERESIS_NAMES, Materials
 from ..physics.newton import solve
 from ..physics.topology import THREAD_ORBITS
 from .module import Sweep, measured_module, module_params, sweep
@@ -60,6 +60,7 @@ from .module import Sweep, measured_module, module_params, sweep
 FITTABLE = {n: 1.0 for n in DESIGN_NAMES if n != "strut_length_mm"}
 FITTABLE["module.torsion_stiffness_nmm_per_rad"] = 100.0
 FITTABLE["muscle.passive.stiffness_n"] = 3.0
+FITTABLE[CONTACT_NAME] = 9.0                     # the strut-contact distance, mm
 FITTABLE["thread.hysteresis_scale"] = 1.0        # thread.branch: hysteresis only
 FITTABLE["thread.reversal_stiffness_n"] = 200.0
 SIGMA_PSI_DEG = 1.0
@@ -239,7 +240,7 @@ class _Problem:
         self.arrangements = {ds.arrangement.name: ds.arrangement for ds in datasets}
         self.models = {key: measured_module(arr, materials, strut_length_mm)
                        for key, arr in self.arrangements.items()}
-        self.start = materials.design()
+        self.start = materials.values()
         self.scale = np.array([abs(self.start[n]) if self.start[n] != 0 else FITTABLE[n] for n in self.names])
         #: per fitted name: its row in the design block, or None (a hysteresis-law entry)
         self.idx = [DESIGN_NAMES.index(n) if n in DESIGN_NAMES else None for n in self.names]
@@ -339,18 +340,31 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
     # warm start: forward solves along each data set's path, at the start values
     groups = _columns(pb, datasets, x0)
     w_psi, w_h = 1.0 / sigma_psi_deg, 1.0 / sigma_ratio
-    solver, iterations, pieces = _nlp(pb, groups, k)
     N = sum(len(g.cols) for g in groups.values())
     n_state = (16 if pb.hysteretic else 8) * N      # states, and the threads' tensions
     lo, hi = _bounds(pb, x0)
     lbx = np.concatenate([lo, np.full(n_state, -np.inf)])
     ubx = np.concatenate([hi, np.full(n_state, np.inf)])
     x, status, n_iter = x0, "", 0
+    # strut contact in the NLP only where it can act (its symbolic energy doubles the
+    # NLP's cost): the contact distance is fitted, or a start state is near contact; a fit
+    # that ends in contact without it is solved again with it
+    if CONTACT_NAME in names and not _near_contact(pb, groups, x0, 1.0):
+        closest = min(pb.models[key].min_strut_distance(c.q) for key, g in groups.items() for c in g.cols)
+        raise ConfigError(f"{CONTACT_NAME}: no data point is in strut contact at the start value "
+                          f"{materials.contact_mm:g} mm (the struts come no closer than {closest:.2f} mm), "
+                          f"so the data cannot show the contact distance: start from materials whose "
+                          f"module.contact_mm is above {closest:.2f}", field="--fit")
+    contact = CONTACT_NAME in names or _near_contact(pb, groups, x0, 1.0)
+    used = []
     if progress:
         progress(0, 2, "IPOPT")
-        iterations.n, iterations.tell = 0, lambda n: progress(0, 2, f"IPOPT iteration {n}")
     try:
-        for _ in range(REGIME_ROUNDS if pb.hysteretic else 1):
+        for _ in range(REGIME_ROUNDS if pb.hysteretic else 2):
+            solver, iterations, pieces = _nlp(pb, groups, k, contact)
+            if progress:
+                iterations.n, iterations.tell = n_iter, lambda n: progress(0, 2, f"IPOPT iteration {n}")
+            used.append(iterations)
             par = _parameters(pb, datasets, groups, w_psi, w_h)
             cols = [c for g in groups.values() for c in g.cols]
             z0 = np.concatenate([x] + [c.q for c in cols] + ([c.tension for c in cols] if pb.hysteretic else []))
@@ -374,20 +388,24 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
                     if pb.hysteretic:
                         c.tension = F[at]
                     at += 1
-            if not pb.hysteretic:
+            again = False
+            if not contact and _near_contact(pb, groups, x, 1.0):
+                contact = again = True
+            if pb.hysteretic:
+                # the threads' regimes along the forward paths at the fitted values: the
+                # NLP's were those of the start; another round if any thread changed regime
+                new = _columns(pb, datasets, x)
+                changed = any(not np.array_equal(a.regime, b.regime)
+                              for key in groups for a, b in zip(groups[key].cols, new[key].cols))
+                for key in groups:        # the fitted states stay the next round's start
+                    for a, b in zip(groups[key].cols, new[key].cols):
+                        a.regime = b.regime
+                again |= changed
+            if not again:
                 break
-            # the threads' regimes along the forward paths at the fitted values: the NLP's
-            # were those of the start; another round if any thread changed regime
-            new = _columns(pb, datasets, x)
-            changed = any(not np.array_equal(a.regime, b.regime)
-                          for key in groups for a, b in zip(groups[key].cols, new[key].cols))
-            if not changed:
-                break
-            for key in groups:        # the fitted states stay the next round's start
-                for a, b in zip(groups[key].cols, new[key].cols):
-                    a.regime = b.regime
     finally:
-        iterations.tell = None
+        for it in used:
+            it.tell = None
     design = pb.design(x)
     try:
         fitted = pb.materials_at(x)
@@ -410,11 +428,24 @@ def calibrate(datasets, names, materials: Materials, *, strut_length_mm: float =
                fitted, tuple(datasets), residuals, cost, verified, status, n_iter)
 
 
+def _near_contact(pb: _Problem, groups: dict, x, factor: float) -> bool:
+    """Whether any column's struts come within ``factor`` × the contact distance."""
+    for key, g in groups.items():
+        model = pb.model_at(key, x)
+        reach = factor * model.materials.contact_mm
+        if any(model.min_strut_distance(c.q) < reach for c in g.cols):
+            return True
+    return False
+
+
 def _bounds(pb: _Problem, x0) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of the scaled parameters: 1/50 to 50 times the start (0 to 50 × the typical
-    size from 0), and the hysteresis law kept increasing (the scale at most what keeps the
+    size from 0), the contact distance below L/4, and the hysteresis law kept increasing (the scale at most what keeps the
     unloading curve rising, the reversal stiffness above every curve's slope)."""
     lo, hi = np.where(x0 > 0, 0.02, 0.0), np.full(len(x0), 50.0)
+    for m, n in enumerate(pb.names):
+        if n == CONTACT_NAME:     # the contact distance stays below L/4 (modarm.checks)
+            hi[m] = min(hi[m], 0.999 * pb.strut_length / 4 / pb.scale[m])
     if pb.hysteretic:
         h_max, k_min = pb.materials.thread.hysteresis_limits()
         for m, n in enumerate(pb.names):
@@ -487,7 +518,7 @@ def _parameters(pb: _Problem, datasets, groups: dict, w_psi: float, w_h: float) 
 _SOLVERS: dict = {}
 
 
-def _nlp(pb: "_Problem", groups: dict, k: int):
+def _nlp(pb: "_Problem", groups: dict, k: int, contact: bool = True):
     """The calibration NLP for these models, column structure and fitted names, built once
     per process (the data, the start values, the scales and the threads' regimes are its
     parameters): every column's equilibrium ∇_q U = 0 through one mapped gradient
@@ -495,13 +526,14 @@ def _nlp(pb: "_Problem", groups: dict, k: int):
     one point, mapped).  Hysteretic threads: each column's history block follows from the
     column before it on its path (anchor λ_a its stretch there, f_a its tension there by
     that column's regime), the regimes fixed by parameters (physics/hysteresis.py: the
-    loading curve, the reversal line or the unloading curve).
+    loading curve, the reversal line or the unloading curve).  ``contact``: the strut
+    contact's energy is in the equilibria.
 
     Returns the IPOPT solver, its iteration callback and a Function of (x, p) giving the
     Jacobians of the constraints and of the residuals with respect to the states and the
     fitted parameters, and the residuals (:func:`_jacobian`)."""
     key = (tuple((name, pb.models[name]._key, pb.models[name].layout.size, g.structure(pb.hysteretic))
-                 for name, g in groups.items()), pb.names)
+                 for name, g in groups.items()), pb.names, contact)
     if key in _SOLVERS:
         return _SOLVERS[key]
     N = sum(len(g.cols) for g in groups.values())
@@ -534,8 +566,11 @@ def _nlp(pb: "_Problem", groups: dict, k: int):
         q = ca.SX.sym("q", 8)
         p = ca.SX.sym("p", model.layout.size)
         scale = np.where(LENGTH_COORDS, model.L, 1.0)
-        # the gradient in N (lengths by L, angles by 1): a well-scaled constraint
-        grad = ca.Function("grad", [q, p], [ca.gradient(model.core_expression(q, p), q) * scale / model.L])
+        # the gradient in N (lengths by L, angles by 1): a well-scaled constraint; strut
+        # contact included where it can act (zero unless two struts come within the
+        # contact distance)
+        U = model.expression(q, p) if contact else model.core_expression(q, p)
+        grad = ca.Function("grad", [q, p], [ca.gradient(U, q) * scale / model.L])
         lay = model.layout
         e_p = np.zeros(lay.size)
         e_p[lay.slices["pressure"].start] = 1.0
@@ -543,6 +578,8 @@ def _nlp(pb: "_Problem", groups: dict, k: int):
         for m, di in enumerate(pb.idx):
             if di is not None:
                 rows[lay.slices["design"].start + di] = X[m] * sc[m]
+            elif pb.names[m] == CONTACT_NAME:
+                rows[lay.slices["contact_mm"].start] = X[m] * sc[m]
         fixed = ca.vertcat(*rows)
         Qg = Q[:, at:at + n]
         Pm = ca.repmat(fixed, 1, n) + ca.mtimes(ca.DM(e_p), S["P"])
@@ -673,13 +710,14 @@ def _verify(pb: _Problem, datasets, groups: dict, x) -> tuple[bool, list]:
         forward = {key: [c.q for c in g.cols] for key, g in again.items()}
     for key, g in groups.items():
         model = pb.models[key]
+        fitted = pb.model_at(key, x)
         scale = np.where(LENGTH_COORDS, model.L, 1.0)
         states = []
         for j, c in enumerate(g.cols):
             if pb.hysteretic:
                 qv = forward[key][j]
             else:
-                eq = solve(model.problem, c.q, pb.params(model, c.pressure, x))
+                eq = solve(fitted.problem, c.q, pb.params(fitted, c.pressure, x))
                 verified &= bool(eq.ok)
                 qv = eq.x if eq.ok else c.q
             verified &= bool(np.abs((qv - c.q) / scale).max() <= 1e-3)
@@ -712,7 +750,9 @@ def _uncertainty(pb, J, r, x):
     Jr = J * np.where(x != 0, x, 1.0)
     U, S, Vt = np.linalg.svd(Jr, full_matrices=False)
     warnings = []
-    bad = S < IDENTIFIABLE * S.max() if S.size else np.zeros(0, bool)
+    bad = S <= IDENTIFIABLE * S.max() if S.size else np.zeros(0, bool)
+    if S.size and S.max() == 0.0:      # no parameter moves any residual
+        bad = np.ones(S.size, bool)
     for s, v in zip(S[bad], Vt[bad]):
         v = v / np.abs(v).max()
         v = v * np.sign(v[np.argmax(np.abs(v))])

@@ -66,9 +66,17 @@ class Sweep:
     step_of: np.ndarray | None = None
 
 
+#: strut contact of a measured module: the penalty stiffness of the arm files' default
+#: (N/mm, an assumption: struts bearing through a muscle), at the materials' distance
+CONTACT_STIFFNESS_N_PER_MM = 20.0
+
+
 def module_params(model: C3Model, pressure: float, design=None, **loads) -> np.ndarray:
-    """Group 0 at ``pressure``, the idle group vented."""
+    """Group 0 at ``pressure``, the idle group vented; strut contact at the materials'
+    distance (``module.contact_mm``)."""
     pr = [pressure] + [0.0] * (model.n_groups - 1)
+    loads.setdefault("contact_mm", model.materials.contact_mm)
+    loads.setdefault("contact_stiffness", CONTACT_STIFFNESS_N_PER_MM)
     return model.params(pr, design=design, **loads)
 
 

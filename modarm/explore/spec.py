@@ -437,7 +437,7 @@ def _arm_setup(spec: ExploreFile, folder: Path) -> ArmSetup:
                                                           f"{', '.join(sorted(groups))})")
     s = loaded.spec
     build_kw = (("mounting", s.mounting), ("base", s.base), ("payload_kg", s.payload_g / 1000.0),
-                ("contact_mm", s.contact_mm), ("contact_stiffness", s.contact_stiffness_n_per_mm),
+                ("contact_mm", loaded.contact_mm), ("contact_stiffness", s.contact_stiffness_n_per_mm),
                 ("limits_mpa", tuple(sorted(loaded.limits_mpa.items()))), ("name", s.name))
     digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
     sequence = None

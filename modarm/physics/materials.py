@@ -26,7 +26,8 @@ from typing import Any, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-__all__ = ["DESIGN_NAMES", "TONDU_LOPEZ_NAMES", "HYSTERESIS_NAMES", "LawValues", "check_design_value", "ThreadFit",
+__all__ = ["DESIGN_NAMES", "TONDU_LOPEZ_NAMES", "HYSTERESIS_NAMES", "CONTACT_NAME", "DEFAULT_CONTACT_MM",
+           "LawValues", "check_design_value", "ThreadFit",
            "RubberThread", "default_thread_law", "PassiveTube", "TonduLopezMuscle", "TableMuscle",
            "ModuleStructure", "Materials", "design_block"]
 
@@ -50,6 +51,12 @@ TONDU_LOPEZ_NAMES = ("muscle.a", "muscle.b", "muscle.k", "muscle.r0_mm")
 #: design block, so :meth:`Materials.with_design` takes them but a model's
 #: ``params(design=...)`` does not
 HYSTERESIS_NAMES = ("thread.hysteresis_scale", "thread.reversal_stiffness_n")
+#: the strut-contact distance of the materials file (``module.contact_mm``): a parameter of
+#: every module model (its ``contact_mm`` slot), not of the design block
+CONTACT_NAME = "module.contact_mm"
+#: the strut-contact distance when neither the materials nor the arm or study say (mm:
+#: strut Ø 6 + muscle Ø 3, an assumption)
+DEFAULT_CONTACT_MM = 9.0
 
 
 def check_design_value(name: str, value: float) -> None:
@@ -478,6 +485,9 @@ class ModuleStructure:
     """
 
     torsion_stiffness_nmm_per_rad: float = 0.0
+    #: the strut-contact distance, mm: two strut axes closer than this touch (strut Ø +
+    #: muscle Ø); None: the arm file's or the study's own (default 9 mm, an assumption)
+    contact_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -502,15 +512,28 @@ class Materials:
             mu.passive.stiffness_n, self.structure.torsion_stiffness_nmm_per_rad], float)
 
     def design(self) -> dict[str, float]:
-        """The materials' own design parameters by name (the strut length is the module's),
-        with the hysteresis law's (:data:`HYSTERESIS_NAMES`) when the thread has one."""
+        """The materials' own design parameters by name (the strut length is the module's)."""
         values = self.design_values(0.0)
-        out = {n: float(v) for n, v in zip(DESIGN_NAMES, values)
-               if n != "strut_length_mm" and self.applies(n)}
+        return {n: float(v) for n, v in zip(DESIGN_NAMES, values)
+                if n != "strut_length_mm" and self.applies(n)}
+
+    def values(self) -> dict[str, float]:
+        """Every value :meth:`with_design` takes, by name: :meth:`design`, the strut-contact
+        distance (:data:`CONTACT_NAME`) and the hysteresis law's (:data:`HYSTERESIS_NAMES`)
+        when the thread has one (a calibration's start)."""
+        out = self.design()
+        out[CONTACT_NAME] = self.contact_mm
         if self.thread.unloading is not None:
             out["thread.hysteresis_scale"] = float(self.thread.hysteresis_scale)
             out["thread.reversal_stiffness_n"] = float(self.thread.reversal_n)
         return out
+
+    @property
+    def contact_mm(self) -> float:
+        """The strut-contact distance these materials give (mm; the default where they say
+        nothing)."""
+        c = self.structure.contact_mm
+        return DEFAULT_CONTACT_MM if c is None else float(c)
 
     def applies(self, name: str) -> bool:
         """Whether design parameter ``name`` means anything for these materials."""
@@ -518,7 +541,8 @@ class Materials:
 
     def with_design(self, values: Mapping[str, float], source: str | None = None) -> "Materials":
         """These materials with some design parameters replaced (names from
-        :data:`DESIGN_NAMES` but the strut length, or :data:`HYSTERESIS_NAMES`).  Their :meth:`graph_key` is the same,
+        :data:`DESIGN_NAMES` but the strut length, :data:`HYSTERESIS_NAMES` or
+        :data:`CONTACT_NAME`).  Their :meth:`graph_key` is the same,
         so a model of them shares this one's compiled energy.
 
         Raises
@@ -529,6 +553,12 @@ class Materials:
         """
         th, mu, st = self.thread, self.muscle, self.structure
         for name, value in values.items():
+            if name == CONTACT_NAME:
+                v = float(value)
+                if not (math.isfinite(v) and v > 0):
+                    raise ValueError(f"{name}: must be > 0, got {value!r}")
+                st = replace(st, contact_mm=v)
+                continue
             if name in HYSTERESIS_NAMES:
                 if th.unloading is None:
                     raise ValueError(f"{name}: the thread has no hysteresis (thread.branch: "
