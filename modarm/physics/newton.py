@@ -27,6 +27,55 @@ try:   # numpy's LAPACK gufuncs without np.linalg's per-call error-state context
 except (ImportError, AttributeError):   # pragma: no cover - other numpy builds
     _solve, _cholesky = np.linalg.solve, np.linalg.cholesky
 
+
+
+def _find_posv():
+    """LAPACK's ``dposv`` (solve by Cholesky) from the OpenBLAS numpy ships, as
+    (function, integer type), or None.  numpy.linalg exposes only the LU solve, which
+    takes twice the arithmetic: a 111-coordinate 3D arm's Newton direction costs
+    ~95 us that way and ~55 by Cholesky (measured, one BLAS thread)."""
+    import ctypes
+    from pathlib import Path
+    root = Path(np.__file__).resolve().parent
+    for folder in (root.parent / "numpy.libs", root / ".dylibs"):
+        for lib in sorted(folder.glob("*openblas*")) if folder.is_dir() else ():
+            try:
+                handle = ctypes.CDLL(str(lib))
+            except OSError:
+                continue
+            for name, int_t in (("scipy_dposv_64_", ctypes.c_int64), ("dposv_64_", ctypes.c_int64),
+                                ("scipy_dposv_", ctypes.c_int32), ("dposv_", ctypes.c_int32)):
+                fn = getattr(handle, name, None)
+                if fn is None:
+                    continue
+                ptr = ctypes.POINTER(int_t)
+                # UPLO, N, NRHS, A, LDA, B, LDB, INFO and gfortran's hidden length of UPLO
+                fn.argtypes = [ctypes.c_char_p, ptr, ptr, ctypes.c_void_p, ptr, ctypes.c_void_p,
+                               ptr, ptr, ctypes.c_size_t]
+                fn.restype = None
+                return fn, int_t
+    return None
+
+
+_POSV = _find_posv()
+
+
+def _cholesky_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """A⁻¹ b for a symmetric positive definite A (C-ordered, not modified), or None when
+    the Cholesky factorisation fails (A not positive definite) or LAPACK is not found."""
+    if _POSV is None or A.dtype != np.float64 or A.ndim != 2:
+        return None
+    import ctypes
+    fn, int_t = _POSV
+    n = A.shape[0]
+    a = np.array(A, order="C")          # overwritten by the factor; A symmetric: no transpose
+    x = np.array(b, float)              # overwritten by the solution
+    size, one, info = int_t(n), int_t(1), int_t(0)
+    fn(b"L", ctypes.byref(size), ctypes.byref(one), a.ctypes.data, ctypes.byref(size),
+       x.ctypes.data, ctypes.byref(size), ctypes.byref(info), 1)
+    return x if info.value == 0 else None
+
+
 GRAD_TOL = 1e-8       # scaled gradient norm (N) accepted as stationary
 PD_TOL = 1e-9         # smallest eigenvalue of the scaled Hessian (N·mm) for "positive definite"
 STEP_LIMIT = 0.3      # largest Newton step, strut lengths / rad: a poor start cannot fly off
@@ -228,15 +277,25 @@ def _verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equili
     return Equilibrium(x, U, gn, Hs, iterations, status, method, message)
 
 
+#: below this size the ctypes call (~7 us) costs more than the LU solve saves (measured:
+#: even at 60 coordinates; a C3 arm, 32, keeps the LU solve)
+_CHOLESKY_MIN = 64
+
+
 def _direction(Hs: np.ndarray, gs: np.ndarray) -> np.ndarray:
     """Newton direction in scaled coordinates, shifted downhill where H is indefinite
     and limited to :data:`STEP_LIMIT`."""
-    # near a minimum H is positive definite and a plain solve is the cheapest;
-    # otherwise shift the spectrum so that the step still goes downhill
-    try:
-        dz = -_solve(Hs, gs)
-    except np.linalg.LinAlgError:
-        dz = gs * 0.0
+    # near a minimum H is positive definite and a Cholesky solve is the cheapest (the LU
+    # solve where it is not: the same step, only slower); otherwise shift the spectrum
+    # so that the step still goes downhill
+    dz = _cholesky_solve(Hs, gs) if len(gs) >= _CHOLESKY_MIN else None
+    if dz is not None:
+        dz = -dz
+    else:
+        try:
+            dz = -_solve(Hs, gs)
+        except np.linalg.LinAlgError:
+            dz = gs * 0.0
     if not gs @ dz < 0:   # False for NaN too (a singular H)
         w, v = np.linalg.eigh(Hs)
         shift = max(0.0, -w[0]) + 1e-6 * max(1.0, abs(w).max())
