@@ -137,9 +137,13 @@ def _tip_piece(payload_kg: float, P4_rest: np.ndarray):
     U += -couple[2] * th_own - couple[0] * th_x - couple[1] * th_y - tau * th_axis
     U += 0.5 * k_rot * (th_axis - th_hold) ** 2 + 0.5 * k_lat * (c[0] ** 2 + c[1] ** 2)
     f = ca.Function("f3_tip_U", [x, p], [U])
-    fgh = ca.Function("f3_tip_fgh", [x, p], [U, ca.densify(ca.gradient(U, x)),
-                                            ca.densify(ca.hessian(U, x)[0])])
-    rot = ca.Function("f3_tip_rotation", [x, th_ref], [th_axis])
+    # compiled as the modules are: it is evaluated with them at every Newton step
+    # (interpreted, this 9-coordinate term cost as much as a whole module)
+    from ..compiled import cache_key, compiled
+    key = cache_key("f3-tip", float(payload_kg), tuple(float(v) for v in P4_rest))
+    fgh = compiled("f3_tip_fgh", key, lambda: ca.Function(
+        "f3_tip_fgh", [x, p], [U, ca.densify(ca.gradient(U, x)), ca.densify(ca.hessian(U, x)[0])]))
+    rot = compiled("f3_tip_rotation", key, lambda: ca.Function("f3_tip_rotation", [x, th_ref], [th_axis]))
     return f, fgh, rot
 
 
