@@ -220,15 +220,14 @@ class _MappedPairs(_PairSetEvaluator):
         self._maps: dict[int, Buffered] = {}
         self._plans: dict[bytes, tuple] = {}
 
-    def _mapped(self, m: int) -> tuple[int, Buffered]:
-        w = 1
-        while w < m:
-            w *= 2
-        b = self._maps.get(w)
+    def _mapped(self, m: int) -> Buffered:
+        """The pair penalty mapped over exactly ``m`` pairs (each width built once: a
+        few dozen at most, and padding would cost a pair's evaluation per slot)."""
+        b = self._maps.get(m)
         if b is None:
             fgh = _pair_functions()[1]
-            b = self._maps[w] = Buffered(fgh.map(w) if w > 1 else fgh)
-        return w, b
+            b = self._maps[m] = Buffered(fgh.map(m) if m > 1 else fgh)
+        return b
 
     def _plan(self, active: np.ndarray) -> tuple:
         """Scatter of the active pairs (slot i of the mapped call is pair active[i]):
@@ -237,12 +236,15 @@ class _MappedPairs(_PairSetEvaluator):
         plan = self._plans.get(key)
         if plan is None:
             parts = [self._scatter[j] for j in active]
+            h_to = np.concatenate([ht for *_rest, ht, _ in parts])
+            # the Hessian entries summed per distinct target (in the same order as a
+            # bincount over all n² would), then added there: a few hundred sums, not n²
+            targets, slot = np.unique(h_to, return_inverse=True)
             plan = (np.concatenate([r + 12 * i for i, (r, *_rest) in enumerate(parts)]),
                     np.concatenate([c for _, c, *_rest in parts]),
                     np.concatenate([w for _, _, w, *_rest in parts]),
                     np.concatenate([hs + 144 * i for i, (_, _, _, hs, _, _) in enumerate(parts)]),
-                    np.concatenate([ht for *_rest, ht, _ in parts]),
-                    np.concatenate([hw for *_rest, hw in parts]))
+                    targets, slot.ravel(), np.concatenate([hw for *_rest, hw in parts]))
             if len(self._plans) >= self.PLANS:
                 self._plans.clear()
             self._plans[key] = plan
@@ -265,20 +267,23 @@ class _MappedPairs(_PairSetEvaluator):
         m = len(active)
         if not m:
             return 0.0
-        w, b = self._mapped(m)
-        zin, pin = b.inputs[0].reshape(w, 12), b.inputs[1].reshape(w, 4)
-        zin[:m] = Z[active]
-        pin[:m, :2] = self.ps.lengths[active]
-        pin[:m, 2], pin[:m, 3] = dc, kc
-        if w > m:   # padding: copies of the first active pair (evaluated, not used)
-            zin[m:], pin[m:] = zin[0], pin[0]
+        b = self._mapped(m)
+        pin = b.inputs[1].reshape(m, 4)
+        b.inputs[0].reshape(m, 12)[:] = Z[active]
+        pin[:, :2] = self.ps.lengths[active]
+        pin[:, 2], pin[:, 3] = dc, kc
         Uz, gz, hz = b()
-        g_from, g_to, g_w, h_from, h_to, h_w = self._plan(active)
+        g_from, g_to, g_w, h_from, targets, slot, h_w = self._plan(active)
         n = self.n
         G += np.bincount(g_to, g_w * gz[g_from], minlength=n)
-        H += np.bincount(h_to, h_w * hz[h_from], minlength=n * n).reshape(n, n)
+        sums = np.bincount(slot, h_w * hz[h_from], minlength=len(targets))
+        flat = H.reshape(-1)
+        if np.shares_memory(flat, H):
+            flat[targets] += sums
+        else:
+            H += np.bincount(targets, sums, minlength=n * n).reshape(n, n)
         U = 0.0
-        for u in Uz[:m].tolist():     # summed in turn, as pair by pair
+        for u in Uz.tolist():     # summed in turn, as pair by pair
             U += u
         return U
 
