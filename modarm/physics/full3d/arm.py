@@ -307,8 +307,12 @@ class Full3DKinematics(ArmKinematics):
         :func:`~modarm.physics.full3d.geometry.vertex_metric`."""
         n = len(x)
         M = np.zeros((n, n))
-        for m, amap, q, shared in zip(self.models, self.maps, self.module_coords(x), self.shared_bottom):
-            Mq = g.vertex_metric(q, m.L)
+        Q = self._coords(x)
+        Ls = {m.L for m in self.models}
+        # one vectorised call for every module of one strut length (the same numbers)
+        Ms = g.vertex_metric(Q, Ls.pop()) if len(Ls) == 1 else \
+            [g.vertex_metric(q, m.L) for m, q in zip(self.models, Q)]
+        for amap, Mq, shared in zip(self.maps, Ms, self.shared_bottom):
             if shared:
                 Mq[g.P1, g.P1] -= np.eye(9)
             A = amap.__dict__.get("_A")
@@ -328,16 +332,33 @@ class Full3DKinematics(ArmKinematics):
             M[np.ix_(cols, cols)] += J.T @ J
         return M
 
+    def _coords(self, x) -> np.ndarray:
+        """(k, 36): every module's coordinates, one product with the maps stacked (each
+        row the same sum as its own map's)."""
+        x = np.asarray(x, float)
+        S = self.__dict__.get("_stack")
+        if S is None or S[0].shape[1] != len(x):
+            S = self.__dict__["_stack"] = (np.vstack([m.dense(len(x)) for m in self.maps]),
+                                           np.concatenate([m.const for m in self.maps]))
+        return (S[0] @ x + S[1]).reshape(len(self.maps), g.N_COORDS)
+
     def module_coords(self, x):
-        return [m(x) for m in self.maps]
+        return list(self._coords(x))
 
     def measures(self, x) -> list[dict]:
-        return [m.measure(q) for m, q in zip(self.models, self.module_coords(x))]
+        """Each module's :meth:`Full3DModel.measure` (the last state's kept: the simulator
+        asks for twists, heights and bends of the same state; treat as read-only)."""
+        key = np.asarray(x, float).tobytes()
+        last = self.__dict__.get("_measured")
+        if last is None or last[0] != key:
+            last = self.__dict__["_measured"] = (
+                key, [m.measure(q) for m, q in zip(self.models, self._coords(x))])
+        return list(last[1])
 
     def psi_height(self, x):
         """Per module ψ and height, measured symmetrically in A, B, C (equal to the C3
         coordinates in a C3-symmetric shape)."""
-        meas = [mm.measure(q) for mm, q in zip(self.models, self.module_coords(x))]
+        meas = self.measures(x)
         return np.array([m["psi"] for m in meas]), np.array([m["height"] for m in meas])
 
     def bends(self, x) -> list[tuple[float, np.ndarray]]:
@@ -394,15 +415,15 @@ class Full3DKinematics(ArmKinematics):
         bottom triangle facing away from the base (a module pushed through itself, or
         through its base, would turn inside out: a collapse, not a state).  Both
         triangles are plain coordinates (X11, X22): no vertex needs computing."""
-        for k, q in enumerate(self.module_coords(x)):
-            b = q[0:9].reshape(3, 3)
-            t = q[18:27].reshape(3, 3)
-            e1, e2 = b[1] - b[0], b[2] - b[0]
+        for k, q in enumerate(self._coords(x).tolist()):    # Python floats: 4 small tests
+            b0, b1, b2 = q[0:3], q[3:6], q[6:9]
+            e1 = (b1[0] - b0[0], b1[1] - b0[1], b1[2] - b0[2])
+            e2 = (b2[0] - b0[0], b2[1] - b0[1], b2[2] - b0[2])
             nb = (e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
                   e1[0] * e2[1] - e1[1] * e2[0])
             if k == 0 and nb[2] <= 0:
                 return False
-            d = (t[0] + t[1] + t[2] - b[0] - b[1] - b[2]) / 3
+            d = [(q[18 + i] + q[21 + i] + q[24 + i] - b0[i] - b1[i] - b2[i]) / 3 for i in range(3)]
             if d[0] * nb[0] + d[1] * nb[1] + d[2] * nb[2] <= 0:
                 return False
         return True
