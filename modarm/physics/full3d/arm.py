@@ -405,7 +405,10 @@ class Full3DKinematics(ArmKinematics):
         return float(b()[0][0])
 
     def world_vertices(self, x):
-        return [m.vertices(q) for m, q in zip(self.models, self.module_coords(x))]
+        Q = self._coords(x)
+        if len({m.L for m in self.models}) == 1:     # one vectorised call
+            return list(self.models[0].vertices(Q))
+        return [m.vertices(q) for m, q in zip(self.models, Q)]
 
     def world_vertices_sx(self, x):
         return ca.vertcat(*[g.vertices_sx(amap(x), m.L) for m, amap in zip(self.models, self.maps)])

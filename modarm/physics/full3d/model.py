@@ -48,6 +48,10 @@ class MuscleSet:
     label: str = ""
 
 
+#: the rows of the (12, 3) vertices of X11, X12, X22, X21 for X = A, B, C
+_ROWS = {end: np.array([VERTEX_INDEX[f"{x}{end}"] for x in "ABC"]) for end in ("11", "12", "22", "21")}
+
+
 def _ident(text: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in text)
 
@@ -274,17 +278,20 @@ class Full3DModel:
                 "psi": float(out[57]), "height": float(out[58])}
 
     def vertices(self, q: np.ndarray) -> np.ndarray:
-        """(12, 3) vertices in the base frame, mm."""
-        V = np.zeros((12, 3))
-        L = self.L
-        for k, x in enumerate("ABC"):
-            p1, v1 = q[3 * k:3 * k + 3], q[9 + 3 * k:12 + 3 * k]
-            p4, v2 = q[18 + 3 * k:21 + 3 * k], q[27 + 3 * k:30 + 3 * k]
-            V[VERTEX_INDEX[f"{x}11"]] = p1
-            V[VERTEX_INDEX[f"{x}12"]] = p1 + L * v1 / np.linalg.norm(v1)
-            V[VERTEX_INDEX[f"{x}22"]] = p4
-            V[VERTEX_INDEX[f"{x}21"]] = p4 + L * v2 / np.linalg.norm(v2)
-        return V
+        """(12, 3) vertices in the base frame, mm (or (k, 12, 3) for a stack (k, 36)): the
+        struts' near ends and near end + L·v/|v|, every strut at once."""
+        Q = np.asarray(q, float)
+        single = Q.ndim == 1
+        Q = Q.reshape(-1, g.N_COORDS)
+        k, L = len(Q), self.L
+        V = np.zeros((k, 12, 3))
+        p1, v1 = Q[:, 0:9].reshape(k, 3, 3), Q[:, 9:18].reshape(k, 3, 3)
+        p4, v2 = Q[:, 18:27].reshape(k, 3, 3), Q[:, 27:36].reshape(k, 3, 3)
+        V[:, _ROWS["11"]] = p1
+        V[:, _ROWS["12"]] = p1 + L * v1 / np.linalg.norm(v1, axis=2, keepdims=True)
+        V[:, _ROWS["22"]] = p4
+        V[:, _ROWS["21"]] = p4 + L * v2 / np.linalg.norm(v2, axis=2, keepdims=True)
+        return V[0] if single else V
 
     def c3_coords(self, q: np.ndarray) -> np.ndarray:
         """The C3 coordinates measured from a 3D state (exact in a C3-symmetric one)."""
