@@ -28,7 +28,6 @@ except (ImportError, AttributeError):   # pragma: no cover - other numpy builds
     _solve, _cholesky = np.linalg.solve, np.linalg.cholesky
 
 
-
 def _find_posv():
     """LAPACK's ``dposv`` (solve by Cholesky) from the OpenBLAS numpy ships, as
     (function, integer type), or None.  numpy.linalg exposes only the LU solve, which
