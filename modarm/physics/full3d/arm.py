@@ -22,7 +22,8 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from ..arm import AffineMap, ArmKinematics, ArmModel, Assembly, ModuleSlot, PairSet, arm_layout
+from ..arm import (AffineMap, ArmKinematics, ArmModel, Assembly, ModuleSlot, PairSet, _PairSetEvaluator,
+                   _pair_functions, arm_layout)
 from ..c3.geometry import bottom_centroid, vertices as c3_vertices
 from ..compiled import Buffered
 from ..topology import BOTTOM, STRUT_PAIRS, TOP
@@ -137,9 +138,13 @@ def _tip_piece(payload_kg: float, P4_rest: np.ndarray):
     U += -couple[2] * th_own - couple[0] * th_x - couple[1] * th_y - tau * th_axis
     U += 0.5 * k_rot * (th_axis - th_hold) ** 2 + 0.5 * k_lat * (c[0] ** 2 + c[1] ** 2)
     f = ca.Function("f3_tip_U", [x, p], [U])
-    fgh = ca.Function("f3_tip_fgh", [x, p], [U, ca.densify(ca.gradient(U, x)),
-                                            ca.densify(ca.hessian(U, x)[0])])
-    rot = ca.Function("f3_tip_rotation", [x, th_ref], [th_axis])
+    # compiled as the modules are: it is evaluated with them at every Newton step
+    # (interpreted, this 9-coordinate term cost as much as a whole module)
+    from ..compiled import cache_key, compiled
+    key = cache_key("f3-tip", float(payload_kg), tuple(float(v) for v in P4_rest))
+    fgh = compiled("f3_tip_fgh", key, lambda: ca.Function(
+        "f3_tip_fgh", [x, p], [U, ca.densify(ca.gradient(U, x)), ca.densify(ca.hessian(U, x)[0])]))
+    rot = compiled("f3_tip_rotation", key, lambda: ca.Function("f3_tip_rotation", [x, th_ref], [th_axis]))
     return f, fgh, rot
 
 
@@ -199,6 +204,90 @@ def _plate_piece(t_offsets: np.ndarray, b_offsets: np.ndarray):
     return f, fgh
 
 
+class _MappedPairs(_PairSetEvaluator):
+    """The arm's strut contact as :class:`~modarm.physics.arm._PairSetEvaluator` evaluates
+    it (every pair's distance in one mapped call, the penalty of the pairs within the
+    contact distance, the same sums in the same order), with the active pairs' penalties
+    in one mapped call too and scattered at once.  A 3D arm has most of the time 6 or 12
+    pairs in contact (measured on the cap opening), which pair by pair cost ~10 us each
+    in Python; the active set seldom changes between Newton steps, so its scatter indices
+    are kept."""
+
+    PLANS = 64     # active sets whose scatter indices are kept
+
+    def __init__(self, ps: PairSet, n: int, n_params: int):
+        super().__init__(ps, n, n_params)
+        self._maps: dict[int, Buffered] = {}
+        self._plans: dict[bytes, tuple] = {}
+
+    def _mapped(self, m: int) -> Buffered:
+        """The pair penalty mapped over exactly ``m`` pairs (each width built once: a
+        few dozen at most, and padding would cost a pair's evaluation per slot)."""
+        b = self._maps.get(m)
+        if b is None:
+            fgh = _pair_functions()[1]
+            b = self._maps[m] = Buffered(fgh.map(m) if m > 1 else fgh)
+        return b
+
+    def _plan(self, active: np.ndarray) -> tuple:
+        """Scatter of the active pairs (slot i of the mapped call is pair active[i]):
+        gradient (from, to, weight) and Hessian (from, to, weight), concatenated."""
+        key = active.tobytes()
+        plan = self._plans.get(key)
+        if plan is None:
+            parts = [self._scatter[j] for j in active]
+            h_to = np.concatenate([ht for *_rest, ht, _ in parts])
+            # the Hessian entries summed per distinct target (in the same order as a
+            # bincount over all n² would), then added there: a few hundred sums, not n²
+            targets, slot = np.unique(h_to, return_inverse=True)
+            plan = (np.concatenate([r + 12 * i for i, (r, *_rest) in enumerate(parts)]),
+                    np.concatenate([c for _, c, *_rest in parts]),
+                    np.concatenate([w for _, _, w, *_rest in parts]),
+                    np.concatenate([hs + 144 * i for i, (_, _, _, hs, _, _) in enumerate(parts)]),
+                    targets, slot.ravel(), np.concatenate([hw for *_rest, hw in parts]))
+            if len(self._plans) >= self.PLANS:
+                self._plans.clear()
+            self._plans[key] = plan
+        return plan
+
+    def __call__(self, x, p, G, H):
+        k = self.k
+        if not k:
+            return 0.0
+        dc, kc = self.P @ p + self.Pc
+        if not kc > 0:
+            self.last_active = []
+            return 0.0
+        Z = (self.c + np.bincount(self._g_rows, self._g_coef * x[self._g_cols],
+                                  minlength=12 * k)).reshape(k, 12)
+        self._dist.inputs[0].reshape(self.width, 12)[:k] = Z
+        D = self._dist()[0][:k]
+        active = np.flatnonzero(D < dc)
+        self.last_active = active.tolist()
+        m = len(active)
+        if not m:
+            return 0.0
+        b = self._mapped(m)
+        pin = b.inputs[1].reshape(m, 4)
+        b.inputs[0].reshape(m, 12)[:] = Z[active]
+        pin[:, :2] = self.ps.lengths[active]
+        pin[:, 2], pin[:, 3] = dc, kc
+        Uz, gz, hz = b()
+        g_from, g_to, g_w, h_from, targets, slot, h_w = self._plan(active)
+        n = self.n
+        G += np.bincount(g_to, g_w * gz[g_from], minlength=n)
+        sums = np.bincount(slot, h_w * hz[h_from], minlength=len(targets))
+        flat = H.reshape(-1)
+        if np.shares_memory(flat, H):
+            flat[targets] += sums
+        else:
+            H += np.bincount(targets, sums, minlength=n * n).reshape(n, n)
+        U = 0.0
+        for u in Uz.tolist():     # summed in turn, as pair by pair
+            U += u
+        return U
+
+
 class Full3DKinematics(ArmKinematics):
     def __init__(self, slots, maps, layout, F_rest, rotation, shared_bottom=(), plates=()):
         self.slots, self.maps = tuple(slots), tuple(maps)
@@ -218,8 +307,12 @@ class Full3DKinematics(ArmKinematics):
         :func:`~modarm.physics.full3d.geometry.vertex_metric`."""
         n = len(x)
         M = np.zeros((n, n))
-        for m, amap, q, shared in zip(self.models, self.maps, self.module_coords(x), self.shared_bottom):
-            Mq = g.vertex_metric(q, m.L)
+        Q = self._coords(x)
+        Ls = {m.L for m in self.models}
+        # one vectorised call for every module of one strut length (the same numbers)
+        Ms = g.vertex_metric(Q, Ls.pop()) if len(Ls) == 1 else \
+            [g.vertex_metric(q, m.L) for m, q in zip(self.models, Q)]
+        for amap, Mq, shared in zip(self.maps, Ms, self.shared_bottom):
             if shared:
                 Mq[g.P1, g.P1] -= np.eye(9)
             A = amap.__dict__.get("_A")
@@ -239,16 +332,33 @@ class Full3DKinematics(ArmKinematics):
             M[np.ix_(cols, cols)] += J.T @ J
         return M
 
+    def _coords(self, x) -> np.ndarray:
+        """(k, 36): every module's coordinates, one product with the maps stacked (each
+        row the same sum as its own map's)."""
+        x = np.asarray(x, float)
+        S = self.__dict__.get("_stack")
+        if S is None or S[0].shape[1] != len(x):
+            S = self.__dict__["_stack"] = (np.vstack([m.dense(len(x)) for m in self.maps]),
+                                           np.concatenate([m.const for m in self.maps]))
+        return (S[0] @ x + S[1]).reshape(len(self.maps), g.N_COORDS)
+
     def module_coords(self, x):
-        return [m(x) for m in self.maps]
+        return list(self._coords(x))
 
     def measures(self, x) -> list[dict]:
-        return [m.measure(q) for m, q in zip(self.models, self.module_coords(x))]
+        """Each module's :meth:`Full3DModel.measure` (the last state's kept: the simulator
+        asks for twists, heights and bends of the same state; treat as read-only)."""
+        key = np.asarray(x, float).tobytes()
+        last = self.__dict__.get("_measured")
+        if last is None or last[0] != key:
+            last = self.__dict__["_measured"] = (
+                key, [m.measure(q) for m, q in zip(self.models, self._coords(x))])
+        return list(last[1])
 
     def psi_height(self, x):
         """Per module ψ and height, measured symmetrically in A, B, C (equal to the C3
         coordinates in a C3-symmetric shape)."""
-        meas = [mm.measure(q) for mm, q in zip(self.models, self.module_coords(x))]
+        meas = self.measures(x)
         return np.array([m["psi"] for m in meas]), np.array([m["height"] for m in meas])
 
     def bends(self, x) -> list[tuple[float, np.ndarray]]:
@@ -295,7 +405,10 @@ class Full3DKinematics(ArmKinematics):
         return float(b()[0][0])
 
     def world_vertices(self, x):
-        return [m.vertices(q) for m, q in zip(self.models, self.module_coords(x))]
+        Q = self._coords(x)
+        if len({m.L for m in self.models}) == 1:     # one vectorised call
+            return list(self.models[0].vertices(Q))
+        return [m.vertices(q) for m, q in zip(self.models, Q)]
 
     def world_vertices_sx(self, x):
         return ca.vertcat(*[g.vertices_sx(amap(x), m.L) for m, amap in zip(self.models, self.maps)])
@@ -305,15 +418,15 @@ class Full3DKinematics(ArmKinematics):
         bottom triangle facing away from the base (a module pushed through itself, or
         through its base, would turn inside out: a collapse, not a state).  Both
         triangles are plain coordinates (X11, X22): no vertex needs computing."""
-        for k, q in enumerate(self.module_coords(x)):
-            b = q[0:9].reshape(3, 3)
-            t = q[18:27].reshape(3, 3)
-            e1, e2 = b[1] - b[0], b[2] - b[0]
+        for k, q in enumerate(self._coords(x).tolist()):    # Python floats: 4 small tests
+            b0, b1, b2 = q[0:3], q[3:6], q[6:9]
+            e1 = (b1[0] - b0[0], b1[1] - b0[1], b1[2] - b0[2])
+            e2 = (b2[0] - b0[0], b2[1] - b0[1], b2[2] - b0[2])
             nb = (e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
                   e1[0] * e2[1] - e1[1] * e2[0])
             if k == 0 and nb[2] <= 0:
                 return False
-            d = (t[0] + t[1] + t[2] - b[0] - b[1] - b[2]) / 3
+            d = [(q[18 + i] + q[21 + i] + q[24 + i] - b0[i] - b1[i] - b2[i]) / 3 for i in range(3)]
             if d[0] * nb[0] + d[1] * nb[1] + d[2] * nb[2] <= 0:
                 return False
         return True
@@ -442,7 +555,8 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
         k += sl.stop - sl.start
     tparams = AffineMap.build(14, tterms)
     pieces.append(Piece("tip", tfgh, lambda: tf, AffineMap.build(9, tip_terms, last.const[18:27]), tparams))
-    assembly = Assembly(pieces, n, layout.size, [contacts])
+    assembly = Assembly(pieces, n, layout.size)
+    assembly.pair_sets.append(_MappedPairs(contacts, n, layout.size))
     shared = [i > 0 and interfaces[i - 1] == "vertex" for i in range(len(slots))]
     plate_metric = [(body, np.vstack([rest[a][list(TOP)] - c_rest, rest[b][list(BOTTOM)] - c_rest]))
                     for a, b, _, body, c_rest in plate_bodies]
