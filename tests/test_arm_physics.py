@@ -147,3 +147,15 @@ def test_assembled_derivatives_equal_casadi(paper_arm):
     assert abs(U - float(U2)) < 1e-9 * abs(U)
     np.testing.assert_allclose(G, np.asarray(G2).ravel(), atol=1e-9)
     np.testing.assert_allclose(H, np.asarray(H2), atol=1e-8)
+
+
+def test_c3_world_vertices_in_one_call_are_the_module_by_module_ones(paper_arm):
+    """The C3 arm's base-frame vertices (the drawing, the 3D check's embedding) come from one
+    call of their CasADi graph: the same as the module-by-module numpy loop."""
+    _, state, _ = tip(paper_arm, {"torsion_1.twist+": 0.3, "lift.contract": 0.2})
+    kin = paper_arm.model.kinematics
+    fast, loop = kin.world_vertices(state.x), kin.world_vertices_loop(state.x)
+    assert len(fast) == len(loop) == 4
+    for a, b in zip(fast, loop):
+        assert a.shape == (12, 3)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)

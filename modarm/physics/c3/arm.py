@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ..arm import AffineMap, ArmKinematics, ArmModel, Assembly, ModuleSlot, Piece, arm_layout
+from ..compiled import Buffered
 from .geometry import COORD_NAMES, N_COORDS, bottom_centroid, vertices
 from .model import H, PSI, R1, R2
 
@@ -71,6 +72,21 @@ class C3Kinematics(ArmKinematics):
         return rot, np.array([0.0, 0.0, float(x[self.h_idx].sum())]), R
 
     def world_vertices(self, x):
+        # one call of the SX graph of world_vertices_sx (the simulator draws the arm 25
+        # times a second: the loop below took ~170 us a frame for 4 modules)
+        fn = self.__dict__.get("_world_fn")
+        if fn is None or fn[1] != len(x):
+            xs = ca.SX.sym("x", len(x))
+            f = ca.Function("c3_world_vertices", [xs], [ca.densify(self.world_vertices_sx(xs))])
+            fn = self.__dict__["_world_fn"] = (Buffered(f), len(x))
+        b = fn[0]
+        b.inputs[0][:] = x
+        V = b()[0].reshape(3, -1).T
+        return [V[12 * i:12 * i + 12].copy() for i in range(len(self.slots))]
+
+    def world_vertices_loop(self, x):
+        """:meth:`world_vertices` module by module in numpy (the reference the compiled
+        call is tested against)."""
         out, theta, z = [], 0.0, 0.0
         for slot, q in zip(self.slots, self.coords(x)):
             V = vertices(q, slot.model.L)
