@@ -342,6 +342,13 @@ class Assembly:
         self._unit_h = bool(np.all(self._h_w == 1.0))
         self._p_key: bytes | None = None
         self.calls = 0
+        # the gates as the evaluation reads them: every distance-test Function called in
+        # one loop, then each gated piece's test value read from its output array (the
+        # Buffered wrapper, the tuple unpacking and an isinstance per gate per call cost
+        # ~1 us each: a fifth of the C3 cap opener's evaluation)
+        self._gate_calls = [g[1]._call for g in self._gates if isinstance(g[1], Buffered)]
+        self._gate_plan = [(g[0], g[1].outputs[0] if isinstance(g[1], Buffered) else g[1], g[4], g[6])
+                           for g in self._gates]
 
     def set_params(self, p: np.ndarray) -> None:
         key = p.tobytes()
@@ -361,14 +368,16 @@ class Assembly:
                                                    minlength=len(self.Q))
         for call in self._calls:
             call()
+        for call in self._gate_calls:
+            call()
         active = []
-        for gated in self._gates:
-            k, gate, sl_q, sl_h, call, dirty, scatter = gated
-            if (gate()[0][0] if isinstance(gate, Buffered) else gate[0]) > 0:
+        Uk = self.U
+        for k, value, call, scatter in self._gate_plan:
+            if value[0] > 0:
                 call()
                 active.append(scatter)
             else:   # exactly zero here
-                self.U[k] = 0.0
+                Uk[k] = 0.0
         self.calls += 1
         U = float(self.U.sum())
         if self._selection:
