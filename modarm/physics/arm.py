@@ -180,13 +180,19 @@ def _pair_functions():
 
 
 class _PairSetEvaluator:
-    """Distances of every pair in one mapped call; the penalty of the active ones."""
+    """Distances of every pair in one mapped call; the penalty of the pairs within the
+    contact distance in one mapped call too, scattered at once.  A 3D arm has most of the
+    time 6 or 12 pairs in contact (measured on the cap opening), which pair by pair cost
+    ~10 us each in Python; the active set seldom changes between Newton steps, so its
+    scatter indices are kept."""
+
+    PLANS = 64     # active sets whose scatter indices are kept
 
     def __init__(self, ps: PairSet, n: int, n_params: int):
         self.ps, self.n = ps, n
         k = len(ps.maps)
         self.k = k
-        f, fgh, dist = _pair_functions()
+        dist = _pair_functions()[2]
         self.A = np.vstack([m.dense(n) for m in ps.maps]) if k else np.zeros((0, n))
         self.c = np.concatenate([m.const for m in ps.maps]) if k else np.zeros(0)
         # the same map as a gather (a few entries per row: far cheaper than A @ x)
@@ -199,10 +205,6 @@ class _PairSetEvaluator:
         self._dist = Buffered(dist.map(width) if width > 1 else dist)
         self.width = width
         self._dist.inputs[1].reshape(width, 2)[:k] = ps.lengths
-        self._fgh = Buffered(fgh)
-        # per pair: where its 12 coordinates come from (for the scatter)
-        self.cols = [np.flatnonzero(np.abs(m.dense(n)).sum(axis=0)) for m in ps.maps]
-        self.J = [self.A[12 * j:12 * j + 12][:, c] for j, c in enumerate(self.cols)]
         # per pair: its gradient and Hessian entries scattered into the arm's (bincount)
         self._scatter = []
         for m in ps.maps:
@@ -211,6 +213,38 @@ class _PairSetEvaluator:
             ri, rj = ri.ravel(), rj.ravel()
             self._scatter.append((r, c, w, r[ri] * 12 + r[rj], c[ri] * n + c[rj], w[ri] * w[rj]))
         self.last_active: list[int] = []
+        self._maps: dict[int, Buffered] = {}
+        self._plans: dict[bytes, tuple] = {}
+
+    def _mapped(self, m: int) -> Buffered:
+        """The pair penalty mapped over exactly ``m`` pairs (each width built once: a
+        few dozen at most, and padding would cost a pair's evaluation per slot)."""
+        b = self._maps.get(m)
+        if b is None:
+            fgh = _pair_functions()[1]
+            b = self._maps[m] = Buffered(fgh.map(m) if m > 1 else fgh)
+        return b
+
+    def _plan(self, active: np.ndarray) -> tuple:
+        """Scatter of the active pairs (slot i of the mapped call is pair active[i]):
+        gradient (from, to, weight) and Hessian (from, to, weight), concatenated."""
+        key = active.tobytes()
+        plan = self._plans.get(key)
+        if plan is None:
+            parts = [self._scatter[j] for j in active]
+            h_to = np.concatenate([ht for *_rest, ht, _ in parts])
+            # the Hessian entries summed per distinct target (in the same order as a
+            # bincount over all n² would), then added there: a few hundred sums, not n²
+            targets, slot = np.unique(h_to, return_inverse=True)
+            plan = (np.concatenate([r + 12 * i for i, (r, *_rest) in enumerate(parts)]),
+                    np.concatenate([c for _, c, *_rest in parts]),
+                    np.concatenate([w for _, _, w, *_rest in parts]),
+                    np.concatenate([hs + 144 * i for i, (_, _, _, hs, _, _) in enumerate(parts)]),
+                    targets, slot.ravel(), np.concatenate([hw for *_rest, hw in parts]))
+            if len(self._plans) >= self.PLANS:
+                self._plans.clear()
+            self._plans[key] = plan
+        return plan
 
     def __call__(self, x, p, G, H):
         k = self.k
@@ -226,30 +260,27 @@ class _PairSetEvaluator:
         D = self._dist()[0][:k]
         active = np.flatnonzero(D < dc)
         self.last_active = active.tolist()
-        if not len(active):
+        m = len(active)
+        if not m:
             return 0.0
-        U = 0.0
+        b = self._mapped(m)
+        pin = b.inputs[1].reshape(m, 4)
+        b.inputs[0].reshape(m, 12)[:] = Z[active]
+        pin[:, :2] = self.ps.lengths[active]
+        pin[:, 2], pin[:, 3] = dc, kc
+        Uz, gz, hz = b()
+        g_from, g_to, g_w, h_from, targets, slot, h_w = self._plan(active)
         n = self.n
-        gz, hz, parts = [], [], []
-        b = self._fgh
-        for j in active:
-            b.inputs[0][:] = Z[j]
-            b.inputs[1][:] = (self.ps.lengths[j, 0], self.ps.lengths[j, 1], dc, kc)
-            Uj, gj, Hj = b()
-            U += float(Uj[0])
-            gz.append(gj.copy())
-            hz.append(Hj.copy())
-            parts.append(self._scatter[j])
-        # one scatter for all the active pairs (their z-gradients and Hessians stacked)
-        off = 0
-        g_w, g_c, h_w, h_to = [], [], [], []
-        for (r, c, w, hs, ht, hw), gj, Hj in zip(parts, gz, hz):
-            g_c.append(c)
-            g_w.append(w * gj[r])
-            h_to.append(ht)
-            h_w.append(hw * Hj[hs])
-        G += np.bincount(np.concatenate(g_c), np.concatenate(g_w), minlength=n)
-        H += np.bincount(np.concatenate(h_to), np.concatenate(h_w), minlength=n * n).reshape(n, n)
+        G += np.bincount(g_to, g_w * gz[g_from], minlength=n)
+        sums = np.bincount(slot, h_w * hz[h_from], minlength=len(targets))
+        flat = H.reshape(-1)
+        if np.shares_memory(flat, H):
+            flat[targets] += sums
+        else:
+            H += np.bincount(targets, sums, minlength=n * n).reshape(n, n)
+        U = 0.0
+        for u in Uz.tolist():     # summed in turn, as pair by pair
+            U += u
         return U
 
     def energy(self, x, p):

@@ -22,8 +22,7 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from ..arm import (AffineMap, ArmKinematics, ArmModel, Assembly, ModuleSlot, PairSet, _PairSetEvaluator,
-                   _pair_functions, arm_layout)
+from ..arm import AffineMap, ArmKinematics, ArmModel, Assembly, ModuleSlot, PairSet, arm_layout
 from ..c3.geometry import bottom_centroid, vertices as c3_vertices
 from ..compiled import Buffered
 from ..topology import BOTTOM, STRUT_PAIRS, TOP
@@ -202,90 +201,6 @@ def _plate_piece(t_offsets: np.ndarray, b_offsets: np.ndarray):
     fgh = ca.Function("f3_plate_fgh", [x, p], [U, ca.densify(ca.gradient(U, x)),
                                               ca.densify(ca.hessian(U, x)[0])])
     return f, fgh
-
-
-class _MappedPairs(_PairSetEvaluator):
-    """The arm's strut contact as :class:`~modarm.physics.arm._PairSetEvaluator` evaluates
-    it (every pair's distance in one mapped call, the penalty of the pairs within the
-    contact distance, the same sums in the same order), with the active pairs' penalties
-    in one mapped call too and scattered at once.  A 3D arm has most of the time 6 or 12
-    pairs in contact (measured on the cap opening), which pair by pair cost ~10 us each
-    in Python; the active set seldom changes between Newton steps, so its scatter indices
-    are kept."""
-
-    PLANS = 64     # active sets whose scatter indices are kept
-
-    def __init__(self, ps: PairSet, n: int, n_params: int):
-        super().__init__(ps, n, n_params)
-        self._maps: dict[int, Buffered] = {}
-        self._plans: dict[bytes, tuple] = {}
-
-    def _mapped(self, m: int) -> Buffered:
-        """The pair penalty mapped over exactly ``m`` pairs (each width built once: a
-        few dozen at most, and padding would cost a pair's evaluation per slot)."""
-        b = self._maps.get(m)
-        if b is None:
-            fgh = _pair_functions()[1]
-            b = self._maps[m] = Buffered(fgh.map(m) if m > 1 else fgh)
-        return b
-
-    def _plan(self, active: np.ndarray) -> tuple:
-        """Scatter of the active pairs (slot i of the mapped call is pair active[i]):
-        gradient (from, to, weight) and Hessian (from, to, weight), concatenated."""
-        key = active.tobytes()
-        plan = self._plans.get(key)
-        if plan is None:
-            parts = [self._scatter[j] for j in active]
-            h_to = np.concatenate([ht for *_rest, ht, _ in parts])
-            # the Hessian entries summed per distinct target (in the same order as a
-            # bincount over all n² would), then added there: a few hundred sums, not n²
-            targets, slot = np.unique(h_to, return_inverse=True)
-            plan = (np.concatenate([r + 12 * i for i, (r, *_rest) in enumerate(parts)]),
-                    np.concatenate([c for _, c, *_rest in parts]),
-                    np.concatenate([w for _, _, w, *_rest in parts]),
-                    np.concatenate([hs + 144 * i for i, (_, _, _, hs, _, _) in enumerate(parts)]),
-                    targets, slot.ravel(), np.concatenate([hw for *_rest, hw in parts]))
-            if len(self._plans) >= self.PLANS:
-                self._plans.clear()
-            self._plans[key] = plan
-        return plan
-
-    def __call__(self, x, p, G, H):
-        k = self.k
-        if not k:
-            return 0.0
-        dc, kc = self.P @ p + self.Pc
-        if not kc > 0:
-            self.last_active = []
-            return 0.0
-        Z = (self.c + np.bincount(self._g_rows, self._g_coef * x[self._g_cols],
-                                  minlength=12 * k)).reshape(k, 12)
-        self._dist.inputs[0].reshape(self.width, 12)[:k] = Z
-        D = self._dist()[0][:k]
-        active = np.flatnonzero(D < dc)
-        self.last_active = active.tolist()
-        m = len(active)
-        if not m:
-            return 0.0
-        b = self._mapped(m)
-        pin = b.inputs[1].reshape(m, 4)
-        b.inputs[0].reshape(m, 12)[:] = Z[active]
-        pin[:, :2] = self.ps.lengths[active]
-        pin[:, 2], pin[:, 3] = dc, kc
-        Uz, gz, hz = b()
-        g_from, g_to, g_w, h_from, targets, slot, h_w = self._plan(active)
-        n = self.n
-        G += np.bincount(g_to, g_w * gz[g_from], minlength=n)
-        sums = np.bincount(slot, h_w * hz[h_from], minlength=len(targets))
-        flat = H.reshape(-1)
-        if np.shares_memory(flat, H):
-            flat[targets] += sums
-        else:
-            H += np.bincount(targets, sums, minlength=n * n).reshape(n, n)
-        U = 0.0
-        for u in Uz.tolist():     # summed in turn, as pair by pair
-            U += u
-        return U
 
 
 class Full3DKinematics(ArmKinematics):
@@ -555,8 +470,7 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
         k += sl.stop - sl.start
     tparams = AffineMap.build(14, tterms)
     pieces.append(Piece("tip", tfgh, lambda: tf, AffineMap.build(9, tip_terms, last.const[18:27]), tparams))
-    assembly = Assembly(pieces, n, layout.size)
-    assembly.pair_sets.append(_MappedPairs(contacts, n, layout.size))
+    assembly = Assembly(pieces, n, layout.size, pair_sets=[contacts])
     shared = [i > 0 and interfaces[i - 1] == "vertex" for i in range(len(slots))]
     plate_metric = [(body, np.vstack([rest[a][list(TOP)] - c_rest, rest[b][list(BOTTOM)] - c_rest]))
                     for a, b, _, body, c_rest in plate_bodies]
