@@ -178,49 +178,30 @@ def csv_mutations(text: str) -> st.SearchStrategy[str]:
     return st.lists(ops, min_size=1, max_size=3).map(apply)
 
 
-@pytest.mark.slow
-@SETTINGS
-@given(text=mutated_yaml(ARM_TEXT))
-def test_a_damaged_arm_file(workdir, text):
-    write_inputs(workdir, arm_yaml=text)
-    argv = ["arm", "arm.yaml", "--no-stability", "--pressure", "torsion_1.twist+=0.2"]
-    check_file_error(*run_cli(argv, workdir), argv)
+def damaged(strategy, name: str, argv: list, fraction: int = 1):
+    """A property test: the input file ``name`` (a :func:`write_inputs` keyword) drawn
+    from ``strategy``, the command ``argv`` run on it, its error checked.  ``fraction``
+    divides the example count (the study-driven ones cost more per example)."""
+    @pytest.mark.slow
+    @settings(SETTINGS, max_examples=max(SETTINGS.max_examples // fraction, 5))
+    @given(text=strategy)
+    def test(workdir, text):
+        write_inputs(workdir, **{name: text})
+        check_file_error(*run_cli(argv, workdir), argv)
+    return test
 
 
-@pytest.mark.slow
-@SETTINGS
-@given(text=mutated_yaml(SEQUENCE_TEXT))
-def test_a_damaged_sequence_file(workdir, text):
-    write_inputs(workdir, seq_yaml=text)
-    argv = ["run", "seq.yaml", "--quiet", "--json", "out/run.json"]
-    check_file_error(*run_cli(argv, workdir), argv)
-
-
-@pytest.mark.slow
-@settings(SETTINGS, max_examples=max(SETTINGS.max_examples // 3, 5))
-@given(text=mutated_yaml(MATERIALS_TEXT))
-def test_a_damaged_materials_file(workdir, text):
-    write_inputs(workdir, materials_yaml=text)
-    argv = ["study", "--materials", "materials.yaml", "--no-stability", "--quiet"]
-    check_file_error(*run_cli(argv, workdir), argv)
-
-
-@pytest.mark.slow
-@settings(SETTINGS, max_examples=max(SETTINGS.max_examples // 3, 5))
-@given(text=csv_mutations(THREAD_TEXT))
-def test_a_damaged_thread_table(workdir, text):
-    write_inputs(workdir, thread_csv=text)
-    argv = ["study", "--materials", "materials.yaml", "--no-stability", "--quiet"]
-    check_file_error(*run_cli(argv, workdir), argv)
-
-
-@pytest.mark.slow
-@settings(SETTINGS, max_examples=max(SETTINGS.max_examples // 3, 5))
-@given(text=csv_mutations(MUSCLE_TEXT))
-def test_a_damaged_muscle_table(workdir, text):
-    write_inputs(workdir, muscle_csv=text)
-    argv = ["study", "--materials", "muscle_materials.yaml", "--no-stability", "--quiet"]
-    check_file_error(*run_cli(argv, workdir), argv)
+STUDY = ["study", "--materials", "materials.yaml", "--no-stability", "--quiet"]
+test_a_damaged_arm_file = damaged(
+    mutated_yaml(ARM_TEXT), "arm_yaml",
+    ["arm", "arm.yaml", "--no-stability", "--pressure", "torsion_1.twist+=0.2"])
+test_a_damaged_sequence_file = damaged(
+    mutated_yaml(SEQUENCE_TEXT), "seq_yaml", ["run", "seq.yaml", "--quiet", "--json", "out/run.json"])
+test_a_damaged_materials_file = damaged(mutated_yaml(MATERIALS_TEXT), "materials_yaml", STUDY, 3)
+test_a_damaged_thread_table = damaged(csv_mutations(THREAD_TEXT), "thread_csv", STUDY, 3)
+test_a_damaged_muscle_table = damaged(
+    csv_mutations(MUSCLE_TEXT), "muscle_csv",
+    ["study", "--materials", "muscle_materials.yaml", "--no-stability", "--quiet"], 3)
 
 
 # ---------------------------------------------------------------- every flag
