@@ -311,10 +311,16 @@ class Assembly:
         p_sizes = [pc.params.size for pc in self.pieces]
         p_off = np.concatenate([[0], np.cumsum(p_sizes)]).astype(int)
         self._P = np.zeros(int(p_off[-1]))             # every piece's p, concatenated
-        # one affine map for all of them: P = M p + c (when p changes, once per solve)
-        self._M = np.vstack([pc.params.dense(n_params) for pc in self.pieces]) if self.pieces \
-            else np.zeros((0, n_params))
+        # one affine map for all of them: P = M p + c (when p changes, once per solve), as
+        # a gather of M's few entries (a dense product cost ~15 us a solve on the C3 arm)
         self._c = np.concatenate([pc.params.const for pc in self.pieces]) if self.pieces else np.zeros(0)
+        pm = [pc.params for pc in self.pieces]
+        self._p_rows = np.concatenate([m.rows + o for m, o in zip(pm, p_off)]).astype(int) if pm \
+            else np.zeros(0, int)
+        self._p_cols = np.concatenate([m.cols for m in pm]).astype(int) if pm else np.zeros(0, int)
+        self._p_coef = np.concatenate([m.coef for m in pm]).astype(float) if pm else np.zeros(0)
+        self._p_selection = (bool(np.all(self._p_coef == 1.0))
+                             and len(np.unique(self._p_rows)) == len(self._p_rows))
         self._gates: list[tuple] = []
         self._aux: dict[int, np.ndarray] = {}
         rows, cols, coef = [], [], []          # scatter of the pieces always evaluated
@@ -367,10 +373,8 @@ class Assembly:
         self._rows, self._cols, self._coef = cat(rows, int), cat(cols, int), cat(coef, float)
         self._g_rows, self._g_cols, self._g_coef = cat(g_rows, int), cat(g_cols, int), cat(g_coef, float)
         self._h_sel, self._h_to, self._h_w = cat(h_sel, int), cat(h_to, int), cat(h_w, float)
-        self._selection = bool(np.all(self._coef == 1.0)) and len(np.unique(self._rows)) == len(self._rows)
         self._g_selection = (bool(np.all(self._g_coef == 1.0))
                              and len(np.unique(self._g_rows)) == len(self._g_rows))
-        self._unit_h = bool(np.all(self._h_w == 1.0))
         self._p_key: bytes | None = None
         self.calls = 0
         # the gates as the evaluation reads them: every distance-test Function called in
@@ -378,15 +382,46 @@ class Assembly:
         # Buffered wrapper, the tuple unpacking and an isinstance per gate per call cost
         # ~1 us each: a fifth of the C3 cap opener's evaluation)
         self._gate_calls = [g[1]._call for g in self._gates if isinstance(g[1], Buffered)]
-        self._gate_plan = [(g[0], g[1].outputs[0] if isinstance(g[1], Buffered) else g[1], g[4], g[6])
+        self._gate_plan = [(g[0], g[1].outputs[0] if isinstance(g[1], Buffered) else g[1], g[4])
                            for g in self._gates]
+        # the scatter of the pieces always evaluated and of the gated ones that are, one
+        # array each per set of evaluated gated pieces (a handful per run): one bincount
+        # for the gradient and one for the Hessian whatever is in contact
+        self._gate_scatter = [g[6] for g in self._gates]
+        self._scatters: dict[tuple, tuple] = {}
+
+    #: sets of evaluated gated pieces whose scatter arrays are kept
+    SCATTERS = 64
+
+    def _scatter(self, active: tuple) -> tuple:
+        """(rows, cols, coef, h_sel, h_to, h_w) of the always-evaluated pieces followed by
+        the gated pieces ``active`` (indices into the gate plan); coef / h_w None where
+        every weight is 1."""
+        sc = self._scatters.get(active)
+        if sc is None:
+            parts = [self._gate_scatter[j] for j in active]
+            rows, cols, coef, h_sel, h_to, h_w = (
+                np.concatenate([base] + [part[i] for part in parts])
+                for i, base in enumerate((self._rows, self._cols, self._coef,
+                                          self._h_sel, self._h_to, self._h_w)))
+            sc = (rows.astype(int), cols.astype(int), None if np.all(coef == 1.0) else coef,
+                  h_sel.astype(int), h_to.astype(int), None if np.all(h_w == 1.0) else h_w)
+            if len(self._scatters) >= self.SCATTERS:
+                self._scatters.clear()
+            self._scatters[active] = sc
+        return sc
 
     def set_params(self, p: np.ndarray) -> None:
         key = p.tobytes()
         if key == self._p_key:
             return
         self._p_key = key
-        self._P[:] = self._M @ p + self._c
+        if self._p_selection:
+            self._P[:] = self._c
+            self._P[self._p_rows] = p[self._p_cols]
+        else:
+            self._P[:] = self._c + np.bincount(self._p_rows, self._p_coef * p[self._p_cols],
+                                               minlength=len(self._P))
 
     def __call__(self, x, p):
         self.set_params(p)
@@ -401,28 +436,26 @@ class Assembly:
             call()
         for call in self._gate_calls:
             call()
-        active = []
+        active = ()
         Uk = self.U
-        for k, value, call, scatter in self._gate_plan:
+        for j, (k, value, call) in enumerate(self._gate_plan):
             if value[0] > 0:
                 call()
-                active.append(scatter)
+                active += (j,)
             else:   # exactly zero here
                 Uk[k] = 0.0
         self.calls += 1
         U = float(self.U.sum())
-        if self._selection:
-            G = np.bincount(self._cols, weights=self.G[self._rows], minlength=n)
-        else:
-            G = np.bincount(self._cols, weights=self._coef * self.G[self._rows], minlength=n)
-        Hw = self._H_all[self._h_sel]
-        if not self._unit_h:
-            Hw *= self._h_w
-        H = np.bincount(self._h_to, weights=Hw, minlength=n * n)
-        for r, c, w, hs, ht, hw in active:
-            G += np.bincount(c, weights=w * self.G[r], minlength=n)
-            H += np.bincount(ht, weights=hw * self._H_all[hs], minlength=n * n)
-        H = H.reshape(n, n)
+        sc = self._scatters.get(active) or self._scatter(active)
+        rows, cols, coef, h_sel, h_to, h_w = sc
+        Gw = self.G[rows]
+        if coef is not None:
+            Gw *= coef
+        G = np.bincount(cols, weights=Gw, minlength=n)
+        Hw = self._H_all[h_sel]
+        if h_w is not None:
+            Hw *= h_w
+        H = np.bincount(h_to, weights=Hw, minlength=n * n).reshape(n, n)
         for ps in self.pair_sets:
             U += ps(x, p, G, H)
         return U, G, H

@@ -12,6 +12,7 @@ study's 26 continuations), with exactly the iteration of :func:`newton` for each
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -256,23 +257,33 @@ def verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilib
         return _verify(problem, x, U, g, H, iterations, method, message)
 
 
-def _verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilibrium:
+def _verify(problem: Problem, x, U, g, H, iterations, method, message,
+            gmax: float | None = None) -> Equilibrium:
+    """``gmax``: ‖scale ⊙ ∇U‖∞ when the caller has it (Newton's stopping test)."""
     s, _, ss_l2, _ = problem._scaling
-    gn = float(np.abs(s * g).max()) / problem.length_ref
+    gn = float(np.abs(s * g).max() if gmax is None else gmax) / problem.length_ref
     Hs = H * ss_l2
-    if problem.gauge is not None and np.isfinite(Hs).all():
-        Hs = reduce_gauge(Hs, problem.gauge(x))
-    if not (np.isfinite(gn) and np.isfinite(U) and np.isfinite(Hs).all()):
+    finite = None     # whether every entry of Hs is finite: tested where it decides
+    if problem.gauge is not None:
+        finite = bool(np.isfinite(Hs).all())
+        if finite:
+            Hs = reduce_gauge(Hs, problem.gauge(x))
+    if not (math.isfinite(gn) and math.isfinite(U)):
         status, message = "failed", message or "non-finite energy"
     elif gn > GRAD_TOL:
         status = "failed"
-        message = message or f"gradient norm {gn:.2e} N above {GRAD_TOL:g}"
-    elif not _positive_definite(Hs):
+        if finite is None:
+            finite = bool(np.isfinite(Hs).all())
+        message = message or ("non-finite energy" if not finite else
+                              f"gradient norm {gn:.2e} N above {GRAD_TOL:g}")
+    elif _positive_definite(Hs):   # a factor of a non-finite Hs is never finite
+        status, message = "ok", ""
+    elif not (finite if finite is not None else np.isfinite(Hs).all()):
+        status, message = "failed", message or "non-finite energy"
+    else:
         status = "saddle"
         message = (f"stationary but not a minimum: smallest Hessian eigenvalue "
                    f"{float(np.linalg.eigvalsh(Hs)[0]):.3e}")
-    else:
-        status, message = "ok", ""
     return Equilibrium(x, U, gn, Hs, iterations, status, method, message)
 
 
@@ -325,8 +336,9 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
     U, g, H = evaluate(x, p)
     for it in range(1, max_iter + 1):
         gs = g * s
-        if np.abs(gs).max() < stop:
-            return _verify(problem, x, U, g, H, it - 1, "newton", "")
+        gmax = np.abs(gs).max()
+        if gmax < stop:
+            return _verify(problem, x, U, g, H, it - 1, "newton", "", gmax)
         dx = _direction(H * ss, gs) * s
         slope = g @ dx
         slack = 1e-12 * max(1.0, abs(U))
