@@ -242,6 +242,9 @@ def run_sequence(seq, *, backend: str = "sim", mode: str | None = None, rrd: str
     if seq.task is not None:
         log.describe_task(seq.task.log_key, seq.task.progress_keys)
     all_sinks.insert(0, log)
+    if backend == "sim":   # the 3D shapes only for a sink that draws them (rerun)
+        from .run.backend import wants_drawing
+        be.geometry = wants_drawing(all_sinks)
     failed = True
     try:
         with single_threaded():

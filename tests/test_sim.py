@@ -97,3 +97,49 @@ def test_sim_refuses_a_pressure_above_the_limit() -> None:
     sim.open((ValveSpec("V1", ("torsion_1.twist+",), 2, 0.3),), 0.4, Quiet())
     with pytest.raises(ConfigError, match=r"valve V1: 0.4 MPa is above its limit 0.3 MPa"):
         sim.apply(0.0, {"V1": ValveCommand(True, 0.4)})
+
+
+def test_the_3d_shapes_are_computed_only_for_a_sink_that_draws(tmp_path: Path) -> None:
+    """A run whose sinks all say ``draws = False`` (the run log, a console) gets no 3D
+    shapes (they cost a tenth of a simulated tick); a sink that does not say gets them,
+    at the backend's 25 Hz, with the cap's ring; the numbers do not depend on it."""
+    from modarm.api import load_sequence, run_sequence
+    from modarm.run.backend import NullSink
+    seq_file = tmp_path / "short.yaml"
+    seq_file.write_text(f"arm: {ROOT / 'arms' / 'cap_opener.yaml'}\n"
+                        "task: {bottle_cap: {diameter_mm: 40, torque_nmm: 461, release_deg: 368}}\n"
+                        "steps:\n  - {name: twist, duration_s: 0.2, valves: {V1: on}}\n")
+    seq = load_sequence(str(seq_file))
+
+    class Quiet(NullSink):            # says it never draws
+        def __init__(self):
+            self.states = []
+
+        def state(self, t_s, state):
+            self.states.append(state)
+
+    class Plain:                      # a third-party sink that does not say
+        def __init__(self):
+            self.states = []
+
+        def state(self, t_s, state):
+            self.states.append(state)
+
+        def step(self, *a): pass
+        def valves(self, *a): pass
+        def io(self, *a): pass
+        def message(self, *a): pass
+        def abort(self, *a): pass
+        def close(self): pass
+
+    quiet = Quiet()
+    run_sequence(seq, sinks=[quiet], progress=False)
+    assert len(quiet.states) == 121                  # 1 s settling, 0.2 s twist at 100 Hz
+    assert all(s.drawing is None and s.task.shapes == () for s in quiet.states)
+    plain, other = Plain(), Quiet()
+    run_sequence(seq, sinks=[plain, other], progress=False)
+    drawn = [k for k, s in enumerate(plain.states) if s.drawing is not None]
+    assert drawn == list(range(0, 121, 4))          # 25 Hz of a 100 Hz run
+    assert all(plain.states[k].drawing.vertices.shape == (48, 3) for k in drawn)
+    assert all(len(plain.states[k].task.shapes) == 1 for k in drawn)
+    assert [s.tip_rotation_deg for s in plain.states] == [s.tip_rotation_deg for s in quiet.states]

@@ -39,7 +39,12 @@ class Backend(Protocol):
 
 
 class RunSink(Protocol):
-    """An observer of a run (the JSON run log, the rerun recording, a console)."""
+    """An observer of a run (the JSON run log, the rerun recording, a console).
+
+    A sink may say with a class attribute ``draws = False`` that it never reads the
+    telemetry's 3D shapes (:attr:`Telemetry.drawing` and the task's ``shapes``): when no
+    sink of a run reads them, the simulated backend does not compute them (about a tenth
+    of a simulated tick).  A sink without the attribute is given them."""
 
     def step(self, t_s: float, name: str, cycle: int, planned_s: float) -> None: ...
 
@@ -58,7 +63,10 @@ class RunSink(Protocol):
 
 
 class NullSink:
-    """A sink that keeps nothing (a base for sinks that want only some events)."""
+    """A sink that keeps nothing (a base for sinks that want only some events; a subclass
+    that draws the arm sets ``draws = True``)."""
+
+    draws = False
 
     def step(self, t_s: float, name: str, cycle: int, planned_s: float) -> None:
         pass
@@ -82,4 +90,9 @@ class NullSink:
         pass
 
 
-__all__ = ["Backend", "RunSink", "NullSink", "ValveCommand", "ValveSpec"]
+def wants_drawing(sinks) -> bool:
+    """Whether any of ``sinks`` reads the 3D shapes (see :class:`RunSink`)."""
+    return any(getattr(sink, "draws", True) for sink in sinks)
+
+
+__all__ = ["wants_drawing", "Backend", "RunSink", "NullSink", "ValveCommand", "ValveSpec"]

@@ -297,6 +297,9 @@ class RerunSink:
     Several outputs may be combined (file and viewer together).
     """
 
+    draws = True    # the arm and the task's shapes in 3D
+
+
     def __init__(self, rrd_path: str | None = None, *, spawn: bool = False,
                  connect_url: str | None = None, recording_name: str = "modarm run",
                  geometry_hz: float = 25.0, pmax_mpa: float = 0.4,

@@ -98,6 +98,8 @@ class RunLog:
         ``fast`` or ``realtime`` (recorded).
     """
 
+    draws = False   # the log keeps no 3D shapes
+
     def __init__(self, json_path: str | Path | None = None, mode: str = "fast") -> None:
         self.json_path = None if json_path is None else Path(json_path)
         self.mode = mode
