@@ -174,3 +174,37 @@ def test_newton_direction_by_cholesky_is_the_lu_solve():
         np.linalg.solve(A, b)).max()), rtol=1e-9)
     d_ind = newton._direction(A - 200 * np.eye(111), b)
     assert b @ d_ind < 0
+
+
+def test_secant_guess_is_quadratic_on_a_straight_load_path():
+    """Three states on one line of loads (a valve group filling): the guess for the next
+    step is the parabola through them, far nearer the answer than the straight line
+    through the last two; when the earliest state is off the line, it is the line."""
+    from pathlib import Path
+    from modarm.api import load_arm
+    from modarm.arm.statics import follow, resting, secant_guess
+    arm = load_arm(str(Path(__file__).resolve().parents[1] / "arms" / "cap_opener.yaml"))
+    group = arm.model.group_names[0]
+    rest = resting(arm)
+    states = [rest]
+    for p in (0.200, 0.202, 0.204):
+        states.append(follow(arm, states[-1], arm.params({group: p})))
+    target = arm.params({group: 0.206})
+    answer = follow(arm, states[-1], target, keep_previous=False).x
+    a, b, c = states[1:]
+    assert c.previous.previous is not None and c.previous.previous.previous is None  # two deep
+    d0 = c.params - b.params
+    linear = c.x + float((target - c.params) @ d0) / float(d0 @ d0) * (c.x - b.x)
+    quadratic = secant_guess(c, target)
+    scale = arm.model.scale
+    err_q = np.abs((quadratic - answer) / scale).max()
+    err_l = np.abs((linear - answer) / scale).max()
+    assert err_q < 0.1 * err_l
+    # the first of the three off the line (another group moved): the straight line
+    other = arm.params({group: 0.200, arm.model.group_names[1]: 0.05})
+    a2 = follow(arm, rest, other)
+    b2 = follow(arm, a2, arm.params({group: 0.202}))
+    c2 = follow(arm, b2, arm.params({group: 0.204}))
+    d0 = c2.params - b2.params
+    ratio = float((target - c2.params) @ d0) / float(d0 @ d0)
+    assert np.array_equal(secant_guess(c2, target), c2.x + ratio * (c2.x - b2.x))
