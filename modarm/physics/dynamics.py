@@ -241,6 +241,12 @@ class VariationalIntegrator:
         A0 = self._times_mass(J0).T               # (n, 3N): J0ᵀ M_v
         s, L = self.s, self.L
         damped, c = self.damped, self.el.c
+        # Newton's matrix: its kinetic and damping parts with the Jacobians at the
+        # predictor, made at the first iteration and kept for the step's others (the
+        # iterates stay within the predictor's error of it: the iteration converges as
+        # fast, and the two products, ~50 us, are made once a step instead of once an
+        # iteration); the residual, which decides the answer, is exact
+        K0 = None
 
         def residual(x1):
             V1, J1, l1, Jl1 = self.geometry(x1)
@@ -250,24 +256,26 @@ class VariationalIntegrator:
             if damped:
                 # the damping impulse with the length rate over the step and the lengths'
                 # Jacobian at its middle (the mean of its ends')
-                Jl = 0.5 * (Jl0 + Jl1)
                 ldot = (l1 - l0) / h
-                R = R - 0.5 * h * (Jl.T @ (c * ldot))
-                extra = (Jl, ldot, Jl1)
-            return R, (V1, J1, g, H, extra)
+                cl = c * ldot
+                imp = 0.5 * (Jl0.T @ cl + Jl1.T @ cl)
+                R = R - 0.5 * h * imp
+                extra = imp
+            return R, (V1, J1, g, H, extra, Jl1)
 
         R, parts = residual(x1)
         err = float(np.abs(s * R).max()) / (h * L)
         for it in range(1, max_iter + 1):
             if err < self.TOL:
                 break
-            V1, J1, g, H, extra = parts
-            K = -(A0 @ J1) / h - 0.25 * h * H
-            if extra is not None:
-                # the damping's derivative with the element directions held (their turn
-                # within a step is second order: Newton converges a little slower)
-                Jl, _, Jl1 = extra
-                K = K - 0.5 * (Jl.T @ (c[:, None] * Jl1))
+            if K0 is None:
+                K0 = -(A0 @ parts[1]) / h
+                if damped:
+                    # the damping's derivative with the element directions held (their
+                    # turn within a step is second order)
+                    Jl1 = parts[5]
+                    K0 = K0 - 0.5 * ((0.5 * (Jl0 + Jl1)).T @ (c[:, None] * Jl1))
+            K = K0 - 0.25 * h * parts[3]
             with np.errstate(all="ignore"):     # a singular matrix is caught, not printed
                 dx = _solve(K, -R)
             if not np.all(np.isfinite(dx)):
@@ -288,13 +296,12 @@ class VariationalIntegrator:
             x1, R, parts, err = x1 + t * dx, R_t, parts_t, err_t
         else:
             raise ArithmeticError(f"the dynamic step did not converge (residual {err:.2e} N)")
-        V1, J1, g, H, extra = parts
+        V1, J1, g, H, extra, _ = parts
         self.iterations += it
         self.steps += 1
         mu1 = J1.T @ self._times_mass(V1 - V0) / h - 0.5 * h * g
         if extra is not None:
-            Jl, ldot, _ = extra
-            mu1 = mu1 - 0.5 * h * (Jl.T @ (c * ldot))
+            mu1 = mu1 - 0.5 * h * extra
         return DynamicState(st.t + h, x1, mu1, x0, st.x_prev, h, st.h)
 
     @staticmethod
