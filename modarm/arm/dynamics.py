@@ -84,6 +84,13 @@ class ArmDynamics:
             if idx else np.zeros(0)
         self._count = np.bincount(self._slot, minlength=len(self._names))
         self._laws = self._law_blocks()
+        # one braid angle per law (muscle_volume_mm3 takes it as a scalar), found once
+        self._braids = [(float(b), self._braid == b) for b in np.unique(self._braid)]
+        # each muscle's pressure: its group's entry of the parameter vector
+        ps = arm.model.layout.slices["pressure"]
+        where = {g: ps.start + k for k, g in enumerate(arm.model.group_names)}
+        self._p_of_muscle = np.array([where[g] for g in self._names], int)[self._slot] \
+            if len(self._slot) else np.zeros(0, int)
 
     # ------------------------------------------------------------------ volumes
     def _muscle_groups(self) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
@@ -119,11 +126,9 @@ class ArmDynamics:
         """Every valve group's muscles' inner volume at the state x, mm³."""
         lengths = self.integrator.lengths(x)
         eps = 1.0 - lengths[self._idx] / self._rest
-        # one braid angle per law: muscle_volume_mm3 takes it as a scalar
         vol = np.empty(len(eps))
-        for braid in np.unique(self._braid):
-            at = self._braid == braid
-            vol[at] = muscle_volume_mm3(self._r0[at], self._rest[at], eps[at], float(braid))
+        for braid, at in self._braids:
+            vol[at] = muscle_volume_mm3(self._r0[at], self._rest[at], eps[at], braid)
         total = np.bincount(self._slot, weights=vol, minlength=len(self._names))
         return {g: float(v) for g, v in zip(self._names, total)}
 
@@ -131,8 +136,7 @@ class ArmDynamics:
         """Mean active + passive tension of each group's muscles at a state (N; laws that
         give a tension numerically: Tondu–Lopez)."""
         lengths = self.integrator.lengths(state.x)[self._idx]
-        pressures = self.arm.pressures_of(state.params)
-        p = np.array([pressures[g] for g in self._names])[self._slot]
+        p = state.params[self._p_of_muscle]
         total = np.zeros(len(self._names))
         counted = np.zeros(len(self._names), bool)
         for law, pos in self._laws:

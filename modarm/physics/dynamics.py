@@ -182,6 +182,10 @@ class VariationalIntegrator:
         self.iterations = 0
         self.steps = 0
         self._geometry = None
+        # (x, geometry at x) of the configuration the last step ended on: the next step
+        # starts there, and the tick's pneumatics and telemetry measure it (the array is
+        # the step's own, never changed in place: recognised by identity)
+        self._last: tuple | None = None
 
     def geometry(self, x: np.ndarray):
         """(V, J, l, J_l) at x: the stacked vertices, their Jacobian, the threads' and
@@ -206,6 +210,9 @@ class VariationalIntegrator:
                 key = cache_key("arm-geometry", hashlib.sha256(f.serialize().encode()).hexdigest())
                 f = compiled("arm_geometry", key, lambda: f)
             self._geometry = (Buffered(f), n, V.numel(), lengths.numel())
+        last = self._last
+        if last is not None and last[0] is x:     # the state a step just ended on
+            return last[1]
         fn, n, nv, ne = self._geometry
         fn.inputs[0][:] = x
         V, J, l, Jl = fn()
@@ -216,6 +223,9 @@ class VariationalIntegrator:
         :meth:`geometry` (the run's pneumatics and telemetry ask at every tick)."""
         if self._geometry is None:
             self.geometry(x)
+        last = self._last
+        if last is not None and last[0] is x:
+            return last[1][2].copy()
         fn = self._geometry[0]
         fn.inputs[0][:] = x
         return fn()[2].copy()
@@ -249,7 +259,8 @@ class VariationalIntegrator:
         K0 = None
 
         def residual(x1):
-            V1, J1, l1, Jl1 = self.geometry(x1)
+            geo = self.geometry(x1)
+            V1, J1, l1, Jl1 = geo
             _, g, H = self.assembly(0.5 * (x0 + x1), p_mid)
             R = mu0 - A0 @ (V1 - V0) / h - 0.5 * h * g
             extra = None
@@ -261,7 +272,7 @@ class VariationalIntegrator:
                 imp = 0.5 * (Jl0.T @ cl + Jl1.T @ cl)
                 R = R - 0.5 * h * imp
                 extra = imp
-            return R, (V1, J1, g, H, extra, Jl1)
+            return R, (V1, J1, g, H, extra, Jl1, geo)
 
         R, parts = residual(x1)
         err = float(np.abs(s * R).max()) / (h * L)
@@ -296,7 +307,8 @@ class VariationalIntegrator:
             x1, R, parts, err = x1 + t * dx, R_t, parts_t, err_t
         else:
             raise ArithmeticError(f"the dynamic step did not converge (residual {err:.2e} N)")
-        V1, J1, g, H, extra, _ = parts
+        V1, J1, g, H, extra, _, geo = parts
+        self._last = (x1, geo)
         self.iterations += it
         self.steps += 1
         mu1 = J1.T @ self._times_mass(V1 - V0) / h - 0.5 * h * g
