@@ -13,7 +13,8 @@ Measured in fresh processes (one BLAS thread, as the CLI), medians:
 * the simulated cap opening (``sequences/cap_opening.yaml``, fast, run log only) with
   ``--model 3d`` against the C3 model: target 3D >= 5x real time;
 * the C3 cap opening against the commit before the 3D issue (``ISSUE9_BASELINE``,
-  alternating processes): the C3 path must not be slower.
+  at least 4 alternating processes, each the least CPU time of 5 runs): the C3 path
+  must not be slower.
 
 Never fails: it reports.
 """
@@ -89,26 +90,22 @@ CAP = PIN + textwrap.dedent("""
     print(json.dumps(out))
 """)
 
-C3_TODAY = PIN + textwrap.dedent("""
-    from modarm.api import load_sequence, run_sequence
-    seq = load_sequence("sequences/cap_opening.yaml")
-    arm = seq.arm.build("c3")
-    run_sequence(seq, arm=arm)
-    ts = []
-    for _ in range(3):
-        t = time.perf_counter(); run_sequence(seq, arm=arm); ts.append(time.perf_counter() - t)
-    print(json.dumps({"plain_s": statistics.median(ts)}))
-""")
-C3_BASE = PIN + textwrap.dedent("""
+#: the C3 cap opening, the same API in both trees: the process's CPU time (min of 5 runs:
+#: this shared machine's neighbours steal wall time in bursts of seconds, which a median
+#: of 3 wall times does not survive) and the wall time (median), after a warm run
+C3_CAP = PIN + textwrap.dedent("""
     from modarm.api import load_sequence, run_sequence
     seq = load_sequence("sequences/cap_opening.yaml")
     arm = seq.arm.build()
     run_sequence(seq, arm=arm)
-    ts = []
-    for _ in range(3):
-        t = time.perf_counter(); run_sequence(seq, arm=arm); ts.append(time.perf_counter() - t)
-    print(json.dumps({"plain_s": statistics.median(ts)}))
+    cpu, wall = [], []
+    for _ in range(5):
+        t, w = time.process_time(), time.perf_counter()
+        run_sequence(seq, arm=arm)
+        cpu.append(time.process_time() - t); wall.append(time.perf_counter() - w)
+    print(json.dumps({"cpu_s": min(cpu), "plain_s": statistics.median(wall)}))
 """)
+C3_TODAY = C3_BASE = C3_CAP
 
 
 def main() -> None:
@@ -128,10 +125,12 @@ def main() -> None:
           f"3D/C3 time {d3 / c3:4.1f}x   target 3D >= 5x: {'met' if run_s / d3 >= 5 else 'MISSED'}   "
           f"({caps[0]['cap_3d_outcome']} / {caps[0]['cap_c3_outcome']})")
     tree = baseline_tree(ISSUE9_BASELINE)
-    new, old = alternate(C3_TODAY, C3_BASE, tree, args.rounds)
-    n, o = median(new, "plain_s"), median(old, "plain_s")
-    print(f"C3 cap opening vs {ISSUE9_BASELINE}    today {run_s / n:6.1f}x real time   before {run_s / o:6.1f}x   "
-          f"{o / n:5.2f}x   target: not slower: {'met' if n <= 1.05 * o else 'MISSED'} (5 % noise allowed)")
+    new, old = alternate(C3_TODAY, C3_BASE, tree, max(args.rounds, 4))
+    n, o = median(new, "cpu_s"), median(old, "cpu_s")
+    nw, ow = median(new, "plain_s"), median(old, "plain_s")
+    print(f"C3 cap opening vs {ISSUE9_BASELINE}    CPU time: today {run_s / n:6.1f}x real time   before "
+          f"{run_s / o:6.1f}x   {o / n:5.2f}x   (wall: {run_s / nw:.1f}x / {run_s / ow:.1f}x, {ow / nw:.2f}x)   "
+          f"target: not slower: {'met' if n <= o else 'MISSED'}")
 
 
 if __name__ == "__main__":

@@ -192,7 +192,8 @@ class Arm:
                 k = groups.get(name)
                 if k is None:
                     raise ConfigError(f"unknown group '{shorten(name)}' (groups: {', '.join(self.group_names)})")
-                value = _number(name, value, "MPa")
+                if type(value) is not float:
+                    value = _number(name, value, "MPa")
                 if not (value >= 0 and math.isfinite(value)):
                     raise ConfigError(f"{name}: pressure must be a finite number >= 0 MPa, got {value}")
                 limit = limits.get(name)
@@ -213,7 +214,8 @@ class Arm:
         for what, value in (("torque_nmm", torque_nmm), ("force_n", force_n),
                             ("hold_stiffness", hold_stiffness), ("hold_angle_deg", hold_angle_deg),
                             ("hold_lateral", hold_lateral)):
-            if not math.isfinite(_number(what, value, "")):
+            # (a float is tested as it is: the simulator passes five at every tick)
+            if not math.isfinite(value if type(value) is float else _number(what, value, "")):
                 raise ConfigError(f"{what} must be a finite number, got {value}")
         # an absurd load is one message, not a flood of solver warnings (modarm.checks)
         for what, value, bound, unit in (("torque_nmm", torque_nmm, MAX_TORQUE_NMM, "N·mm"),
