@@ -9,8 +9,9 @@ Measured, each in fresh processes alternating with the baseline commit
   5 sweeps per process: target <= 60 ms;
 * ``modarm study`` wall time, the whole command: target <= 0.35 s;
 * the simulated cap opening (``sequences/cap_opening.yaml``, fast mode) without rerun
-  (a run log only) and with rerun (a recording file and the 3D drawing), median of 3
-  runs per process: targets >= 60x and >= 40x real time.
+  (a run log only) and with rerun (a recording file and the 3D drawing), the median
+  wall time of 5 (3 with rerun) runs per process, and their least CPU time (this shared
+  machine's neighbours steal wall time in bursts): targets >= 60x and >= 40x real time.
 
 Both sides run with one BLAS thread (as the CLI does).  Ratios are baseline / today.
 Never fails: it reports.
@@ -59,13 +60,15 @@ SIM_TODAY = PIN + textwrap.dedent("""
     def go(rerun):
         be = make_sim_backend(seq, geometry=rerun)
         sinks = [RunLog()] + ([RerunSink(tempfile.mktemp(suffix=".rrd"))] if rerun else [])
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         Sequencer(seq.plan, be, sinks, "fast", valves=seq.valves, supply_mpa=0.4).run()
-        return time.perf_counter() - t
+        return time.perf_counter() - t, time.process_time() - c
     go(False)
-    plain = statistics.median(go(False) for _ in range(3))
-    rr = statistics.median(go(True) for _ in range(3))
-    print(json.dumps({"plain_s": plain, "rerun_s": rr}))
+    plain = [go(False) for _ in range(5)]
+    rr = [go(True) for _ in range(3)]
+    print(json.dumps({"plain_s": statistics.median(w for w, _ in plain),
+                      "rerun_s": statistics.median(w for w, _ in rr),
+                      "plain_cpu_s": min(c for _, c in plain), "rerun_cpu_s": min(c for _, c in rr)}))
 """)
 SIM_BASE = PIN + textwrap.dedent("""
     from modarm.config.sequence import load_sequence, valve_specs
@@ -77,13 +80,15 @@ SIM_BASE = PIN + textwrap.dedent("""
     def go(rerun):
         be = make_sim_backend(seq, geometry=rerun)
         sinks = [RunLog()] + ([RerunSink(tempfile.mktemp(suffix=".rrd"))] if rerun else [])
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         Sequencer(seq.plan, be, sinks, "fast", valves=valve_specs(seq.arm), supply_mpa=0.4).run()
-        return time.perf_counter() - t
+        return time.perf_counter() - t, time.process_time() - c
     go(False)
-    plain = statistics.median(go(False) for _ in range(3))
-    rr = statistics.median(go(True) for _ in range(3))
-    print(json.dumps({"plain_s": plain, "rerun_s": rr}))
+    plain = [go(False) for _ in range(5)]
+    rr = [go(True) for _ in range(3)]
+    print(json.dumps({"plain_s": statistics.median(w for w, _ in plain),
+                      "rerun_s": statistics.median(w for w, _ in rr),
+                      "plain_cpu_s": min(c for _, c in plain), "rerun_cpu_s": min(c for _, c in rr)}))
 """)
 
 
@@ -104,10 +109,12 @@ def main() -> None:
     print(f"`modarm study` wall          today {n:7.3f} s    baseline {o:7.3f} s    "
           f"{o / n:5.2f}x faster   target <= 0.35 s: {'met' if n <= 0.35 else 'MISSED'}")
     new, old = alternate(SIM_TODAY, SIM_BASE, tree, args.rounds)
-    for key, label, target in (("plain_s", "without rerun", 60), ("rerun_s", "with rerun", 40)):
-        n, o = median(new, key), median(old, key)
+    for key, label, target in (("plain", "without rerun", 60), ("rerun", "with rerun", 40)):
+        n, o = median(new, f"{key}_s"), median(old, f"{key}_s")
+        nc, oc = median(new, f"{key}_cpu_s"), median(old, f"{key}_cpu_s")
         print(f"cap opening {label:<14}   today {run_s / n:6.1f}x real time   baseline "
-              f"{run_s / o:6.1f}x   {o / n:5.2f}x faster   target >= {target}x: "
+              f"{run_s / o:6.1f}x   {o / n:5.2f}x faster   (CPU time, least of each process: "
+              f"{run_s / nc:.1f}x / {run_s / oc:.1f}x, {oc / nc:.2f}x)   target >= {target}x: "
               f"{'met' if run_s / n >= target else 'MISSED'}")
 
 
