@@ -159,3 +159,26 @@ def test_c3_world_vertices_in_one_call_are_the_module_by_module_ones(paper_arm):
     for a, b in zip(fast, loop):
         assert a.shape == (12, 3)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_assembled_derivatives_equal_casadi_with_contact_switching(paper_arm):
+    """States where gated pieces (strut contact) are evaluated and states where they are
+    not, in turn: the assembled energy, gradient and Hessian (one scatter per set of
+    evaluated pieces, kept between calls) equal the symbolic energy's at each."""
+    A = paper_arm.model.assembly
+    xs, ps = ca.SX.sym("x", paper_arm.n), ca.SX.sym("p", paper_arm.model.layout.size)
+    Us = A.energy_function()(xs, ps)
+    F = ca.Function("F", [xs, ps], [Us, ca.gradient(Us, xs), ca.hessian(Us, xs)[0]])
+    squeezed = paper_arm.solve({"lift.contract": 0.4})          # the lift's struts bear
+    free = paper_arm.solve({"torsion_1.twist+": 0.2})
+    gated = [k for k, pc in enumerate(A.pieces) if pc.gate is not None]
+    seen = set()
+    for state in (squeezed, free, squeezed, free):
+        U, G, H = A(state.x, state.params)
+        active = frozenset(k for k in gated if A.U[k] != 0.0)
+        seen.add(active)
+        U2, G2, H2 = F(state.x, state.params)
+        assert abs(U - float(U2)) < 1e-9 * max(1.0, abs(U))
+        np.testing.assert_allclose(G, np.asarray(G2).ravel(), atol=1e-9)
+        np.testing.assert_allclose(H, np.asarray(H2), atol=1e-8)
+    assert frozenset() in seen and any(seen), seen      # both kinds of state were met
