@@ -82,10 +82,13 @@ CAP = PIN + textwrap.dedent("""
     for model in ("c3", "3d"):
         arm = seq.arm.build(model)
         run_sequence(seq, arm=arm)
-        ts = []
+        ts, cs = [], []
         for _ in range(3):
-            t = time.perf_counter(); log = run_sequence(seq, arm=arm); ts.append(time.perf_counter() - t)
+            t, c = time.perf_counter(), time.process_time()
+            log = run_sequence(seq, arm=arm)
+            ts.append(time.perf_counter() - t); cs.append(time.process_time() - c)
         out[f"cap_{model}_s"] = statistics.median(ts)
+        out[f"cap_{model}_cpu_s"] = min(cs)
         out[f"cap_{model}_outcome"] = log.outcome
     print(json.dumps(out))
 """)
@@ -121,8 +124,10 @@ def main() -> None:
     run_s = 17.5
     caps = [run_snippet(CAP, None) for _ in range(max(1, args.rounds // 2))]
     c3, d3 = median(caps, "cap_c3_s"), median(caps, "cap_3d_s")
+    c3c, d3c = median(caps, "cap_c3_cpu_s"), median(caps, "cap_3d_cpu_s")
     print(f"cap opening, fast          3D {run_s / d3:6.1f}x real time   C3 {run_s / c3:6.1f}x   "
-          f"3D/C3 time {d3 / c3:4.1f}x   target 3D >= 5x: {'met' if run_s / d3 >= 5 else 'MISSED'}   "
+          f"3D/C3 time {d3 / c3:4.1f}x   (CPU time: 3D {run_s / d3c:.1f}x, C3 {run_s / c3c:.1f}x)   "
+          f"target 3D >= 5x: {'met' if run_s / d3 >= 5 else 'MISSED'}   "
           f"({caps[0]['cap_3d_outcome']} / {caps[0]['cap_c3_outcome']})")
     tree = baseline_tree(ISSUE9_BASELINE)
     new, old = alternate(C3_TODAY, C3_BASE, tree, max(args.rounds, 4))
