@@ -182,3 +182,20 @@ def test_assembled_derivatives_equal_casadi_with_contact_switching(paper_arm):
         np.testing.assert_allclose(G, np.asarray(G2).ravel(), atol=1e-9)
         np.testing.assert_allclose(H, np.asarray(H2), atol=1e-8)
     assert frozenset() in seen and any(seen), seen      # both kinds of state were met
+
+
+def test_interpreted_functions_have_their_repeated_subexpressions_merged(monkeypatch):
+    """Without a compiler the energy runs in CasADi's interpreter, which executes every
+    instruction: compiled() merges repeated subexpressions there (casadi.cse), with the
+    same numbers bit for bit; the energy with its derivatives has far fewer instructions."""
+    from modarm.physics import compiled as comp
+    q, p = ca.SX.sym("q", 3), ca.SX.sym("p", 2)
+    U = sum(ca.sqrt((q[i] - p[0]) ** 2 + p[1]) ** 3 for i in range(3)) + ca.sin(q[0] * q[1])
+    outs = [U, ca.gradient(U, q), ca.densify(ca.hessian(U, q)[0])]
+    raw = ca.Function("cse_probe", [q, p], outs)
+    monkeypatch.setenv("MODARM_JIT", "0")
+    merged = comp.compiled("cse_probe", comp.cache_key("cse-probe-test"), lambda: raw)
+    assert merged.n_instructions() < 0.9 * raw.n_instructions()
+    x, pp = np.array([0.3, -1.2, 2.0]), np.array([0.5, 0.7])
+    for a, b in zip(raw(x, pp), merged(x, pp)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
