@@ -101,7 +101,7 @@ def test_sim_refuses_a_pressure_above_the_limit() -> None:
 
 def test_the_3d_shapes_are_computed_only_for_a_sink_that_draws(tmp_path: Path) -> None:
     """A run whose sinks all say ``draws = False`` (the run log, a console) gets no 3D
-    shapes (they cost a tenth of a simulated tick); a sink that does not say gets them,
+    shapes (a few per cent of a simulated tick); a sink that does not say gets them,
     at the backend's 25 Hz, with the cap's ring; the numbers do not depend on it."""
     from modarm.api import load_sequence, run_sequence
     from modarm.run.backend import NullSink

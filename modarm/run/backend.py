@@ -43,7 +43,7 @@ class RunSink(Protocol):
 
     A sink may say with a class attribute ``draws = False`` that it never reads the
     telemetry's 3D shapes (:attr:`Telemetry.drawing` and the task's ``shapes``): when no
-    sink of a run reads them, the simulated backend does not compute them (about a tenth
+    sink of a run reads them, the simulated backend does not compute them (a few per cent
     of a simulated tick).  A sink without the attribute is given them."""
 
     def step(self, t_s: float, name: str, cycle: int, planned_s: float) -> None: ...
