@@ -105,6 +105,30 @@ class AffineMap:
             return ca.vertcat(*out) if out else (ca.SX(0, 1) if isinstance(x, ca.SX) else ca.MX(0, 1))
 
 
+class _Gather:
+    """y = A v + c for a sparse A given as (row, col, coef) triples, into a kept array:
+    a plain copy of entries where A only selects (unit weights, each row at most once,
+    no constant there), else one ``bincount``."""
+
+    def __init__(self, out: np.ndarray, rows, cols, coef, const):
+        self.rows, self.cols = np.asarray(rows, int), np.asarray(cols, int)
+        self.coef, self.const = np.asarray(coef, float), np.asarray(const, float)
+        self.out = out          # written in place (compiled calls may be bound to it)
+        self.selection = (bool(np.all(self.coef == 1.0))
+                          and len(np.unique(self.rows)) == len(self.rows)
+                          and not np.any(self.const[self.rows]))
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        out = self.out
+        if self.selection:
+            out[:] = self.const
+            out[self.rows] = v[self.cols]
+        else:
+            out[:] = self.const + np.bincount(self.rows, self.coef * v[self.cols],
+                                              minlength=len(out))
+        return out
+
+
 @dataclass(frozen=True, eq=False)
 class Piece:
     """One compiled term of the arm's energy.
@@ -196,9 +220,10 @@ class _PairSetEvaluator:
         self.A = np.vstack([m.dense(n) for m in ps.maps]) if k else np.zeros((0, n))
         self.c = np.concatenate([m.const for m in ps.maps]) if k else np.zeros(0)
         # the same map as a gather (a few entries per row: far cheaper than A @ x)
-        self._g_rows = np.concatenate([m.rows + 12 * j for j, m in enumerate(ps.maps)]) if k else np.zeros(0, int)
-        self._g_cols = np.concatenate([m.cols for m in ps.maps]) if k else np.zeros(0, int)
-        self._g_coef = np.concatenate([m.coef for m in ps.maps]) if k else np.zeros(0)
+        self._gather = _Gather(np.zeros(12 * k),
+                               np.concatenate([m.rows + 12 * j for j, m in enumerate(ps.maps)]) if k else [],
+                               np.concatenate([m.cols for m in ps.maps]) if k else [],
+                               np.concatenate([m.coef for m in ps.maps]) if k else [], self.c)
         self.P = ps.params.dense(n_params)
         self.Pc = ps.params.const
         width = max(k, 1)          # fixed for the arm: mapped over exactly its pairs
@@ -254,8 +279,7 @@ class _PairSetEvaluator:
         if not kc > 0:
             self.last_active = []
             return 0.0
-        Z = (self.c + np.bincount(self._g_rows, self._g_coef * x[self._g_cols],
-                                  minlength=12 * k)).reshape(k, 12)
+        Z = self._gather(x).reshape(k, 12)
         self._dist.inputs[0].reshape(self.width, 12)[:k] = Z
         D = self._dist()[0][:k]
         active = np.flatnonzero(D < dc)
@@ -313,14 +337,12 @@ class Assembly:
         self._P = np.zeros(int(p_off[-1]))             # every piece's p, concatenated
         # one affine map for all of them: P = M p + c (when p changes, once per solve), as
         # a gather of M's few entries (a dense product cost ~15 us a solve on the C3 arm)
-        self._c = np.concatenate([pc.params.const for pc in self.pieces]) if self.pieces else np.zeros(0)
         pm = [pc.params for pc in self.pieces]
-        self._p_rows = np.concatenate([m.rows + o for m, o in zip(pm, p_off)]).astype(int) if pm \
-            else np.zeros(0, int)
-        self._p_cols = np.concatenate([m.cols for m in pm]).astype(int) if pm else np.zeros(0, int)
-        self._p_coef = np.concatenate([m.coef for m in pm]).astype(float) if pm else np.zeros(0)
-        self._p_selection = (bool(np.all(self._p_coef == 1.0))
-                             and len(np.unique(self._p_rows)) == len(self._p_rows))
+        self._params = _Gather(self._P,
+                               np.concatenate([m.rows + o for m, o in zip(pm, p_off)]) if pm else [],
+                               np.concatenate([m.cols for m in pm]) if pm else [],
+                               np.concatenate([m.coef for m in pm]) if pm else [],
+                               np.concatenate([m.const for m in pm]) if pm else np.zeros(0))
         self._gates: list[tuple] = []
         self._aux: dict[int, np.ndarray] = {}
         rows, cols, coef = [], [], []          # scatter of the pieces always evaluated
@@ -373,8 +395,7 @@ class Assembly:
         self._rows, self._cols, self._coef = cat(rows, int), cat(cols, int), cat(coef, float)
         self._g_rows, self._g_cols, self._g_coef = cat(g_rows, int), cat(g_cols, int), cat(g_coef, float)
         self._h_sel, self._h_to, self._h_w = cat(h_sel, int), cat(h_to, int), cat(h_w, float)
-        self._g_selection = (bool(np.all(self._g_coef == 1.0))
-                             and len(np.unique(self._g_rows)) == len(self._g_rows))
+        self._coords = _Gather(self.Q, self._g_rows, self._g_cols, self._g_coef, self._const)
         self._p_key: bytes | None = None
         self.calls = 0
         # the gates as the evaluation reads them: every distance-test Function called in
@@ -416,22 +437,12 @@ class Assembly:
         if key == self._p_key:
             return
         self._p_key = key
-        if self._p_selection:
-            self._P[:] = self._c
-            self._P[self._p_rows] = p[self._p_cols]
-        else:
-            self._P[:] = self._c + np.bincount(self._p_rows, self._p_coef * p[self._p_cols],
-                                               minlength=len(self._P))
+        self._params(p)
 
     def __call__(self, x, p):
         self.set_params(p)
         n = self.n
-        if self._g_selection:
-            self.Q[:] = self._const
-            self.Q[self._g_rows] = x[self._g_cols]
-        else:
-            self.Q[:] = self._const + np.bincount(self._g_rows, self._g_coef * x[self._g_cols],
-                                                   minlength=len(self.Q))
+        self._coords(x)
         for call in self._calls:
             call()
         for call in self._gate_calls:
