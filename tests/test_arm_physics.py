@@ -1,4 +1,6 @@
 """The composed arm: twist, its loss under load, gravity and coupling, from the energy."""
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -199,3 +201,55 @@ def test_interpreted_functions_have_their_repeated_subexpressions_merged(monkeyp
     x, pp = np.array([0.3, -1.2, 2.0]), np.array([0.5, 0.7])
     for a, b in zip(raw(x, pp), merged(x, pp)):
         assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_smallest_generalized_eigenvalue_is_the_pencils(monkeypatch):
+    """LAPACK's dsygst route gives the smallest λ of H z = λ M z as the full generalized
+    eigendecomposition does, and as numpy's fallback does; a metric that is not positive
+    definite is an error."""
+    from modarm.physics import modes
+    rng = np.random.default_rng(3)
+    for n in (5, 40, 111):
+        R = rng.normal(size=(n, n))
+        H = R + R.T                                 # indefinite
+        B = rng.normal(size=(n, n))
+        M = B @ B.T + n * np.eye(n)
+        w, _ = modes.generalized_eigh(H, M)
+        fast = modes.smallest_generalized_eigenvalue(H, M)
+        assert fast == pytest.approx(w[0], rel=1e-11, abs=1e-13)
+        monkeypatch.setattr(modes, "_SYGST", None)
+        assert modes.smallest_generalized_eigenvalue(H, M) == pytest.approx(w[0], rel=1e-11, abs=1e-13)
+        monkeypatch.undo()
+    with pytest.raises(np.linalg.LinAlgError):
+        modes.smallest_generalized_eigenvalue(np.eye(3), -np.eye(3))
+
+
+def test_the_positive_definite_test_by_lapack_agrees_with_the_eigenvalues():
+    """The stability test's Cholesky (LAPACK dpotrf at arm sizes): positive definite iff
+    the smallest eigenvalue is above the tolerance; NaN anywhere is never definite."""
+    from modarm.physics import newton as nw
+    rng = np.random.default_rng(5)
+    n = 111
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    for smallest, expected in ((1e-3, True), (-1e-6, False), (0.0, False)):
+        w = np.linspace(1.0, 50.0, n)
+        w[0] = smallest
+        H = (Q * w) @ Q.T
+        H = 0.5 * (H + H.T)
+        assert nw._positive_definite(H) is expected
+    H = np.eye(n)
+    H[7, 3] = H[3, 7] = np.nan
+    with np.errstate(all="ignore"):
+        assert nw._positive_definite(H) is False
+
+
+def test_the_backtracking_step_is_the_parabolas_minimiser_within_bounds():
+    """After a rejected step t the next trial is the minimiser of the parabola through
+    U(0), its slope and U(t), kept in [0.1 t, 0.5 t]; half of t where U(t) is not finite."""
+    from modarm.physics.newton import _shorter
+    # U(t) = U0 + slope t + c t²: the minimiser -slope / (2c)
+    assert _shorter(1.0, 0.0, -1.0 + 4.0, -1.0) == pytest.approx(1.0 / 8.0)
+    assert _shorter(1.0, 0.0, 1000.0, -1.0) == pytest.approx(0.1)     # far up: the lower bound
+    assert _shorter(1.0, 0.0, -0.9, -1.0) == pytest.approx(0.5)       # nearly linear: half
+    assert _shorter(0.5, 2.0, float("nan"), -1.0) == 0.25
+    assert _shorter(0.5, 2.0, float("inf"), -1.0) == 0.25

@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import SolverError
 from ..physics.full3d.arm import embed
 from .arm import Arm
-from ..physics.modes import generalized_eigh
+from ..physics.modes import generalized_eigh, smallest_generalized_eigenvalue
 from ..physics.newton import newton
 from .statics import ArmState, state_of
 
@@ -106,10 +106,7 @@ def min_eigenvalue(arm: Arm, state: ArmState) -> float:
     arm3, x3, p = in_3d(arm, state)
     model = arm3.model
     H = model.assembly(x3, p)[2]
-    C = np.linalg.cholesky(model.kinematics.metric(x3))
-    Ci = np.linalg.inv(C)
-    A = Ci @ H @ Ci.T
-    return float(np.linalg.eigvalsh(0.5 * (A + A.T))[0])
+    return smallest_generalized_eigenvalue(H, model.kinematics.metric(x3))
 
 
 def softest_modes(model, x3: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -22,24 +22,47 @@ _GETTERS = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads
             "openblas_get_num_threads64_", "openblas_get_num_threads")
 
 
-@functools.lru_cache(maxsize=1)
-def _openblas():
-    """(set, get) of the OpenBLAS numpy loaded, or None."""
+def _libraries():
+    """The OpenBLAS libraries numpy ships, loaded (ctypes handles)."""
     import numpy as np
     folders = [Path(np.__file__).resolve().parent.parent / "numpy.libs",
                Path(np.__file__).resolve().parent / ".dylibs"]
     for folder in folders:
         for lib in sorted(folder.glob("*openblas*")) if folder.is_dir() else ():
             try:
-                handle = ctypes.CDLL(str(lib))
+                yield ctypes.CDLL(str(lib))
             except OSError:
                 continue
-            setter = next((getattr(handle, n) for n in _SETTERS if hasattr(handle, n)), None)
-            getter = next((getattr(handle, n) for n in _GETTERS if hasattr(handle, n)), None)
-            if setter is not None and getter is not None:
-                setter.argtypes, setter.restype = [ctypes.c_int], None
-                getter.argtypes, getter.restype = [], ctypes.c_int
-                return setter, getter
+
+
+@functools.lru_cache(maxsize=1)
+def _openblas():
+    """(set, get) of the OpenBLAS numpy loaded, or None."""
+    for handle in _libraries():
+        setter = next((getattr(handle, n) for n in _SETTERS if hasattr(handle, n)), None)
+        getter = next((getattr(handle, n) for n in _GETTERS if hasattr(handle, n)), None)
+        if setter is not None and getter is not None:
+            setter.argtypes, setter.restype = [ctypes.c_int], None
+            getter.argtypes, getter.restype = [], ctypes.c_int
+            return setter, getter
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def lapack(routine: str, args: int):
+    """LAPACK's ``routine`` (e.g. ``"dposv"``) from numpy's OpenBLAS, as (function,
+    integer type), or None when not found (another numpy build: callers fall back to
+    numpy.linalg).  ``args``: its number of arguments, each passed as a pointer;
+    gfortran's hidden length of a character argument follows them (pass 1)."""
+    for handle in _libraries():
+        for name, int_t in ((f"scipy_{routine}_64_", ctypes.c_int64), (f"{routine}_64_", ctypes.c_int64),
+                            (f"scipy_{routine}_", ctypes.c_int32), (f"{routine}_", ctypes.c_int32)):
+            fn = getattr(handle, name, None)
+            if fn is None:
+                continue
+            fn.argtypes = [ctypes.c_void_p] * args + [ctypes.c_size_t]
+            fn.restype = None
+            return fn, int_t
     return None
 
 

@@ -19,6 +19,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from .blas import lapack
 from .compiled import Buffered, matrix
 
 try:   # numpy's LAPACK gufuncs without np.linalg's per-call error-state context (~2/3 of
@@ -29,35 +30,13 @@ except (ImportError, AttributeError):   # pragma: no cover - other numpy builds
     _solve, _cholesky = np.linalg.solve, np.linalg.cholesky
 
 
-def _find_posv():
-    """LAPACK's ``dposv`` (solve by Cholesky) from the OpenBLAS numpy ships, as
-    (function, integer type), or None.  numpy.linalg exposes only the LU solve, which
-    takes twice the arithmetic: a 111-coordinate 3D arm's Newton direction costs
-    ~95 us that way and ~55 by Cholesky (measured, one BLAS thread)."""
-    import ctypes
-    from pathlib import Path
-    root = Path(np.__file__).resolve().parent
-    for folder in (root.parent / "numpy.libs", root / ".dylibs"):
-        for lib in sorted(folder.glob("*openblas*")) if folder.is_dir() else ():
-            try:
-                handle = ctypes.CDLL(str(lib))
-            except OSError:
-                continue
-            for name, int_t in (("scipy_dposv_64_", ctypes.c_int64), ("dposv_64_", ctypes.c_int64),
-                                ("scipy_dposv_", ctypes.c_int32), ("dposv_", ctypes.c_int32)):
-                fn = getattr(handle, name, None)
-                if fn is None:
-                    continue
-                ptr = ctypes.POINTER(int_t)
-                # UPLO, N, NRHS, A, LDA, B, LDB, INFO and gfortran's hidden length of UPLO
-                fn.argtypes = [ctypes.c_char_p, ptr, ptr, ctypes.c_void_p, ptr, ctypes.c_void_p,
-                               ptr, ptr, ctypes.c_size_t]
-                fn.restype = None
-                return fn, int_t
-    return None
-
-
-_POSV = _find_posv()
+#: solve by Cholesky: numpy.linalg exposes only the LU solve, which takes twice the
+#: arithmetic (a 111-coordinate 3D arm's Newton direction: ~95 us that way, ~55 by
+#: Cholesky, measured with one BLAS thread).  UPLO, N, NRHS, A, LDA, B, LDB, INFO
+_POSV = lapack("dposv", 8)
+#: the Cholesky factorisation alone (the stability test): numpy's gufunc copies the
+#: matrix twice around it and zeroes a triangle.  UPLO, N, A, LDA, INFO
+_POTRF = lapack("dpotrf", 5)
 
 
 def _cholesky_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -74,6 +53,17 @@ def _cholesky_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     fn(b"L", ctypes.byref(size), ctypes.byref(one), a.ctypes.data, ctypes.byref(size),
        x.ctypes.data, ctypes.byref(size), ctypes.byref(info), 1)
     return x if info.value == 0 else None
+
+
+def _cholesky_ok(A: np.ndarray) -> bool:
+    """Whether the Cholesky factorisation of the symmetric ``A`` succeeds with a finite
+    factor; ``A`` is overwritten.  OpenBLAS's factorisation does not stop at a NaN pivot
+    (NaN <= 0 is false): the factor's diagonal is tested too."""
+    import ctypes
+    fn, int_t = _POTRF
+    size, info = int_t(A.shape[0]), int_t(0)
+    fn(b"L", ctypes.byref(size), A.ctypes.data, ctypes.byref(size), ctypes.byref(info), 1)
+    return info.value == 0 and bool(np.isfinite(A.diagonal()).all())
 
 
 GRAD_TOL = 1e-8       # scaled gradient norm (N) accepted as stationary
@@ -234,8 +224,10 @@ def _positive_definite(Hs: np.ndarray) -> bool:
     an eigendecomposition).  A failed factorisation leaves NaN on the diagonal; callers
     run inside ``np.errstate(all="ignore")`` so that it is not printed."""
     eps = PD_TOL * max(1.0, float(np.abs(Hs.diagonal()).max()))
-    shifted = Hs.copy()
+    shifted = np.array(Hs, float, order="C")
     shifted.flat[::len(Hs) + 1] -= eps
+    if _POTRF is not None and len(Hs) >= _CHOLESKY_MIN:
+        return _cholesky_ok(shifted)
     try:
         L = _cholesky(shifted)
     except np.linalg.LinAlgError:
@@ -285,6 +277,20 @@ def _verify(problem: Problem, x, U, g, H, iterations, method, message,
         message = (f"stationary but not a minimum: smallest Hessian eigenvalue "
                    f"{float(np.linalg.eigvalsh(Hs)[0]):.3e}")
     return Equilibrium(x, U, gn, Hs, iterations, status, method, message)
+
+
+def _shorter(t: float, U: float, Ut: float, slope: float) -> float:
+    """The next trial step of a backtracking line search after ``t`` was rejected: the
+    minimiser of the parabola through U (at 0, with the slope) and Ut (at t), kept within
+    [0.1 t, 0.5 t]; half of t where Ut is not finite.
+
+    A full Newton step from a state just out of strut contact lands deep in it (the
+    contact is not in the Hessian there) and raises U by thousands of N·mm: halving then
+    takes three or four evaluations to get back, the parabola one."""
+    curv = Ut - U - slope * t          # > 0 for a rejected step (slope < 0)
+    if not curv > 0 or not math.isfinite(curv):
+        return 0.5 * t
+    return min(0.5 * t, max(0.1 * t, -0.5 * slope * t * t / curv))
 
 
 #: below this size the ctypes call (~7 us) costs more than the LU solve saves (measured:
@@ -348,7 +354,7 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
             Ut, gt, Ht = evaluate(xt, p)
             if Ut <= U + 1e-4 * t * slope + slack:   # False for NaN too
                 break
-            t *= 0.5
+            t = _shorter(t, U, Ut, slope)
         else:
             return _verify(problem, x, U, g, H, it, "newton", "line search failed")
         x, U, g, H = xt, Ut, gt, Ht
@@ -501,8 +507,11 @@ def _newton_batch(problem, mapped, X0, P, max_iter):
             ok = Ut <= U[rows] + 1e-4 * t[pending] * slope[pending] + slack[pending]   # NaN: False
             acc = rows[ok]
             X[acc], U[acc], G[acc], H[acc] = Xt[ok], Ut[ok], Gt[ok], Ht[ok]
-            pending = pending[~ok]
-            t[pending] *= 0.5
+            rejected = ~ok
+            t[pending[rejected]] = [_shorter(float(ti), float(u0), float(ut), float(sl)) for ti, u0, ut, sl
+                                    in zip(t[pending[rejected]], U[rows[rejected]], Ut[rejected],
+                                           slope[pending[rejected]])]
+            pending = pending[rejected]
             if not len(pending):
                 break
         for i in stepping[pending]:   # line search failed

@@ -221,20 +221,18 @@ class Full3DKinematics(ArmKinematics):
         once) and every plate's bolt points, with the direction gauges as in
         :func:`~modarm.physics.full3d.geometry.vertex_metric`."""
         n = len(x)
-        M = np.zeros((n, n))
         Q = self._coords(x)
         Ls = {m.L for m in self.models}
         # one vectorised call for every module of one strut length (the same numbers)
-        Ms = g.vertex_metric(Q, Ls.pop()) if len(Ls) == 1 else \
-            [g.vertex_metric(q, m.L) for m, q in zip(self.models, Q)]
-        for amap, Mq, shared in zip(self.maps, Ms, self.shared_bottom):
+        Ms = np.array(g.vertex_metric(Q, Ls.pop()) if len(Ls) == 1 else
+                      [g.vertex_metric(q, m.L) for m, q in zip(self.models, Q)])
+        for Mq, shared in zip(Ms, self.shared_bottom):
             if shared:
                 Mq[g.P1, g.P1] -= np.eye(9)
-            A = amap.__dict__.get("_A")
-            if A is None or A.shape[1] != n:
-                amap(x)
-                A = amap.__dict__["_A"]
-            M += A.T @ Mq @ A
+        # Σ Aᵀ Mq A over the modules as one scatter of Mq's entries (the maps are a few
+        # entries per row: dense products cost ~0.4 ms on a 4-module arm)
+        sel, to, w = self._metric_scatter(n)
+        M = np.bincount(to, w * Ms.reshape(-1)[sel], minlength=n * n).reshape(n, n)
         for cols, offsets in self.plates:
             w = x[cols[3:6]]
             J = np.zeros((3 * len(offsets), 6))
@@ -246,6 +244,23 @@ class Full3DKinematics(ArmKinematics):
                     J[3 * k:3 * k + 3, 3 + j] = dR[j] @ o
             M[np.ix_(cols, cols)] += J.T @ J
         return M
+
+    def _metric_scatter(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(entries of the stacked module metrics, their places in the arm's n × n
+        metric, weights): M[c_i, c_j] += w_i w_j Mq[r_i, r_j] over each map's entries."""
+        cached = self.__dict__.get("_metric_plan")
+        if cached is None or cached[0] != n:
+            sel, to, w = [], [], []
+            size = g.N_COORDS
+            for k, amap in enumerate(self.maps):
+                r, c, cf = amap.rows, amap.cols, amap.coef
+                i, j = (a.ravel() for a in np.meshgrid(np.arange(len(r)), np.arange(len(r)),
+                                                       indexing="ij"))
+                sel.append(k * size * size + r[i] * size + r[j])
+                to.append(c[i] * n + c[j])
+                w.append(cf[i] * cf[j])
+            cached = self.__dict__["_metric_plan"] = (n, *(np.concatenate(a) for a in (sel, to, w)))
+        return cached[1:]
 
     def _coords(self, x) -> np.ndarray:
         """(k, 36): every module's coordinates, one product with the maps stacked (each
