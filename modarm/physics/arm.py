@@ -106,26 +106,36 @@ class AffineMap:
 
 
 class _Gather:
-    """y = A v + c for a sparse A given as (row, col, coef) triples, into a kept array:
-    a plain copy of entries where A only selects (unit weights, each row at most once,
-    no constant there), else one ``bincount``."""
+    """y = A v + c for a sparse A given as (row, col, coef) triples, into a kept array.
+
+    The rows that only select an entry of v (one unit weight, no constant) are copied;
+    the others are summed with one ``bincount`` over their entries, in the given order.
+    A 3D cap opener's strut pairs (1908 rows, 95 % of them selections) took 26 us as one
+    ``bincount``, ~9 this way."""
 
     def __init__(self, out: np.ndarray, rows, cols, coef, const):
-        self.rows, self.cols = np.asarray(rows, int), np.asarray(cols, int)
-        self.coef, self.const = np.asarray(coef, float), np.asarray(const, float)
+        rows, cols = np.asarray(rows, int), np.asarray(cols, int)
+        coef, const = np.asarray(coef, float), np.asarray(const, float)
         self.out = out          # written in place (compiled calls may be bound to it)
-        self.selection = (bool(np.all(self.coef == 1.0))
-                          and len(np.unique(self.rows)) == len(self.rows)
-                          and not np.any(self.const[self.rows]))
+        per_row = np.bincount(rows, minlength=len(out))
+        pick = (coef == 1.0) & (per_row[rows] == 1) & (const[rows] == 0.0)
+        self._sel_rows, self._sel_cols = rows[pick], cols[pick]
+        selected = np.zeros(len(out), bool)
+        selected[self._sel_rows] = True
+        self._rest = np.flatnonzero(~selected)          # summed rows (or constant only)
+        slot = np.full(len(out), -1)
+        slot[self._rest] = np.arange(len(self._rest))
+        self._rest_slot, self._rest_cols = slot[rows[~pick]], cols[~pick]
+        self._rest_coef, self._rest_const = coef[~pick], const[self._rest]
+        #: every row a selection: one copy, nothing summed
+        self.selection = not len(self._rest)
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
         out = self.out
-        if self.selection:
-            out[:] = self.const
-            out[self.rows] = v[self.cols]
-        else:
-            out[:] = self.const + np.bincount(self.rows, self.coef * v[self.cols],
-                                              minlength=len(out))
+        out[self._sel_rows] = v[self._sel_cols]
+        if not self.selection:
+            out[self._rest] = self._rest_const + np.bincount(
+                self._rest_slot, self._rest_coef * v[self._rest_cols], minlength=len(self._rest))
         return out
 
 
@@ -199,8 +209,22 @@ def _pair_functions():
     key = cache_key("strut-pair-contact")
     fgh = compiled("pair_contact_fgh", key, lambda: ca.Function(
         "pair_contact_fgh", [z, pp], [U, ca.densify(ca.gradient(U, z)), ca.densify(ca.hessian(U, z)[0])]))
-    dist = compiled("pair_distance", key, lambda: ca.Function("pair_distance", [z, pp[:2]], [d]))
-    return ca.Function("pair_contact_U", [z, pp], [U]), fgh, dist
+    dist_sx = ca.Function("pair_distance", [z, pp[:2]], [d])
+    dist = compiled("pair_distance", key, lambda: dist_sx)
+    return ca.Function("pair_contact_U", [z, pp], [U]), fgh, dist, dist_sx
+
+
+@functools.lru_cache(maxsize=16)
+def _pair_distances(k: int) -> ca.Function:
+    """The distances of ``k`` strut pairs in one compiled call: the pair's SX distance
+    mapped serially, so that the generated C loops over the pairs (the map of the compiled
+    one-pair Function costs CasADi's call overhead per pair: 159 pairs of a 3D cap opener
+    took 27-41 us that way, 13 us this way, the same numbers bit for bit)."""
+    from .compiled import cache_key, compiled
+    dist_sx = _pair_functions()[3]    # outside the build: no compilation inside another
+    name = f"pair_distances_{k}"
+    return compiled(name, cache_key("strut-pair-distances", k),
+                    lambda: dist_sx.map(name, "serial", k, [], []))
 
 
 class _PairSetEvaluator:
@@ -216,7 +240,6 @@ class _PairSetEvaluator:
         self.ps, self.n = ps, n
         k = len(ps.maps)
         self.k = k
-        dist = _pair_functions()[2]
         self.A = np.vstack([m.dense(n) for m in ps.maps]) if k else np.zeros((0, n))
         self.c = np.concatenate([m.const for m in ps.maps]) if k else np.zeros(0)
         # the same map as a gather (a few entries per row: far cheaper than A @ x)
@@ -227,7 +250,7 @@ class _PairSetEvaluator:
         self.P = ps.params.dense(n_params)
         self.Pc = ps.params.const
         width = max(k, 1)          # fixed for the arm: mapped over exactly its pairs
-        self._dist = Buffered(dist.map(width) if width > 1 else dist)
+        self._dist = Buffered(_pair_distances(width) if width > 1 else _pair_functions()[2])
         self.width = width
         self._dist.inputs[1].reshape(width, 2)[:k] = ps.lengths
         # per pair: its gradient and Hessian entries scattered into the arm's (bincount)
