@@ -10,6 +10,28 @@ os.environ.setdefault("CI", "true")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _prewarm_compiled():
+    """Compile the shipped arms' Functions in a second process while the tests run
+    (tests/prewarm.py); stopped at the end of the session.  ``MODARM_PREWARM=0``: off."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    if os.environ.get("MODARM_PREWARM", "1") == "0":
+        yield
+        return
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("prewarm.py"))],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    yield
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
 @pytest.fixture(scope="session")
 def materials():
     from modarm.config.materials import default_materials

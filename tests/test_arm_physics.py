@@ -1,5 +1,7 @@
 """The composed arm: twist, its loss under load, gravity and coupling, from the energy."""
 import math
+import os
+import time
 
 import casadi as ca
 import numpy as np
@@ -201,6 +203,66 @@ def test_interpreted_functions_have_their_repeated_subexpressions_merged(monkeyp
     x, pp = np.array([0.3, -1.2, 2.0]), np.array([0.5, 0.7])
     for a, b in zip(raw(x, pp), merged(x, pp)):
         assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+_LOCK_PROBE = r"""
+import sys, time, casadi as ca
+from modarm.physics import compiled as comp
+told = []
+def build():
+    time.sleep(float(sys.argv[1]))          # a slow compilation: the other process comes in
+    x = ca.SX.sym("x", 2)
+    return ca.Function("lock_probe", [x], [ca.sin(x[0]) * x[1]])
+f = comp.compiled("lock_probe", comp.cache_key("lock-probe-test"), build, on_compile=told.append)
+print("compiled" if told else "loaded", float(f([0.5, 2.0])))
+"""
+
+
+def test_two_processes_on_one_cache_compile_a_function_once(tmp_path):
+    """The cache's compile lock: of two processes that want the same Function at once,
+    one compiles it and the other waits and loads that shared object."""
+    import subprocess
+    import sys
+    env = {**os.environ, "MODARM_CACHE": str(tmp_path), "MODARM_JIT": "1"}
+    script = tmp_path / "probe.py"
+    script.write_text(_LOCK_PROBE)
+    first = subprocess.Popen([sys.executable, str(script), "2.0"], env=env, stdout=subprocess.PIPE, text=True)
+    lock = tmp_path / "jit" / "locks"
+    for _ in range(400):                      # the first holds the lock before the second starts
+        if lock.is_dir() and any(lock.iterdir()):
+            break
+        time.sleep(0.05)
+    second = subprocess.run([sys.executable, str(script), "0.0"], env=env, capture_output=True,
+                            text=True, timeout=120)
+    out_first = first.communicate(timeout=120)[0].split()
+    out_second = second.stdout.split()
+    assert out_first[0] == "compiled" and out_second[0] == "loaded", (out_first, out_second, second.stderr)
+    assert float(out_first[1]) == float(out_second[1]) == math.sin(0.5) * 2.0
+    assert len(list((tmp_path / "jit").glob("lock_probe_*.so"))) == 1
+
+
+def test_a_killed_compilation_does_not_block_the_next(tmp_path):
+    """The lock is the OS's: a process killed while compiling releases it, and the next
+    process compiles the Function itself."""
+    import signal
+    import subprocess
+    import sys
+    env = {**os.environ, "MODARM_CACHE": str(tmp_path), "MODARM_JIT": "1"}
+    script = tmp_path / "probe.py"
+    script.write_text(_LOCK_PROBE)
+    stuck = subprocess.Popen([sys.executable, str(script), "60"], env=env, stdout=subprocess.DEVNULL)
+    lock = tmp_path / "jit" / "locks"
+    for _ in range(400):
+        if lock.is_dir() and any(lock.iterdir()):
+            break
+        time.sleep(0.05)
+    stuck.send_signal(signal.SIGKILL)
+    stuck.wait(timeout=30)
+    t0 = time.monotonic()
+    nxt = subprocess.run([sys.executable, str(script), "0.0"], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert nxt.stdout.split()[0] == "compiled", nxt.stderr
+    assert time.monotonic() - t0 < 60
 
 
 def test_smallest_generalized_eigenvalue_is_the_pencils(monkeypatch):

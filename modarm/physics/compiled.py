@@ -13,10 +13,15 @@ Two helpers used by every model:
   bound once to its inputs and outputs, a few µs of overhead per call instead of tens
   (the DM conversions would dominate an 8-coordinate energy otherwise).
 
-Cache folder: ``$MODARM_CACHE`` or ``~/.cache/modarm``.
+Cache folder: ``$MODARM_CACHE`` or ``~/.cache/modarm``.  Processes sharing it (the
+workers of a sweep, a test run and its subprocesses) compile each Function once: a
+compilation holds an OS lock on its own lock file, and a process that wants the same
+Function waits for it and loads the result (the lock is released when its holder
+exits, whatever the reason).
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import inspect
@@ -25,6 +30,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from collections import OrderedDict
 from pathlib import Path
 from typing import Callable, Iterable
@@ -157,6 +163,52 @@ def _compile(name, key, build, on_compile, cc) -> ca.Function:
             return ca.external(name, str(lib))
         except RuntimeError:
             pass  # a damaged file: rebuild it
+    with _compile_lock(folder, lib.name) as waited:
+        if waited and lib.exists():     # another process compiled it meanwhile
+            try:
+                return ca.external(name, str(lib))
+            except RuntimeError:
+                pass
+        return _compile_unlocked(name, build, on_compile, cc, folder, lib)
+
+
+#: the longest a process waits for another's compilation of the same Function, s
+LOCK_WAIT_S = 900.0
+
+
+@contextlib.contextmanager
+def _compile_lock(folder: Path, lib_name: str):
+    """An exclusive OS lock (``flock``) on ``folder/locks/<lib_name>.lock`` for the
+    duration of one compilation; yields whether another process held it first (then
+    the shared object is probably there).  Where locks are not available (no
+    ``fcntl``, a file system without them) it only yields False."""
+    try:
+        import fcntl
+        (folder / "locks").mkdir(parents=True, exist_ok=True)
+        fd = os.open(folder / "locks" / f"{lib_name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except (ImportError, OSError):
+        yield False
+        return
+    try:
+        waited = False
+        deadline = time.monotonic() + LOCK_WAIT_S
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:             # released by its holder, or at its exit
+                waited = True
+                if time.monotonic() > deadline:
+                    break                       # never a deadlock: compile it here too
+                time.sleep(0.05)
+            except OSError:
+                break                           # no locks here: compile without
+        yield waited
+    finally:
+        os.close(fd)                            # releases the lock
+
+
+def _compile_unlocked(name, build, on_compile, cc, folder: Path, lib: Path) -> ca.Function:
     fn = build()
     if fn.name() != name:
         raise ValueError(f"compiled(): the built Function is named {fn.name()!r}, expected {name!r}")
