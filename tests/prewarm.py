@@ -37,6 +37,8 @@ def _steps():
 def main() -> int:
     import signal
     os.environ.setdefault("CI", "true")
+    # a Function the tests are compiling already is left to them: on to the next one
+    os.environ["MODARM_COMPILE_WAIT"] = "0"
     # stopped by conftest.py at the end of the session: unwind, so that a running gcc is
     # killed and its temporary folder removed
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))

@@ -206,37 +206,66 @@ def test_interpreted_functions_have_their_repeated_subexpressions_merged(monkeyp
 
 
 _LOCK_PROBE = r"""
-import sys, time, casadi as ca
+import os, sys, time, casadi as ca
 from modarm.physics import compiled as comp
 told = []
 def build():
-    time.sleep(float(sys.argv[1]))          # a slow compilation: the other process comes in
+    go = sys.argv[1]
+    while go != "-" and not os.path.exists(go):   # a slow compilation, held open by the test
+        time.sleep(0.02)
     x = ca.SX.sym("x", 2)
     return ca.Function("lock_probe", [x], [ca.sin(x[0]) * x[1]])
+print("ready", flush=True)
 f = comp.compiled("lock_probe", comp.cache_key("lock-probe-test"), build, on_compile=told.append)
-print("compiled" if told else "loaded", float(f([0.5, 2.0])))
+kind = "compiled" if told else "interpreted" if f.class_name() == "SXFunction" else "loaded"
+print(kind, float(f([0.5, 2.0])), flush=True)
 """
+
+
+def _lock_probe(tmp_path, go, **env):
+    import subprocess
+    import sys
+    script = tmp_path / "probe.py"
+    script.write_text(_LOCK_PROBE)
+    env = {**os.environ, "MODARM_CACHE": str(tmp_path), "MODARM_JIT": "1", **env}
+    proc = subprocess.Popen([sys.executable, str(script), str(go)], env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout.readline().strip() == "ready"
+    return proc
+
+
+def _holding_lock(tmp_path, timeout_s=60.0):
+    """Wait until a probe holds the compile lock of its Function."""
+    import fcntl
+    locks = tmp_path / "jit" / "locks"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for f in (locks.iterdir() if locks.is_dir() else ()):
+            with open(f) as fh:
+                try:
+                    fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    fcntl.flock(fh, fcntl.LOCK_UN)
+                except BlockingIOError:
+                    return
+        time.sleep(0.02)
+    raise AssertionError("no probe took the compile lock")
 
 
 def test_two_processes_on_one_cache_compile_a_function_once(tmp_path):
     """The cache's compile lock: of two processes that want the same Function at once,
-    one compiles it and the other waits and loads that shared object."""
-    import subprocess
-    import sys
-    env = {**os.environ, "MODARM_CACHE": str(tmp_path), "MODARM_JIT": "1"}
-    script = tmp_path / "probe.py"
-    script.write_text(_LOCK_PROBE)
-    first = subprocess.Popen([sys.executable, str(script), "2.0"], env=env, stdout=subprocess.PIPE, text=True)
-    lock = tmp_path / "jit" / "locks"
-    for _ in range(400):                      # the first holds the lock before the second starts
-        if lock.is_dir() and any(lock.iterdir()):
-            break
-        time.sleep(0.05)
-    second = subprocess.run([sys.executable, str(script), "0.0"], env=env, capture_output=True,
-                            text=True, timeout=120)
+    one compiles it and the other waits and loads that shared object; a background
+    warmer (MODARM_COMPILE_WAIT=0) does not wait: it takes the interpreted Function."""
+    go = tmp_path / "go"
+    first = _lock_probe(tmp_path, go)
+    _holding_lock(tmp_path)
+    warmer = _lock_probe(tmp_path, "-", MODARM_COMPILE_WAIT="0")
+    assert warmer.communicate(timeout=120)[0].split()[0] == "interpreted"
+    second = _lock_probe(tmp_path, "-")
+    time.sleep(0.5)                             # the second now waits for the lock
+    go.write_text("")
     out_first = first.communicate(timeout=120)[0].split()
-    out_second = second.stdout.split()
-    assert out_first[0] == "compiled" and out_second[0] == "loaded", (out_first, out_second, second.stderr)
+    out_second = second.communicate(timeout=120)[0].split()
+    assert out_first[0] == "compiled" and out_second[0] == "loaded", (out_first, out_second)
     assert float(out_first[1]) == float(out_second[1]) == math.sin(0.5) * 2.0
     assert len(list((tmp_path / "jit").glob("lock_probe_*.so"))) == 1
 
@@ -245,23 +274,14 @@ def test_a_killed_compilation_does_not_block_the_next(tmp_path):
     """The lock is the OS's: a process killed while compiling releases it, and the next
     process compiles the Function itself."""
     import signal
-    import subprocess
-    import sys
-    env = {**os.environ, "MODARM_CACHE": str(tmp_path), "MODARM_JIT": "1"}
-    script = tmp_path / "probe.py"
-    script.write_text(_LOCK_PROBE)
-    stuck = subprocess.Popen([sys.executable, str(script), "60"], env=env, stdout=subprocess.DEVNULL)
-    lock = tmp_path / "jit" / "locks"
-    for _ in range(400):
-        if lock.is_dir() and any(lock.iterdir()):
-            break
-        time.sleep(0.05)
+    stuck = _lock_probe(tmp_path, tmp_path / "never")
+    _holding_lock(tmp_path)
     stuck.send_signal(signal.SIGKILL)
     stuck.wait(timeout=30)
     t0 = time.monotonic()
-    nxt = subprocess.run([sys.executable, str(script), "0.0"], env=env, capture_output=True,
-                         text=True, timeout=120)
-    assert nxt.stdout.split()[0] == "compiled", nxt.stderr
+    nxt = _lock_probe(tmp_path, "-")
+    out, err = nxt.communicate(timeout=120)
+    assert out.split()[0] == "compiled", err
     assert time.monotonic() - t0 < 60
 
 

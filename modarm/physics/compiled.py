@@ -163,7 +163,10 @@ def _compile(name, key, build, on_compile, cc) -> ca.Function:
             return ca.external(name, str(lib))
         except RuntimeError:
             pass  # a damaged file: rebuild it
-    with _compile_lock(folder, lib.name) as waited:
+    wait = os.environ.get("MODARM_COMPILE_WAIT", "1") != "0"
+    with _compile_lock(folder, lib.name, wait) as waited:
+        if waited is None:              # another process compiles it and we do not wait
+            return shared_subexpressions(build())
         if waited and lib.exists():     # another process compiled it meanwhile
             try:
                 return ca.external(name, str(lib))
@@ -177,10 +180,12 @@ LOCK_WAIT_S = 900.0
 
 
 @contextlib.contextmanager
-def _compile_lock(folder: Path, lib_name: str):
+def _compile_lock(folder: Path, lib_name: str, wait: bool = True):
     """An exclusive OS lock (``flock``) on ``folder/locks/<lib_name>.lock`` for the
     duration of one compilation; yields whether another process held it first (then
-    the shared object is probably there).  Where locks are not available (no
+    the shared object is probably there), or None when it is held and ``wait`` is False
+    (``MODARM_COMPILE_WAIT=0``: a background warmer, tests/prewarm.py, moves on to the
+    next Function with the interpreted one).  Where locks are not available (no
     ``fcntl``, a file system without them) it only yields False."""
     try:
         import fcntl
@@ -197,6 +202,9 @@ def _compile_lock(folder: Path, lib_name: str):
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 break
             except BlockingIOError:             # released by its holder, or at its exit
+                if not wait:
+                    waited = None
+                    break
                 waited = True
                 if time.monotonic() > deadline:
                     break                       # never a deadlock: compile it here too
