@@ -234,6 +234,15 @@ def _lock_probe(tmp_path, go, **env):
     return proc
 
 
+def _rest(proc) -> tuple[str, str]:
+    """The probe's output after "ready" (read through the same buffered pipe that line
+    came from: ``communicate`` reads the raw pipe and would lose what is buffered)."""
+    out = proc.stdout.read()
+    err = proc.stderr.read()
+    proc.wait(timeout=120)
+    return out, err
+
+
 def _holding_lock(tmp_path, timeout_s=60.0):
     """Wait until a probe holds the compile lock of its Function."""
     import fcntl
@@ -259,12 +268,13 @@ def test_two_processes_on_one_cache_compile_a_function_once(tmp_path):
     first = _lock_probe(tmp_path, go)
     _holding_lock(tmp_path)
     warmer = _lock_probe(tmp_path, "-", MODARM_COMPILE_WAIT="0")
-    assert warmer.communicate(timeout=120)[0].split()[0] == "interpreted"
+    out, err = _rest(warmer)
+    assert out.split()[:1] == ["interpreted"], err
     second = _lock_probe(tmp_path, "-")
     time.sleep(0.5)                             # the second now waits for the lock
     go.write_text("")
-    out_first = first.communicate(timeout=120)[0].split()
-    out_second = second.communicate(timeout=120)[0].split()
+    out_first = _rest(first)[0].split()
+    out_second = _rest(second)[0].split()
     assert out_first[0] == "compiled" and out_second[0] == "loaded", (out_first, out_second)
     assert float(out_first[1]) == float(out_second[1]) == math.sin(0.5) * 2.0
     assert len(list((tmp_path / "jit").glob("lock_probe_*.so"))) == 1
@@ -280,8 +290,8 @@ def test_a_killed_compilation_does_not_block_the_next(tmp_path):
     stuck.wait(timeout=30)
     t0 = time.monotonic()
     nxt = _lock_probe(tmp_path, "-")
-    out, err = nxt.communicate(timeout=120)
-    assert out.split()[0] == "compiled", err
+    out, err = _rest(nxt)
+    assert out.split()[:1] == ["compiled"], err
     assert time.monotonic() - t0 < 60
 
 
