@@ -110,8 +110,8 @@ class _Gather:
 
     The rows that only select an entry of v (one unit weight, no constant) are copied;
     the others are summed with one ``bincount`` over their entries, in the given order.
-    A 3D cap opener's strut pairs (1908 rows, 95 % of them selections) took 26 us as one
-    ``bincount``, ~9 this way."""
+    A 3D cap opener's strut pairs (1908 rows, 95 % of them selections): 9.7 us as one
+    ``bincount``, 8.7 this way (the same numbers but for the sign of a zero)."""
 
     def __init__(self, out: np.ndarray, rows, cols, coef, const):
         rows, cols = np.asarray(rows, int), np.asarray(cols, int)

@@ -62,6 +62,8 @@ def smallest_generalized_eigenvalue(H: np.ndarray, M: np.ndarray) -> float:
         raise np.linalg.LinAlgError("the metric is not positive definite")
     sygst(ctypes.byref(one), b"L", ctypes.byref(size), A.ctypes.data, ctypes.byref(size),
           B.ctypes.data, ctypes.byref(size), ctypes.byref(info), 1)
+    if info.value != 0:                     # pragma: no cover - an argument LAPACK refuses
+        raise np.linalg.LinAlgError(f"dsygst failed (info {info.value})")
     return float(np.linalg.eigvalsh(A, UPLO="U")[0])
 
 
