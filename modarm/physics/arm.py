@@ -340,6 +340,9 @@ class _PairSetEvaluator:
         return U
 
 
+_UNSET = object()
+
+
 class Assembly:
     """(x, p) -> (U, ∇U, ∇²U) of a sum of pieces; see the module docstring."""
 
@@ -373,6 +376,8 @@ class Assembly:
         h_sel, h_to, h_w = [], [], []
         h_base = 0
         self._H_all = np.zeros(int(sum(s * s for s in sizes)))
+        self._offsets, self._sizes, self._p_off = offsets, sizes, p_off
+        self._h_base = np.concatenate([[0], np.cumsum([s * s for s in sizes])]).astype(int)
         for k, pc in enumerate(self.pieces):
             o, s = int(offsets[k]), sizes[k]
             buf, call = pc.fgh.buffer()
@@ -433,6 +438,16 @@ class Assembly:
         # for the gradient and one for the Hessian whatever is in contact
         self._gate_scatter = [g[6] for g in self._gates]
         self._scatters: dict[tuple, tuple] = {}
+        self._native: object = _UNSET
+
+    def native(self):
+        """The native kernel of this assembly (:mod:`modarm.physics.native`: the same
+        evaluation and Newton iteration in C, ~3x faster), or None where it does not
+        apply; made on first use."""
+        if self._native is _UNSET:
+            from .native import native_assembly
+            self._native = native_assembly(self)
+        return self._native
 
     #: sets of evaluated gated pieces whose scatter arrays are kept
     SCATTERS = 64
@@ -463,6 +478,15 @@ class Assembly:
         self._params(p)
 
     def __call__(self, x, p):
+        """(U, ∇U, ∇²U) at (x, p): by the native kernel where there is one, otherwise
+        :meth:`evaluate_python` (the same numbers to rounding)."""
+        native = self._native if self._native is not _UNSET else self.native()
+        if native is not None:
+            return native(x, p)
+        return self.evaluate_python(x, p)
+
+    def evaluate_python(self, x, p):
+        """(U, ∇U, ∇²U) at (x, p) in Python around the compiled pieces."""
         self.set_params(p)
         n = self.n
         self._coords(x)
@@ -641,7 +665,8 @@ class ArmModel:
         energy = None if self.family == "full3d" else self.assembly.energy_function
         return Problem(self.assembly, self.scale, self.length_ref, energy,
                        stop_tol=0.5 * GRAD_TOL, gauge=self.gauge,
-                       retract=None if self.directions is None else unit_directions(self.directions))
+                       retract=None if self.directions is None else unit_directions(self.directions),
+                       kernel=self.assembly.native)
 
     def module_params(self, k: int, p: np.ndarray) -> np.ndarray:
         """Module k's own parameter vector for arm parameters ``p``."""

@@ -51,12 +51,19 @@ def cache_dir() -> Path:
     return Path(os.environ.get("MODARM_CACHE") or Path.home() / ".cache" / "modarm") / "jit"
 
 
+#: physics sources that define no CasADi graph (the native kernel's loader): editing
+#: them must not recompile every Function
+_NO_GRAPH = frozenset({"native.py"})
+
+
 @functools.lru_cache(maxsize=1)
 def physics_digest() -> str:
     """SHA-256 of every source file of ``modarm.physics``: any change to a law or a
     geometry invalidates every cached shared object."""
     h = hashlib.sha256()
     for path in sorted(_PHYSICS.rglob("*.py")):
+        if path.relative_to(_PHYSICS).as_posix() in _NO_GRAPH:
+            continue
         h.update(path.relative_to(_PHYSICS).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -155,12 +162,31 @@ def compiled(name: str, key: str, build: Callable[[], ca.Function],
     return fn
 
 
+#: the shared object behind each loaded compiled Function (by the Function object's id,
+#: with the object itself kept so that the id is never reused): the native kernel
+#: (native.py) calls the same compiled code through CasADi's C API
+_LIBRARY: dict[int, tuple[ca.Function, str]] = {}
+
+
+def _external(name: str, lib: Path) -> ca.Function:
+    fn = ca.external(name, str(lib))
+    _LIBRARY[id(fn)] = (fn, str(lib))
+    return fn
+
+
+def library_of(fn: ca.Function) -> str | None:
+    """The shared object a Function returned by :func:`compiled` was loaded from, or None
+    (an interpreted Function: no compiler, ``MODARM_JIT=0``, a failed compilation)."""
+    entry = _LIBRARY.get(id(fn))
+    return entry[1] if entry is not None and entry[0] is fn else None
+
+
 def _compile(name, key, build, on_compile, cc) -> ca.Function:
     folder = cache_dir()
     lib = folder / f"{name}_{key}.so"
     if lib.exists():
         try:
-            return ca.external(name, str(lib))
+            return _external(name, lib)
         except RuntimeError:
             pass  # a damaged file: rebuild it
     wait = os.environ.get("MODARM_COMPILE_WAIT", "1") != "0"
@@ -169,7 +195,7 @@ def _compile(name, key, build, on_compile, cc) -> ca.Function:
             return shared_subexpressions(build())
         if waited and lib.exists():     # another process compiled it meanwhile
             try:
-                return ca.external(name, str(lib))
+                return _external(name, lib)
             except RuntimeError:
                 pass
         return _compile_unlocked(name, build, on_compile, cc, folder, lib)
@@ -236,7 +262,7 @@ def _compile_unlocked(name, build, on_compile, cc, folder: Path, lib: Path) -> c
     except (OSError, subprocess.SubprocessError):
         return shared_subexpressions(fn)     # interpreted after all
     try:
-        return ca.external(name, str(lib))
+        return _external(name, lib)
     except RuntimeError:
         return shared_subexpressions(fn)
 
@@ -306,5 +332,5 @@ def matrix(flat: np.ndarray, rows: int, cols: int) -> np.ndarray:
     return flat.reshape(cols, rows).T.copy()
 
 
-__all__ = ["compiled", "shared_subexpressions", "notify_compilation", "cache_key", "source_digest", "physics_digest", "Buffered", "matrix",
+__all__ = ["compiled", "library_of", "shared_subexpressions", "notify_compilation", "cache_key", "source_digest", "physics_digest", "Buffered", "matrix",
            "cache_dir", "CFLAGS"]

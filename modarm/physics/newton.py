@@ -143,6 +143,10 @@ class Problem:
         Applied to every Newton trial point: a linear step turns a direction a little
         off the unit sphere, which the stiff gauge then has to undo over several
         iterations (measured on the 3D cap opening: a third fewer evaluations).
+    kernel : callable or None
+        () -> the native kernel of ``evaluate`` or None (an arm's
+        :meth:`~modarm.physics.arm.Assembly.native`): Newton's iteration then runs in C
+        (:mod:`modarm.physics.native`) until it needs an eigen-shifted direction.
     """
 
     evaluate: Evaluate
@@ -153,6 +157,7 @@ class Problem:
     gauge: Callable[[np.ndarray], np.ndarray] | None = None
     fgh: ca.Function | None = None
     retract: Callable[[np.ndarray], np.ndarray] | None = None
+    kernel: Callable[[], object] | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
@@ -335,12 +340,32 @@ def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
 
 def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
     s, ss, _, _ = problem._scaling
-    evaluate = problem.evaluate
     retract = problem.retract
     stop = problem.stop_tol * problem.length_ref
     x = np.array(x0, float) if retract is None else retract(np.array(x0, float))
-    U, g, H = evaluate(x, p)
-    for it in range(1, max_iter + 1):
+    native = problem.kernel() if problem.kernel is not None and retract is None else None
+    if native is None:
+        U, g, H = problem.evaluate(x, p)
+        return _iterate(problem, x, U, g, H, p, 0, max_iter)
+    code, done, gmax, x, U, g, H = native.newton(x, p, max_iter, stop, s, ss, STEP_LIMIT,
+                                                 _CHOLESKY_MIN)
+    if code == 0:
+        return _verify(problem, x, U, g, H, done, "newton", "", gmax)
+    if code == 1:
+        return _verify(problem, x, U, g, H, done, "newton", "line search failed")
+    if code == 2:
+        return _verify(problem, x, U, g, H, max_iter, "newton",
+                       f"no convergence in {max_iter} iterations")
+    return _iterate(problem, x, U, g, H, p, done, max_iter)   # an eigen-shifted direction
+
+
+def _iterate(problem: Problem, x, U, g, H, p, done: int, max_iter: int) -> Equilibrium:
+    """Newton's iterations ``done + 1 ... max_iter`` from (x, U, g, H)."""
+    s, ss, _, _ = problem._scaling
+    evaluate = problem.evaluate
+    retract = problem.retract
+    stop = problem.stop_tol * problem.length_ref
+    for it in range(done + 1, max_iter + 1):
         gs = g * s
         gmax = np.abs(gs).max()
         if gmax < stop:

@@ -126,12 +126,16 @@ class C3Kinematics(ArmKinematics):
                 f"out (height {hs[worst]:.1f} mm); its strut contact cannot carry this load")
 
 
-def _chain_piece(masses: Sequence[float], payload_kg: float) -> tuple[ca.Function, ca.Function]:
-    """The arm-level terms of a C3 stack as a Function of (h_1..h_k, ψ_1..ψ_k)."""
-    k = len(masses)
+def _chain_piece(k: int) -> tuple[ca.Function, ca.Function]:
+    """The arm-level terms of a stack of ``k`` C3 modules as a Function of
+    (h_1..h_k, ψ_1..ψ_k), compiled once per k: the masses and the payload are
+    parameters (the arm's parameter map holds them as constants), so that every design
+    shares it."""
+    from ..compiled import cache_key, compiled
     q = ca.SX.sym("q", 2 * k)
-    p = ca.SX.sym("p", 5)      # gravity_z, force_z, torque_z, hold_stiffness, hold_angle
-    g_z, force_z, torque_z, k_hold, th_hold = (p[i] for i in range(5))
+    p = ca.SX.sym("p", 6 + k)  # gravity_z, force_z, torque_z, hold_stiffness, hold_angle,
+    g_z, force_z, torque_z, k_hold, th_hold = (p[i] for i in range(5))   # masses, payload
+    masses, payload_kg = p[5:5 + k], p[5 + k]
     h, psi = q[:k], q[k:]
     U, z_base = 0, 0
     for i in range(k):
@@ -143,8 +147,8 @@ def _chain_piece(masses: Sequence[float], payload_kg: float) -> tuple[ca.Functio
     # an object held at the tip (a cap that sticks): a torsional spring to its angle
     U += 0.5 * k_hold * (rot - th_hold) ** 2
     f = ca.Function("c3_chain_U", [q, p], [U])
-    fgh = ca.Function("c3_chain_fgh", [q, p], [U, ca.densify(ca.gradient(U, q)),
-                                              ca.densify(ca.hessian(U, q)[0])])
+    fgh = compiled("c3_chain_fgh", cache_key("c3-chain", k), lambda: ca.Function(
+        "c3_chain_fgh", [q, p], [U, ca.densify(ca.gradient(U, q)), ca.densify(ca.hessian(U, q)[0])]))
     return f, fgh
 
 
@@ -284,12 +288,13 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
                             imap, cparams, gate=gate))
     kin = C3Kinematics(slots, maps)
     k = len(slots)
-    chain_f, chain_fgh = _chain_piece([s.mass_kg for s in slots], payload_kg)
+    chain_f, chain_fgh = _chain_piece(k)
     cmap = AffineMap.build(2 * k, [(i, int(kin.h_idx[i]), 1.0) for i in range(k)]
                            + [(k + i, int(kin.psi_idx[i]), 1.0) for i in range(k)])
-    pmap = AffineMap.build(5, [(0, P["gravity"].start + 2, 1.0), (1, P["force"].start + 2, 1.0),
-                               (2, P["torque"].start + 2, 1.0), (2, P["axis_torque"].start, 1.0),
-                               (3, P["hold_stiffness"].start, 1.0), (4, P["hold_angle"].start, 1.0)])
+    pmap = AffineMap.build(6 + k, [(0, P["gravity"].start + 2, 1.0), (1, P["force"].start + 2, 1.0),
+                                   (2, P["torque"].start + 2, 1.0), (2, P["axis_torque"].start, 1.0),
+                                   (3, P["hold_stiffness"].start, 1.0), (4, P["hold_angle"].start, 1.0)],
+                           [0.0] * 5 + [s.mass_kg for s in slots] + [payload_kg])
     pieces.append(Piece("chain", chain_fgh, lambda: chain_f, cmap, pmap))
     assembly = Assembly(pieces, n, layout.size)
     extra_defaults = np.array([d for s in slots for d in s.model.extra.defaults], float)

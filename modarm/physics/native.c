@@ -1,0 +1,296 @@
+/* modarm's native arm kernel: an arm's energy assembled from its compiled pieces, and
+ * the damped Newton iteration of modarm/physics/newton.py, in C.
+ *
+ * The pieces are the CasADi-generated functions modarm already compiles (each piece's
+ * shared object, called through CasADi's C API); this file only does what Python did
+ * around them: the gather of every piece's coordinates, the calls, the contact gates,
+ * the scatter of gradients and Hessians, and Newton's direction, step limit and line
+ * search.  It is compiled once per machine (modarm/physics/native.py) and takes every
+ * arm's index arrays at run time: no arm-specific code is generated.
+ *
+ * Every operation is the one newton.py and arm.py's Assembly do, in the same order
+ * where the order decides a rounding (the scatter's sums); dot products and the energy
+ * sum are sequential here, which moves results by a few units in the last place.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef long long cint; /* casadi_int: checked against each piece's *_casadi_int_size */
+typedef int (*casadi_fn)(const double **arg, double **res, cint *iw, double *w, int mem);
+
+/* one compiled call: function, arg, res, iw, w (5 pointers) */
+static void call5(void *const *c)
+{
+    ((casadi_fn)c[0])((const double **)c[1], (double **)c[2], (cint *)c[3], (double *)c[4], 0);
+}
+
+/* An assembly (every field 8 bytes: mirrored by ctypes in native.py, in this order). */
+typedef struct {
+    int64_t n;                       /* arm coordinates */
+    /* the gather Q = A x + c: rows that only select an entry, and summed rows */
+    int64_t n_sel;
+    const int64_t *sel_rows, *sel_cols;
+    int64_t n_rest;
+    const int64_t *rest_rows;
+    const double *rest_const;
+    double *rest_acc;                /* n_rest */
+    int64_t n_terms;
+    const int64_t *term_slot, *term_cols;
+    const double *term_coef;
+    double *Q;
+    /* compiled calls, 5 pointers each */
+    int64_t n_calls;
+    void *const *calls;              /* pieces always evaluated */
+    int64_t n_gate_calls;
+    void *const *gate_calls;         /* distance tests of gated pieces */
+    int64_t n_gated;
+    const int64_t *gated_piece;      /* piece index of each gated piece */
+    double *const *gated_value;      /* its test value (> 0: evaluate it) */
+    void *const *gated_calls;        /* its call */
+    int64_t n_pieces;
+    double *U_pieces;
+    /* scatter: segment 0 the pieces always evaluated, segment 1 + j gated piece j */
+    const int64_t *g_from, *g_to;
+    const double *g_w;
+    const int64_t *g_seg;            /* n_gated + 2 offsets */
+    const int64_t *h_from, *h_to;
+    const double *h_w;
+    const int64_t *h_seg;
+    const double *G_pieces, *H_pieces;
+    /* outputs */
+    double *U;                       /* 1 */
+    double *G;                       /* n */
+    double *H;                       /* n * n, row-major */
+    int64_t *active;                 /* n_gated: the gated pieces evaluated, in order */
+    int64_t n_active;
+    int64_t evaluations;
+} asm_t;
+
+static void scatter(const asm_t *a, int64_t seg)
+{
+    for (int64_t e = a->g_seg[seg]; e < a->g_seg[seg + 1]; e++)
+        a->G[a->g_to[e]] += a->G_pieces[a->g_from[e]] * a->g_w[e];
+    for (int64_t e = a->h_seg[seg]; e < a->h_seg[seg + 1]; e++)
+        a->H[a->h_to[e]] += a->H_pieces[a->h_from[e]] * a->h_w[e];
+}
+
+/* (U, G, H) at x into a->U, a->G, a->H. */
+int modarm_asm_eval(asm_t *a, const double *x)
+{
+    int64_t n = a->n;
+    for (int64_t i = 0; i < a->n_sel; i++)
+        a->Q[a->sel_rows[i]] = x[a->sel_cols[i]];
+    if (a->n_rest) {
+        memset(a->rest_acc, 0, (size_t)a->n_rest * sizeof(double));
+        for (int64_t j = 0; j < a->n_terms; j++)
+            a->rest_acc[a->term_slot[j]] += a->term_coef[j] * x[a->term_cols[j]];
+        for (int64_t i = 0; i < a->n_rest; i++)
+            a->Q[a->rest_rows[i]] = a->rest_const[i] + a->rest_acc[i];
+    }
+    for (int64_t k = 0; k < a->n_calls; k++)
+        call5(a->calls + 5 * k);
+    for (int64_t k = 0; k < a->n_gate_calls; k++)
+        call5(a->gate_calls + 5 * k);
+    a->n_active = 0;
+    for (int64_t j = 0; j < a->n_gated; j++) {
+        if (*a->gated_value[j] > 0) {
+            call5(a->gated_calls + 5 * j);
+            a->active[a->n_active++] = j;
+        } else {
+            a->U_pieces[a->gated_piece[j]] = 0.0; /* exactly zero here */
+        }
+    }
+    double U = 0.0;
+    for (int64_t k = 0; k < a->n_pieces; k++)
+        U += a->U_pieces[k];
+    *a->U = U;
+    memset(a->G, 0, (size_t)n * sizeof(double));
+    memset(a->H, 0, (size_t)(n * n) * sizeof(double));
+    scatter(a, 0);
+    for (int64_t i = 0; i < a->n_active; i++)
+        scatter(a, 1 + a->active[i]);
+    a->evaluations++;
+    return 0;
+}
+
+/* LAPACK, 32- or 64-bit integers (numpy's OpenBLAS decides) */
+typedef void (*gesv32_t)(const int32_t *, const int32_t *, double *, const int32_t *, int32_t *,
+                         double *, const int32_t *, int32_t *);
+typedef void (*gesv64_t)(const int64_t *, const int64_t *, double *, const int64_t *, int64_t *,
+                         double *, const int64_t *, int64_t *);
+typedef void (*posv32_t)(const char *, const int32_t *, const int32_t *, double *, const int32_t *,
+                         double *, const int32_t *, int32_t *, size_t);
+typedef void (*posv64_t)(const char *, const int64_t *, const int64_t *, double *, const int64_t *,
+                         double *, const int64_t *, int64_t *, size_t);
+
+/* Newton's settings, work space and result (every field 8 bytes, mirrored in native.py) */
+typedef struct {
+    const double *s;                 /* n: coordinate scale */
+    const double *ss;                /* n * n: outer(s, s) */
+    double stop;                     /* on max |s * g| */
+    int64_t max_iter;
+    double step_limit;
+    int64_t chol_min;                /* Cholesky solve from this size up */
+    void *gesv, *posv;               /* LAPACK (posv may be NULL) */
+    int64_t lapack64;
+    /* work, n or n * n each */
+    double *xt, *dz, *dx, *gs, *A, *ipiv;
+    /* the state: in x (start), out x, U, g, H */
+    double *x, *U, *g, *H;
+    /* result */
+    int64_t code, iterations;
+    double gmax;
+} newton_t;
+
+enum { CONVERGED = 0, LINE_SEARCH_FAILED = 1, NO_CONVERGENCE = 2, DIRECTION_IN_PYTHON = 3 };
+
+static int solve_lu(newton_t *w, int64_t n)
+{
+    /* A z = gs with A = Hs copied column-major (as numpy's solve passes it) */
+    if (w->lapack64) {
+        int64_t nn = n, one = 1, info = 0;
+        ((gesv64_t)w->gesv)(&nn, &one, w->A, &nn, (int64_t *)w->ipiv, w->dz, &nn, &info);
+        return info == 0;
+    }
+    int32_t nn = (int32_t)n, one = 1, info = 0;
+    ((gesv32_t)w->gesv)(&nn, &one, w->A, &nn, (int32_t *)w->ipiv, w->dz, &nn, &info);
+    return info == 0;
+}
+
+static int solve_cholesky(newton_t *w, int64_t n)
+{
+    if (w->lapack64) {
+        int64_t nn = n, one = 1, info = 0;
+        ((posv64_t)w->posv)("L", &nn, &one, w->A, &nn, w->dz, &nn, &info, 1);
+        return info == 0;
+    }
+    int32_t nn = (int32_t)n, one = 1, info = 0;
+    ((posv32_t)w->posv)("L", &nn, &one, w->A, &nn, w->dz, &nn, &info, 1);
+    return info == 0;
+}
+
+/* The scaled Newton direction into w->dz; 0 when newton.py must choose it (H singular
+ * or indefinite: its eigen-shifted direction). */
+static int direction(newton_t *w, int64_t n)
+{
+    int ok = 0;
+    if (w->posv && n >= w->chol_min) {
+        memcpy(w->A, w->H, (size_t)(n * n) * sizeof(double));   /* Hs, symmetric */
+        for (int64_t i = 0; i < n * n; i++)
+            w->A[i] *= w->ss[i];
+        memcpy(w->dz, w->gs, (size_t)n * sizeof(double));
+        ok = solve_cholesky(w, n);
+    }
+    if (!ok) {
+        for (int64_t i = 0; i < n; i++)
+            for (int64_t j = 0; j < n; j++)
+                w->A[j * n + i] = w->H[i * n + j] * w->ss[i * n + j];
+        memcpy(w->dz, w->gs, (size_t)n * sizeof(double));
+        if (!solve_lu(w, n))
+            return 0;
+    }
+    double slope = 0.0;
+    for (int64_t i = 0; i < n; i++) {
+        w->dz[i] = -w->dz[i];
+        slope += w->gs[i] * w->dz[i];
+    }
+    if (!(slope < 0))                /* false for NaN too */
+        return 0;
+    double big = 0.0;
+    for (int64_t i = 0; i < n; i++) {
+        double v = fabs(w->dz[i]);
+        if (!(v <= big))
+            big = v;
+    }
+    if (big > w->step_limit) {
+        double f = w->step_limit / big;
+        for (int64_t i = 0; i < n; i++)
+            w->dz[i] *= f;
+    }
+    return 1;
+}
+
+/* newton.py's _shorter */
+static double shorter(double t, double U, double Ut, double slope)
+{
+    double curv = Ut - U - slope * t;
+    if (!(curv > 0) || !isfinite(curv))
+        return 0.5 * t;
+    double v = -0.5 * slope * t * t / curv;
+    if (!(v >= 0.1 * t))
+        v = 0.1 * t;
+    if (v > 0.5 * t)
+        v = 0.5 * t;
+    return v;
+}
+
+static double gmax_of(const newton_t *w, int64_t n)
+{
+    double m = 0.0;
+    for (int64_t i = 0; i < n; i++) {
+        double v = fabs(w->g[i] * w->s[i]);
+        if (!(v <= m))               /* NaN propagates, as numpy's max */
+            m = v;
+    }
+    return m;
+}
+
+/* newton.py's _newton from w->x: the result in w->x, U, g, H, code, iterations, gmax.
+ * DIRECTION_IN_PYTHON: newton.py continues from that state after ``iterations``. */
+int modarm_newton(asm_t *a, newton_t *w)
+{
+    int64_t n = a->n;
+    size_t vec = (size_t)n * sizeof(double), mat = (size_t)(n * n) * sizeof(double);
+    modarm_asm_eval(a, w->x);
+    *w->U = *a->U;
+    memcpy(w->g, a->G, vec);
+    memcpy(w->H, a->H, mat);
+    for (int64_t it = 1; it <= w->max_iter; it++) {
+        w->gmax = gmax_of(w, n);
+        if (w->gmax < w->stop) {
+            w->code = CONVERGED;
+            w->iterations = it - 1;
+            return 0;
+        }
+        for (int64_t i = 0; i < n; i++)
+            w->gs[i] = w->g[i] * w->s[i];
+        if (!direction(w, n)) {
+            w->code = DIRECTION_IN_PYTHON;
+            w->iterations = it - 1;
+            return 0;
+        }
+        double slope = 0.0, U = *w->U;
+        for (int64_t i = 0; i < n; i++) {
+            w->dx[i] = w->dz[i] * w->s[i];
+            slope += w->g[i] * w->dx[i];
+        }
+        double slack = 1e-12 * (fabs(U) > 1.0 ? fabs(U) : 1.0);
+        double t = 1.0;
+        int accepted = 0;
+        for (int ls = 0; ls < 30; ls++) {
+            for (int64_t i = 0; i < n; i++)
+                w->xt[i] = w->x[i] + t * w->dx[i];
+            modarm_asm_eval(a, w->xt);
+            double Ut = *a->U;
+            if (Ut <= U + 1e-4 * t * slope + slack) {   /* false for NaN too */
+                accepted = 1;
+                break;
+            }
+            t = shorter(t, U, Ut, slope);
+        }
+        if (!accepted) {
+            w->code = LINE_SEARCH_FAILED;
+            w->iterations = it;
+            return 0;
+        }
+        memcpy(w->x, w->xt, vec);
+        *w->U = *a->U;
+        memcpy(w->g, a->G, vec);
+        memcpy(w->H, a->H, mat);
+    }
+    w->gmax = gmax_of(w, n);
+    w->code = NO_CONVERGENCE;
+    w->iterations = w->max_iter;
+    return 0;
+}
