@@ -112,3 +112,29 @@ def test_no_native_kernel_without_compiled_pieces_or_for_pair_sets(cap_arm, monk
     assert native.native_assembly(A) is not None
     arm3 = load_arm("arms/cap_opener.yaml", model="3d")
     assert arm3.model.assembly.pair_sets and native.native_assembly(arm3.model.assembly) is None
+
+
+def test_native_dynamic_step_is_the_python_one(cap_arm):
+    """The dynamic step in C (native.c: modarm_dyn_step) against the Python step from
+    the same states: a damped arm under a pressure step, contact on and off."""
+    from modarm.arm.dynamics import ArmDynamics
+    from modarm.physics.dynamics import DynamicState, VariationalIntegrator
+    dyn = ArmDynamics(cap_arm)
+    fast = dyn.integrator
+    slow = VariationalIntegrator(cap_arm.model, dyn.Mv, dyn.elements, use_native=False)
+    assert fast.damped
+    rest = cap_arm.solve({g: 0.0 for g in cap_arm.group_names})
+    p = cap_arm.params({g: 0.35 for g in cap_arm.group_names}, torque_nmm=5.0)
+    st = DynamicState(0.0, rest.x.copy(), np.zeros(cap_arm.model.n))
+    worst_x = worst_mu = 0.0
+    for _ in range(40):
+        a = slow.step(st, p, 0.002)
+        fast._last = None                   # its geometry from the same state as the slow one's
+        b = fast.step(st, p, 0.002)
+        worst_x = max(worst_x, float(np.abs(b.x - a.x).max()))
+        worst_mu = max(worst_mu, float(np.abs(b.mu - a.mu).max() / max(1.0, np.abs(a.mu).max())))
+        st = a
+    assert fast._native is not None and slow._native is None
+    assert fast.iterations == slow.iterations
+    assert float(np.abs(st.x - rest.x).max()) > 1.0     # it moved
+    assert worst_x < 1e-9 and worst_mu < 1e-9

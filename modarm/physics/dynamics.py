@@ -46,6 +46,8 @@ import numpy as np
 from .newton import _solve
 from .topology import STRUTS, THREAD_INDEX, VERTEX_INDEX
 
+_UNSET = object()
+
 #: share of a module's mass in its 12 strut ends (an assumption, see the module docstring)
 END_MASS_FRACTION = 0.3
 #: the Jacobians' size up to which the geometry is compiled to C (the 4-module C3 arm
@@ -166,7 +168,7 @@ class VariationalIntegrator:
     #: (the arm's forces are 1–100 N; 1e-6 N leaves the motion to ~1e-9 mm per step)
     TOL = 1e-6
 
-    def __init__(self, model, Mv: np.ndarray, elements: Elements):
+    def __init__(self, model, Mv: np.ndarray, elements: Elements, use_native: bool = True):
         # masses in kg, lengths in mm, energy in N·mm: the kinetic energy in N·mm is
         # ½ V̇ᵀ (1e-3 M_v) V̇ with V̇ in mm/s (kg·mm²/s² = 1e-3 N·mm)
         self.model, self.Mv, self.el = model, KG_TO_NS2_PER_MM * Mv, elements
@@ -186,6 +188,9 @@ class VariationalIntegrator:
         # starts there, and the tick's pneumatics and telemetry measure it (the array is
         # the step's own, never changed in place: recognised by identity)
         self._last: tuple | None = None
+        #: the step in C (:class:`~modarm.physics.native.NativeDynamics`) or None, made at
+        #: the first step; ``use_native=False`` keeps the Python step (tests compare)
+        self._native: object = _UNSET if use_native else None
 
     def geometry(self, x: np.ndarray):
         """(V, J, l, J_l) at x: the stacked vertices, their Jacobian, the threads' and
@@ -246,8 +251,22 @@ class VariationalIntegrator:
         """One step of length h with the parameters ``p_mid`` (the loads at the step's
         middle).  Raises ArithmeticError when Newton does not converge."""
         x0, mu0 = st.x, st.mu
-        V0, J0, l0, Jl0 = self.geometry(x0)
+        geo0 = self.geometry(x0)
         x1 = self.predict(st, h)
+        if self._native is _UNSET:
+            from .native import native_dynamics
+            self._native = native_dynamics(self)
+        if self._native is not None:     # the same step in C (native.c), to rounding
+            code, it, err, x1, mu1, geo, _ = self._native.step(x0, mu0, geo0, x1, p_mid, h, max_iter)
+            if code == 1:
+                raise ArithmeticError("the dynamic step's Newton matrix is singular")
+            if code == 2:
+                raise ArithmeticError(f"the dynamic step did not converge (residual {err:.2e} N)")
+            self._last = (x1, geo)
+            self.iterations += it
+            self.steps += 1
+            return DynamicState(st.t + h, x1, mu1, x0, st.x_prev, h, st.h)
+        V0, J0, l0, Jl0 = geo0
         A0 = self._times_mass(J0).T               # (n, 3N): J0ᵀ M_v
         s, L = self.s, self.L
         damped, c = self.damped, self.el.c

@@ -294,3 +294,232 @@ int modarm_newton(asm_t *a, newton_t *w)
     w->iterations = w->max_iter;
     return 0;
 }
+
+/* ------------------------------------------------------------------------------------
+ * One step of modarm/physics/dynamics.py's variational midpoint integrator
+ * (VariationalIntegrator.step): the residual, Newton's matrix with its kinetic and
+ * damping parts made once at the predictor, the LU solve, the step limit and the
+ * backtracking on the residual, and the new momentum.
+ * ------------------------------------------------------------------------------------ */
+typedef void (*gemm32_t)(const char *, const char *, const int32_t *, const int32_t *,
+                         const int32_t *, const double *, const double *, const int32_t *,
+                         const double *, const int32_t *, const double *, double *,
+                         const int32_t *, size_t, size_t);
+typedef void (*gemm64_t)(const char *, const char *, const int64_t *, const int64_t *,
+                         const int64_t *, const double *, const double *, const int64_t *,
+                         const double *, const int64_t *, const double *, double *,
+                         const int64_t *, size_t, size_t);
+
+/* the geometry at one configuration: vertices, their Jacobian transposed (n x nv,
+ * row-major: the compiled call's column-major J), lengths, their Jacobian transposed */
+typedef struct {
+    double *V, *JT, *l, *JlT, *g, *H, *imp;
+} dyn_parts_t;
+
+typedef struct {
+    int64_t n, nv, ne;
+    double h, tol, L;
+    int64_t max_iter, damped;
+    const double *s, *c;                    /* n, ne */
+    int64_t ms_nnz;                         /* M_s (vertices x vertices), N·s²/mm */
+    const int64_t *ms_row, *ms_col;
+    const double *ms_val;
+    void *const *geo_call;                  /* 5 pointers: x -> V, J, l, J_l */
+    double *geo_x, *geo_V, *geo_J, *geo_l, *geo_Jl;
+    void *gemm, *gesv;
+    int64_t lapack64;
+    const double *x0, *mu0, *V0, *J0T, *l0, *Jl0T;   /* the step's start */
+    double *x1;                                       /* in: predictor; out: the answer */
+    double *mu1;                                      /* out */
+    dyn_parts_t out;                                  /* out: the parts at x1 */
+    /* work */
+    double *A0, *xm, *R, *Rt, *dx, *xt, *K0, *K, *ipiv, *S, *W, *dV, *cl;
+    dyn_parts_t pa, pb;
+    int64_t code, iterations, evaluations;
+    double err;
+} dyn_t;
+
+static void gemm_tn(const dyn_t *d, int64_t m, int64_t n, int64_t k, double alpha,
+                    const double *A, int64_t lda, const double *B, int64_t ldb, double beta,
+                    double *C, int64_t ldc)
+{   /* C (m x n, column-major) = alpha A^T B + beta C, A (k x m), B (k x n) column-major */
+    if (d->lapack64) {
+        int64_t mm = m, nn = n, kk = k, la = lda, lb = ldb, lc = ldc;
+        ((gemm64_t)d->gemm)("T", "N", &mm, &nn, &kk, &alpha, A, &la, B, &lb, &beta, C, &lc, 1, 1);
+    } else {
+        int32_t mm = (int32_t)m, nn = (int32_t)n, kk = (int32_t)k, la = (int32_t)lda,
+                lb = (int32_t)ldb, lc = (int32_t)ldc;
+        ((gemm32_t)d->gemm)("T", "N", &mm, &nn, &kk, &alpha, A, &la, B, &lb, &beta, C, &lc, 1, 1);
+    }
+}
+
+/* y (nv) = M_v v: M_v = M_s (x) I_3 */
+static void times_mass(const dyn_t *d, const double *v, double *y)
+{
+    memset(y, 0, (size_t)d->nv * sizeof(double));
+    for (int64_t e = 0; e < d->ms_nnz; e++) {
+        const double w = d->ms_val[e];
+        const int64_t r = 3 * d->ms_row[e], c = 3 * d->ms_col[e];
+        y[r] += w * v[c];
+        y[r + 1] += w * v[c + 1];
+        y[r + 2] += w * v[c + 2];
+    }
+}
+
+/* the residual at x1 into R, the parts into P */
+static void dyn_residual(asm_t *a, dyn_t *d, const double *x1, double *R, dyn_parts_t *P)
+{
+    const int64_t n = d->n, nv = d->nv, ne = d->ne;
+    const double h = d->h;
+    memcpy(d->geo_x, x1, (size_t)n * sizeof(double));
+    call5(d->geo_call);
+    memcpy(P->V, d->geo_V, (size_t)nv * sizeof(double));
+    memcpy(P->JT, d->geo_J, (size_t)(nv * n) * sizeof(double));
+    memcpy(P->l, d->geo_l, (size_t)ne * sizeof(double));
+    memcpy(P->JlT, d->geo_Jl, (size_t)(ne * n) * sizeof(double));
+    for (int64_t i = 0; i < n; i++)
+        d->xm[i] = 0.5 * (d->x0[i] + x1[i]);
+    modarm_asm_eval(a, d->xm);
+    memcpy(P->g, a->G, (size_t)n * sizeof(double));
+    memcpy(P->H, a->H, (size_t)(n * n) * sizeof(double));
+    for (int64_t j = 0; j < nv; j++)
+        d->dV[j] = P->V[j] - d->V0[j];
+    for (int64_t k = 0; k < n; k++) {
+        const double *row = d->A0 + k * nv;
+        double acc = 0.0;
+        for (int64_t j = 0; j < nv; j++)
+            acc += row[j] * d->dV[j];
+        R[k] = d->mu0[k] - acc / h - 0.5 * h * P->g[k];
+    }
+    if (d->damped) {
+        for (int64_t e = 0; e < ne; e++)
+            d->cl[e] = d->c[e] * ((P->l[e] - d->l0[e]) / h);
+        for (int64_t k = 0; k < n; k++) {
+            const double *r0 = d->Jl0T + k * ne, *r1 = P->JlT + k * ne;
+            double a0 = 0.0, a1 = 0.0;
+            for (int64_t e = 0; e < ne; e++) {
+                a0 += r0[e] * d->cl[e];
+                a1 += r1[e] * d->cl[e];
+            }
+            P->imp[k] = 0.5 * (a0 + a1);
+            R[k] -= 0.5 * h * P->imp[k];
+        }
+    }
+    d->evaluations++;
+}
+
+static double dyn_err(const dyn_t *d, const double *R)
+{
+    double m = 0.0;
+    for (int64_t i = 0; i < d->n; i++) {
+        double v = fabs(d->s[i] * R[i]);
+        if (!(v <= m))
+            m = v;
+    }
+    return m / (d->h * d->L);
+}
+
+enum { DYN_OK = 0, DYN_SINGULAR = 1, DYN_NO_CONVERGENCE = 2 };
+
+int modarm_dyn_step(asm_t *a, dyn_t *d)
+{
+    const int64_t n = d->n, nv = d->nv, ne = d->ne;
+    const double h = d->h;
+    /* A0 = J0^T M_v (n x nv, row-major): row k is M_v times J0's column k */
+    for (int64_t k = 0; k < n; k++)
+        times_mass(d, d->J0T + k * nv, d->A0 + k * nv);
+    dyn_parts_t *cur = &d->pa, *tri = &d->pb;
+    dyn_residual(a, d, d->x1, d->R, cur);
+    double err = dyn_err(d, d->R);
+    int have_K0 = 0;
+    int64_t it;
+    d->code = DYN_NO_CONVERGENCE;
+    for (it = 1; it <= d->max_iter; it++) {
+        if (err < d->tol) {
+            d->code = DYN_OK;
+            break;
+        }
+        if (!have_K0) {
+            /* K0 = -(A0 J1) / h, column-major: A0's memory is A0^T (nv x n), J1's is J1 */
+            gemm_tn(d, n, n, nv, -1.0 / h, d->A0, nv, cur->JT, nv, 0.0, d->K0, n);
+            if (d->damped) {
+                for (int64_t k = 0; k < n; k++)
+                    for (int64_t e = 0; e < ne; e++) {
+                        d->S[k * ne + e] = 0.5 * (d->Jl0T[k * ne + e] + cur->JlT[k * ne + e]);
+                        d->W[k * ne + e] = d->c[e] * cur->JlT[k * ne + e];
+                    }
+                gemm_tn(d, n, n, ne, -0.5, d->S, ne, d->W, ne, 1.0, d->K0, n);
+            }
+            have_K0 = 1;
+        }
+        for (int64_t i = 0; i < n * n; i++)     /* H symmetric: either layout */
+            d->K[i] = d->K0[i] - 0.25 * h * cur->H[i];
+        for (int64_t i = 0; i < n; i++)
+            d->dx[i] = -d->R[i];
+        int ok;
+        if (d->lapack64) {
+            int64_t nn = n, one = 1, info = 0;
+            ((gesv64_t)d->gesv)(&nn, &one, d->K, &nn, (int64_t *)d->ipiv, d->dx, &nn, &info);
+            ok = info == 0;
+        } else {
+            int32_t nn = (int32_t)n, one = 1, info = 0;
+            ((gesv32_t)d->gesv)(&nn, &one, d->K, &nn, (int32_t *)d->ipiv, d->dx, &nn, &info);
+            ok = info == 0;
+        }
+        double big = 0.0;
+        for (int64_t i = 0; i < n; i++) {
+            if (!isfinite(d->dx[i]))
+                ok = 0;
+            double v = fabs(d->dx[i] / d->s[i]);
+            if (v > big)
+                big = v;
+        }
+        if (!ok) {
+            d->code = DYN_SINGULAR;
+            break;
+        }
+        if (big > 0.1)
+            for (int64_t i = 0; i < n; i++)
+                d->dx[i] *= 0.1 / big;
+        double t = 1.0, err_t = err;
+        for (int ls = 0; ls < 12; ls++) {
+            for (int64_t i = 0; i < n; i++)
+                d->xt[i] = d->x1[i] + t * d->dx[i];
+            dyn_residual(a, d, d->xt, d->Rt, tri);
+            err_t = dyn_err(d, d->Rt);
+            if (err_t < (1.0 - 1e-4 * t) * err || err_t < d->tol)
+                break;
+            t *= 0.5;
+        }
+        for (int64_t i = 0; i < n; i++)
+            d->x1[i] = d->x1[i] + t * d->dx[i];
+        memcpy(d->R, d->Rt, (size_t)n * sizeof(double));
+        dyn_parts_t *sw = cur;
+        cur = tri;
+        tri = sw;
+        err = err_t;
+    }
+    d->err = err;
+    d->iterations = it;
+    if (d->code != DYN_OK)
+        return 0;
+    /* mu1 = J1^T M_v (V1 - V0) / h - h/2 g - h/2 imp */
+    for (int64_t j = 0; j < nv; j++)
+        d->dV[j] = cur->V[j] - d->V0[j];
+    times_mass(d, d->dV, d->xt);            /* xt is nv long too (see native.py) */
+    for (int64_t k = 0; k < n; k++) {
+        const double *row = cur->JT + k * nv;
+        double acc = 0.0;
+        for (int64_t j = 0; j < nv; j++)
+            acc += row[j] * d->xt[j];
+        d->mu1[k] = acc / h - 0.5 * h * cur->g[k];
+        if (d->damped)
+            d->mu1[k] -= 0.5 * h * cur->imp[k];
+    }
+    memcpy(d->out.V, cur->V, (size_t)nv * sizeof(double));
+    memcpy(d->out.JT, cur->JT, (size_t)(nv * n) * sizeof(double));
+    memcpy(d->out.l, cur->l, (size_t)ne * sizeof(double));
+    memcpy(d->out.JlT, cur->JlT, (size_t)(ne * n) * sizeof(double));
+    memcpy(d->out.g, cur->g, (size_t)n * sizeof(double));
+    return 0;
+}

@@ -291,6 +291,116 @@ class NativeAssembly:
                 float(nw["U"][0]), nw["g"].copy(), nw["H"].copy())
 
 
+class _Parts(ctypes.Structure):
+    _fields_ = [(k, _P) for k in ("V", "JT", "l", "JlT", "g", "H", "imp")]
+
+
+class _Dyn(ctypes.Structure):
+    _fields_ = ([("n", _I), ("nv", _I), ("ne", _I), ("h", _D), ("tol", _D), ("L", _D),
+                 ("max_iter", _I), ("damped", _I), ("s", _P), ("c", _P), ("ms_nnz", _I),
+                 ("ms_row", _P), ("ms_col", _P), ("ms_val", _P), ("geo_call", _P),
+                 ("geo_x", _P), ("geo_V", _P), ("geo_J", _P), ("geo_l", _P), ("geo_Jl", _P),
+                 ("gemm", _P), ("gesv", _P), ("lapack64", _I)]
+                + [(k, _P) for k in ("x0", "mu0", "V0", "J0T", "l0", "Jl0T", "x1", "mu1")]
+                + [("out", _Parts)]
+                + [(k, _P) for k in ("A0", "xm", "R", "Rt", "dx", "xt", "K0", "K", "ipiv", "S",
+                                     "W", "dV", "cl")]
+                + [("pa", _Parts), ("pb", _Parts), ("code", _I), ("iterations", _I),
+                   ("evaluations", _I), ("err", _D)])
+
+
+#: the dynamic step's result codes (native.c)
+DYN_OK, DYN_SINGULAR, DYN_NO_CONVERGENCE = 0, 1, 2
+
+
+class NativeDynamics:
+    """:meth:`~modarm.physics.dynamics.VariationalIntegrator.step` in C (``native.c``:
+    ``modarm_dyn_step``), for an arm with a native kernel, a compiled geometry and a
+    vertex mass matrix M_s ⊗ I₃."""
+
+    def __init__(self, kernel: NativeAssembly, geometry_fn, n: int, nv: int, ne: int,
+                 Ms: np.ndarray, s: np.ndarray, c: np.ndarray, L: float, damped: bool, tol: float):
+        self.kernel, self.n, self.nv, self.ne = kernel, n, nv, ne
+        lib = kernel.lib
+        lib.modarm_dyn_step.argtypes = [_P, _P]
+        self.buf = {}
+
+        def z(name, *shape, dtype=float):
+            a = self.buf[name] = np.zeros(shape if shape else 1, dtype)
+            return a.ctypes.data
+        d = self.d = _Dyn()
+        d.n, d.nv, d.ne, d.L, d.damped, d.tol = n, nv, ne, float(L), int(damped), float(tol)
+        self.buf["s"], self.buf["c"] = _f64(s).copy(), _f64(c).copy()
+        d.s, d.c = self.buf["s"].ctypes.data, self.buf["c"].ctypes.data
+        rows, cols = np.nonzero(Ms)
+        self.buf["ms_row"], self.buf["ms_col"] = _i64(rows), _i64(cols)
+        self.buf["ms_val"] = _f64(Ms[rows, cols])
+        d.ms_nnz = len(rows)
+        d.ms_row, d.ms_col = self.buf["ms_row"].ctypes.data, self.buf["ms_col"].ctypes.data
+        d.ms_val = self.buf["ms_val"].ctypes.data
+        gx, gV, gJ, gl, gJl = (np.zeros(k) for k in (n, nv, nv * n, ne, ne * n))
+        self.geo = _Call(geometry_fn, [gx], [gV, gJ, gl, gJl])
+        self.buf["geo_table"] = np.array(self.geo.pointers, np.uint64)
+        d.geo_call = self.buf["geo_table"].ctypes.data
+        d.geo_x, d.geo_V, d.geo_J, d.geo_l, d.geo_Jl = (a.ctypes.data for a in (gx, gV, gJ, gl, gJl))
+        gemm, gesv = lapack("dgemm", 13), lapack("dgesv", 8)
+        if gemm is None or gesv is None or gemm[1] is not gesv[1]:
+            raise _Unavailable("no BLAS dgemm / LAPACK dgesv")
+        d.gemm = ctypes.cast(gemm[0], ctypes.c_void_p).value
+        d.gesv = ctypes.cast(gesv[0], ctypes.c_void_p).value
+        d.lapack64 = 1 if gesv[1] is ctypes.c_int64 else 0
+        for k, size in (("x0", n), ("mu0", n), ("V0", nv), ("J0T", nv * n), ("l0", ne),
+                        ("Jl0T", ne * n), ("x1", n), ("mu1", n), ("A0", n * nv), ("xm", n),
+                        ("R", n), ("Rt", n), ("dx", n), ("xt", max(n, nv)), ("K0", n * n),
+                        ("K", n * n), ("S", ne * n), ("W", ne * n), ("dV", nv), ("cl", max(1, ne))):
+            setattr(d, k, z(k, size))
+        d.ipiv = z("ipiv", n, dtype=np.int64)
+        for part in ("out", "pa", "pb"):
+            pp = getattr(d, part)
+            for k, size in (("V", nv), ("JT", nv * n), ("l", max(1, ne)), ("JlT", max(1, ne * n)),
+                            ("g", n), ("H", n * n), ("imp", n)):
+                setattr(pp, k, z(f"{part}.{k}", size))
+        self._pd = ctypes.addressof(d)
+
+    def step(self, x0, mu0, geo0, x1, p_mid, h: float, max_iter: int):
+        """(code, iterations, err, x1, mu1, (V1, J1, l1, J_l1), g) of one step from
+        (x0, μ0) with the geometry ``geo0`` at x0 (V, J, l, J_l as the integrator's
+        ``geometry`` returns them) from the predictor ``x1``."""
+        b, d, n, nv, ne = self.buf, self.d, self.n, self.nv, self.ne
+        self.kernel.asm.set_params(p_mid)
+        V0, J0, l0, Jl0 = geo0
+        b["x0"][:] = x0
+        b["mu0"][:] = mu0
+        b["V0"][:] = V0
+        b["J0T"].reshape(n, nv)[:] = J0.T
+        if ne:
+            b["l0"][:] = l0
+            b["Jl0T"].reshape(n, ne)[:] = Jl0.T
+        b["x1"][:] = x1
+        d.h, d.max_iter = float(h), int(max_iter)
+        before = self.kernel.s.evaluations
+        self.kernel.lib.modarm_dyn_step(self.kernel._ps, self._pd)
+        self.kernel.asm.calls += self.kernel.s.evaluations - before
+        geo = (b["out.V"].copy(), b["out.JT"].reshape(n, nv).T.copy(), b["out.l"][:ne].copy(),
+               b["out.JlT"][:ne * n].reshape(n, ne).T.copy())
+        return (int(d.code), int(d.iterations), float(d.err), b["x1"].copy(), b["mu1"].copy(),
+                geo, b["out.g"].copy())
+
+
+def native_dynamics(integrator) -> NativeDynamics | None:
+    """The C step for a :class:`~modarm.physics.dynamics.VariationalIntegrator`, or None
+    (no native kernel, the geometry interpreted, a mass matrix not M_s ⊗ I₃)."""
+    kernel = integrator.assembly.native() if integrator.assembly is not None else None
+    if kernel is None or integrator._Ms is None:
+        return None
+    fn, n, nv, ne = integrator._geometry
+    try:
+        return NativeDynamics(kernel, fn.fn, n, nv, ne, integrator._Ms, integrator.s,
+                              integrator.el.c, integrator.L, integrator.damped, integrator.TOL)
+    except _Unavailable:
+        return None
+
+
 def native_assembly(asm) -> NativeAssembly | None:
     """The kernel for ``asm``, or None where it does not apply (strut-pair sets, a piece
     not compiled, no compiler, ``MODARM_NATIVE=0``)."""
@@ -305,4 +415,4 @@ def native_assembly(asm) -> NativeAssembly | None:
         return None
 
 
-__all__ = ["NativeAssembly", "native_assembly", "kernel", "enabled"]
+__all__ = ["NativeAssembly", "NativeDynamics", "native_assembly", "native_dynamics", "kernel", "enabled"]
