@@ -138,3 +138,26 @@ def test_native_dynamic_step_is_the_python_one(cap_arm):
     assert fast.iterations == slow.iterations
     assert float(np.abs(st.x - rest.x).max()) > 1.0     # it moved
     assert worst_x < 1e-9 and worst_mu < 1e-9
+
+
+def test_native_stability_test_decides_as_python(cap_arm):
+    """The kernel tests a converged answer's Hessian itself (Cholesky of the scaled,
+    shifted H, as newton._positive_definite): minima and saddles are told apart as in
+    Python."""
+    m = cap_arm.model
+    pb = m.problem
+    python = dataclasses.replace(pb, kernel=None)
+    st = cap_arm.solve({g: 0.3 for g in cap_arm.group_names})
+    rng = np.random.default_rng(5)
+    seen = set()
+    for _ in range(60):
+        start = st.x + rng.normal(size=m.n) * 0.25 * m.scale
+        a, b = nw.newton(python, start, st.params), nw.newton(pb, start, st.params)
+        assert a.status == b.status
+        if b.status in ("ok", "saddle"):
+            with np.errstate(all="ignore"):     # a failed factor is NaN, not an error
+                assert nw._positive_definite(b.hessian_scaled) == (b.status == "ok")
+        seen.add(b.status)
+        if {"ok", "saddle"} <= seen:
+            break
+    assert {"ok", "saddle"} <= seen

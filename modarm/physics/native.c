@@ -141,6 +141,12 @@ typedef struct {
     /* result */
     int64_t code, iterations;
     double gmax;
+    /* the stability test of newton.py's _positive_definite at a converged answer:
+     * Cholesky of H * ss_l2 - eps I, eps = pd_tol * max(1, max |diagonal|) */
+    const double *ss_l2;             /* n * n; NULL: not tested here */
+    double pd_tol;
+    void *potrf;
+    int64_t pd;                      /* out: 1 positive definite, 0 not, -1 not tested */
 } newton_t;
 
 enum { CONVERGED = 0, LINE_SEARCH_FAILED = 1, NO_CONVERGENCE = 2, DIRECTION_IN_PYTHON = 3 };
@@ -225,6 +231,39 @@ static double shorter(double t, double U, double Ut, double slope)
     return v;
 }
 
+typedef void (*potrf32_t)(const char *, const int32_t *, double *, const int32_t *, int32_t *, size_t);
+typedef void (*potrf64_t)(const char *, const int64_t *, double *, const int64_t *, int64_t *, size_t);
+
+static int64_t positive_definite(newton_t *w, int64_t n)
+{
+    double big = 0.0;
+    for (int64_t i = 0; i < n * n; i++)
+        w->A[i] = w->H[i] * w->ss_l2[i];
+    for (int64_t i = 0; i < n; i++) {
+        double v = fabs(w->A[i * n + i]);
+        if (v > big)                 /* NaN: skipped, as numpy's max would not be; the
+                                      * factor of a NaN entry is NaN: not finite below */
+            big = v;
+    }
+    double eps = w->pd_tol * (big > 1.0 ? big : 1.0);
+    for (int64_t i = 0; i < n; i++)
+        w->A[i * n + i] -= eps;
+    int ok;
+    if (w->lapack64) {
+        int64_t nn = n, info = 0;
+        ((potrf64_t)w->potrf)("L", &nn, w->A, &nn, &info, 1);
+        ok = info == 0;
+    } else {
+        int32_t nn = (int32_t)n, info = 0;
+        ((potrf32_t)w->potrf)("L", &nn, w->A, &nn, &info, 1);
+        ok = info == 0;
+    }
+    for (int64_t i = 0; ok && i < n; i++)
+        if (!isfinite(w->A[i * n + i]))
+            ok = 0;
+    return ok;
+}
+
 static double gmax_of(const newton_t *w, int64_t n)
 {
     double m = 0.0;
@@ -241,6 +280,7 @@ static double gmax_of(const newton_t *w, int64_t n)
 int modarm_newton(asm_t *a, newton_t *w)
 {
     int64_t n = a->n;
+    w->pd = -1;
     size_t vec = (size_t)n * sizeof(double), mat = (size_t)(n * n) * sizeof(double);
     modarm_asm_eval(a, w->x);
     *w->U = *a->U;
@@ -251,6 +291,7 @@ int modarm_newton(asm_t *a, newton_t *w)
         if (w->gmax < w->stop) {
             w->code = CONVERGED;
             w->iterations = it - 1;
+            w->pd = (w->ss_l2 && w->potrf) ? positive_definite(w, n) : -1;
             return 0;
         }
         for (int64_t i = 0; i < n; i++)

@@ -61,7 +61,8 @@ class _Newton(ctypes.Structure):
                 ("chol_min", _I), ("gesv", _P), ("posv", _P), ("lapack64", _I),
                 ("xt", _P), ("dz", _P), ("dx", _P), ("gs", _P), ("A", _P), ("ipiv", _P),
                 ("x", _P), ("U", _P), ("g", _P), ("H", _P),
-                ("code", _I), ("iterations", _I), ("gmax", _D)]
+                ("code", _I), ("iterations", _I), ("gmax", _D),
+                ("ss_l2", _P), ("pd_tol", _D), ("potrf", _P), ("pd", _I)]
 
 
 def enabled() -> bool:
@@ -242,6 +243,7 @@ class NativeAssembly:
         w = self.w = _Newton()
         self._nw = {k: np.zeros(n) for k in ("xt", "dz", "dx", "gs", "s", "g", "xs")}
         self._nw["A"], self._nw["ss"], self._nw["H"] = np.zeros(n * n), np.zeros(n * n), np.zeros((n, n))
+        self._nw["ss_l2"] = np.zeros(n * n)
         self._nw["ipiv"] = np.zeros(n, np.int64)
         self._nw["U"] = np.zeros(1)
         for k in ("xt", "dz", "dx", "gs", "A", "ipiv", "s", "ss", "g", "H", "U"):
@@ -255,8 +257,11 @@ class NativeAssembly:
         w.lapack64 = 1 if gesv[1] is ctypes.c_int64 else 0
         if posv is not None and (posv[1] is ctypes.c_int64) != bool(w.lapack64):
             w.posv = None
+        potrf = lapack("dpotrf", 5)
+        w.potrf = (ctypes.cast(potrf[0], ctypes.c_void_p).value
+                   if potrf is not None and (potrf[1] is ctypes.c_int64) == bool(w.lapack64) else None)
         self._pw = ctypes.addressof(w)
-        self._scale_of = None
+        self._scale_of = self._ss_l2_of = None
 
     @property
     def active(self) -> tuple[int, ...]:
@@ -273,22 +278,35 @@ class NativeAssembly:
         return float(self.U[0]), self.G.copy(), self.H.copy()
 
     def newton(self, x0, p, max_iter: int, stop: float, s: np.ndarray, ss: np.ndarray,
-               step_limit: float, chol_min: int):
+               step_limit: float, chol_min: int, ss_l2: np.ndarray | None = None,
+               pd_tol: float = 0.0):
         """Newton's iteration of :func:`~modarm.physics.newton._newton` from ``x0``:
-        (code, iterations, gmax, x, U, g, H)."""
+        (code, iterations, gmax, x, U, g, H, pd).  With ``ss_l2`` (the verification's
+        scaling of H) a converged answer's Hessian is tested as
+        :func:`~modarm.physics.newton._positive_definite` does: ``pd`` True or False
+        (None when not tested)."""
         asm, w, nw = self.asm, self.w, self._nw
         asm.set_params(p)
         if self._scale_of is not s:
             nw["s"][:] = s
             nw["ss"][:] = np.ravel(ss)
             self._scale_of = s
+        if ss_l2 is None:
+            w.ss_l2 = None
+        else:
+            if self._ss_l2_of is not ss_l2:
+                nw["ss_l2"][:] = np.ravel(ss_l2)
+                self._ss_l2_of = ss_l2
+            w.ss_l2 = nw["ss_l2"].ctypes.data
+            w.pd_tol = pd_tol
         nw["xs"][:] = x0
         w.stop, w.max_iter, w.step_limit, w.chol_min = stop, max_iter, step_limit, chol_min
         before = self.s.evaluations
         self.lib.modarm_newton(self._ps, self._pw)
         asm.calls += self.s.evaluations - before
+        pd = w.pd
         return (int(w.code), int(w.iterations), float(w.gmax), nw["xs"].copy(),
-                float(nw["U"][0]), nw["g"].copy(), nw["H"].copy())
+                float(nw["U"][0]), nw["g"].copy(), nw["H"].copy(), None if pd < 0 else pd == 1)
 
 
 class _Parts(ctypes.Structure):

@@ -255,8 +255,10 @@ def verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilib
 
 
 def _verify(problem: Problem, x, U, g, H, iterations, method, message,
-            gmax: float | None = None) -> Equilibrium:
-    """``gmax``: ‖scale ⊙ ∇U‖∞ when the caller has it (Newton's stopping test)."""
+            gmax: float | None = None, pd: bool | None = None) -> Equilibrium:
+    """``gmax``: ‖scale ⊙ ∇U‖∞ when the caller has it (Newton's stopping test); ``pd``:
+    the result of :func:`_positive_definite` on the scaled H when the caller has it (the
+    native kernel tests it in C)."""
     s, _, ss_l2, _ = problem._scaling
     gn = float(np.abs(s * g).max() if gmax is None else gmax) / problem.length_ref
     Hs = H * ss_l2
@@ -273,7 +275,7 @@ def _verify(problem: Problem, x, U, g, H, iterations, method, message,
             finite = bool(np.isfinite(Hs).all())
         message = message or ("non-finite energy" if not finite else
                               f"gradient norm {gn:.2e} N above {GRAD_TOL:g}")
-    elif _positive_definite(Hs):   # a factor of a non-finite Hs is never finite
+    elif _positive_definite(Hs) if pd is None else pd:   # a non-finite Hs: never
         status, message = "ok", ""
     elif not (finite if finite is not None else np.isfinite(Hs).all()):
         status, message = "failed", message or "non-finite energy"
@@ -347,10 +349,12 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
     if native is None:
         U, g, H = problem.evaluate(x, p)
         return _iterate(problem, x, U, g, H, p, 0, max_iter)
-    code, done, gmax, x, U, g, H = native.newton(x, p, max_iter, stop, s, ss, STEP_LIMIT,
-                                                 _CHOLESKY_MIN)
+    # the stability test in C too, where it is the plain one (no gauge to project out)
+    ss_l2 = problem._scaling[2] if problem.gauge is None else None
+    code, done, gmax, x, U, g, H, pd = native.newton(x, p, max_iter, stop, s, ss, STEP_LIMIT,
+                                                     _CHOLESKY_MIN, ss_l2, PD_TOL)
     if code == 0:
-        return _verify(problem, x, U, g, H, done, "newton", "", gmax)
+        return _verify(problem, x, U, g, H, done, "newton", "", gmax, pd)
     if code == 1:
         return _verify(problem, x, U, g, H, done, "newton", "line search failed")
     if code == 2:
