@@ -161,3 +161,29 @@ def test_native_stability_test_decides_as_python(cap_arm):
         if {"ok", "saddle"} <= seen:
             break
     assert {"ok", "saddle"} <= seen
+
+
+def test_native_study_is_the_lockstep_one(monkeypatch):
+    """The study's lock-step Newton (newton_batch) row by row in C against the mapped
+    Python iteration: the same branches, end states and iterations."""
+    from modarm.config.materials import default_materials
+    from modarm.physics.newton import MappedFGH
+    from modarm.study import StudyConfig, run_study, study_energy
+    cfg = StudyConfig(default_materials())
+    energy = study_energy(cfg)
+    fast = run_study(cfg, energy=energy, check_3d=False)
+    monkeypatch.setattr(MappedFGH, "native", lambda self: None)
+    slow = run_study(cfg, energy=energy, check_3d=False)
+    assert len(fast.results) == len(slow.results) == 27
+    ends = 0
+    for a, b in zip(slow.results, fast.results):
+        assert a.arrangement.name == b.arrangement.name and a.end_reason == b.end_reason
+        if a.branch is None:
+            continue
+        assert len(a.branch.points) == len(b.branch.points)
+        for pa, pb in zip(a.branch.points, b.branch.points):
+            assert (pa.eq.status, pa.eq.iterations) == (pb.eq.status, pb.eq.iterations)
+            np.testing.assert_allclose(pb.eq.x, pa.eq.x, rtol=0, atol=1e-10)
+        ends += 1
+    assert ends >= 20
+    assert fast.optimum == slow.optimum == ("(A11 A21, A12 C22)", "(A11 B21, A12 A22)")

@@ -11,6 +11,7 @@ study's 26 continuations), with exactly the iteration of :func:`newton` for each
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass, field
@@ -29,6 +30,8 @@ try:   # numpy's LAPACK gufuncs without np.linalg's per-call error-state context
 except (ImportError, AttributeError):   # pragma: no cover - other numpy builds
     _solve, _cholesky = np.linalg.solve, np.linalg.cholesky
 
+
+_UNSET = object()
 
 #: solve by Cholesky: numpy.linalg exposes only the LU solve, which takes twice the
 #: arithmetic (a 111-coordinate 3D arm's Newton direction: ~95 us that way, ~55 by
@@ -341,18 +344,26 @@ def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
 
 
 def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
-    s, ss, _, _ = problem._scaling
     retract = problem.retract
-    stop = problem.stop_tol * problem.length_ref
     x = np.array(x0, float) if retract is None else retract(np.array(x0, float))
     native = problem.kernel() if problem.kernel is not None and retract is None else None
     if native is None:
         U, g, H = problem.evaluate(x, p)
         return _iterate(problem, x, U, g, H, p, 0, max_iter)
+    return _newton_native(problem, native, x, p, max_iter, problem.evaluate)
+
+
+def _newton_native(problem: Problem, native, x, p, max_iter: int,
+                   evaluate: Evaluate | None = None) -> Equilibrium:
+    """:func:`_newton`'s iteration by the native kernel ``native`` from x (not retracted:
+    a problem without ``retract``); ``evaluate`` the same energy in Python, where an
+    eigen-shifted direction hands the iteration back (default: ``native`` itself)."""
+    s, ss, ss_l2, _ = problem._scaling
+    stop = problem.stop_tol * problem.length_ref
     # the stability test in C too, where it is the plain one (no gauge to project out)
-    ss_l2 = problem._scaling[2] if problem.gauge is None else None
-    code, done, gmax, x, U, g, H, pd = native.newton(x, p, max_iter, stop, s, ss, STEP_LIMIT,
-                                                     _CHOLESKY_MIN, ss_l2, PD_TOL)
+    code, done, gmax, x, U, g, H, pd = native.newton(
+        x, p, max_iter, stop, s, ss, STEP_LIMIT, _CHOLESKY_MIN,
+        ss_l2 if problem.gauge is None else None, PD_TOL)
     if code == 0:
         return _verify(problem, x, U, g, H, done, "newton", "", gmax, pd)
     if code == 1:
@@ -360,6 +371,10 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
     if code == 2:
         return _verify(problem, x, U, g, H, max_iter, "newton",
                        f"no convergence in {max_iter} iterations")
+    if evaluate is not None and evaluate is not problem.evaluate:
+        problem = dataclasses.replace(problem, evaluate=evaluate, kernel=None)
+    elif evaluate is None:
+        problem = dataclasses.replace(problem, evaluate=native, kernel=None)
     return _iterate(problem, x, U, g, H, p, done, max_iter)   # an eigen-shifted direction
 
 
@@ -464,6 +479,15 @@ class MappedFGH:
         self.n, self.m = fgh.size1_in(0), fgh.size1_in(1)
         self._maps: dict[int, Buffered] = {}
         self.calls = 0
+        self._native: object = _UNSET
+
+    def native(self):
+        """The native kernel of the one Function (:mod:`modarm.physics.native`: each
+        row's Newton iteration in C, no mapped call needed), or None; made on first use."""
+        if self._native is _UNSET:
+            from .native import native_function
+            self._native = native_function(self.fgh)
+        return self._native
 
     def _mapped(self, k: int) -> tuple[int, Buffered]:
         w = 1
@@ -500,7 +524,12 @@ def newton_batch(problem: Problem, mapped: MappedFGH, X0: np.ndarray, P: np.ndar
 
 def _newton_batch(problem, mapped, X0, P, max_iter):
     """The vectorised iteration: the same steps, line searches and tests as
-    :func:`_newton`, on every unfinished row at once."""
+    :func:`_newton`, on every unfinished row at once; with a native kernel each row's
+    iteration in C instead (the same steps, without the mapped call's Python around it:
+    the study's 2757 row evaluations cost ~20 ms mapped, the Python around them ~4x that)."""
+    native = mapped.native()
+    if native is not None:
+        return [_newton_native(problem, native, X0[i], P[i], max_iter) for i in range(len(X0))]
     k = len(X0)
     s, ss, _, _ = problem._scaling
     stop = problem.stop_tol * problem.length_ref
