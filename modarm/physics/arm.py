@@ -534,6 +534,16 @@ class Assembly:
         return ca.Function("arm_U", [x, p], [U], ["x", "p"], ["U"])
 
 
+def function_kernel(fgh: ca.Function):
+    """The native kernel (:mod:`modarm.physics.native`) of one compiled (q, p) -> (U, ∇U,
+    ∇²U[, gate]) Function on its own (a module alone: the study's problems, each row's
+    Newton iteration in C), or None where there is none."""
+    from .native import native_assembly
+    n, m = fgh.size1_in(0), fgh.size1_in(1)
+    ident = (lambda k: AffineMap.build(k, [(i, i, 1.0) for i in range(k)]))  # noqa: E731
+    return native_assembly(Assembly([Piece(fgh.name(), fgh, lambda: None, ident(n), ident(m))], n, m))
+
+
 def unit_directions(idx: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     """x -> x with the coordinate triples ``idx`` (k, 3) scaled to unit length."""
     idx = np.asarray(idx, int)
@@ -683,5 +693,5 @@ def vector(value, what: str) -> np.ndarray:
     return v
 
 
-__all__ = ["AffineMap", "Piece", "PairSet", "Assembly", "ArmKinematics", "ArmModel", "ModuleSlot",
+__all__ = ["AffineMap", "Piece", "PairSet", "Assembly", "function_kernel", "ArmKinematics", "ArmModel", "ModuleSlot",
            "arm_layout", "vector"]

@@ -419,15 +419,6 @@ def native_dynamics(integrator) -> NativeDynamics | None:
         return None
 
 
-def native_function(fgh) -> NativeAssembly | None:
-    """The kernel for one compiled (q, p) -> (U, ∇U, ∇²U[, gate]) Function on its own (a
-    module alone, the study's problems), or None."""
-    from .arm import AffineMap, Assembly, Piece
-    n, m = fgh.size1_in(0), fgh.size1_in(1)
-    ident = (lambda k: AffineMap.build(k, [(i, i, 1.0) for i in range(k)]))  # noqa: E731
-    return native_assembly(Assembly([Piece(fgh.name(), fgh, lambda: None, ident(n), ident(m))], n, m))
-
-
 def native_assembly(asm) -> NativeAssembly | None:
     """The kernel for ``asm``, or None where it does not apply (strut-pair sets, a piece
     not compiled, no compiler, ``MODARM_NATIVE=0``)."""
@@ -442,4 +433,4 @@ def native_assembly(asm) -> NativeAssembly | None:
         return None
 
 
-__all__ = ["NativeAssembly", "NativeDynamics", "native_assembly", "native_function", "native_dynamics", "kernel", "enabled"]
+__all__ = ["NativeAssembly", "NativeDynamics", "native_assembly", "native_dynamics", "kernel", "enabled"]

@@ -474,19 +474,21 @@ class MappedFGH:
     so padding never doubles the work.
     """
 
-    def __init__(self, fgh: ca.Function, width: int = 32):
+    def __init__(self, fgh: ca.Function, width: int = 32,
+                 kernel: Callable[[], object] | None = None):
         self.fgh, self.width = fgh, width
         self.n, self.m = fgh.size1_in(0), fgh.size1_in(1)
         self._maps: dict[int, Buffered] = {}
         self.calls = 0
+        self._kernel = kernel
         self._native: object = _UNSET
 
     def native(self):
-        """The native kernel of the one Function (:mod:`modarm.physics.native`: each
-        row's Newton iteration in C, no mapped call needed), or None; made on first use."""
+        """The native kernel of the one Function (``kernel()``, e.g.
+        :func:`modarm.physics.arm.function_kernel`: each row's Newton iteration in C, no
+        mapped call needed), or None; made on first use."""
         if self._native is _UNSET:
-            from .native import native_function
-            self._native = native_function(self.fgh)
+            self._native = self._kernel() if self._kernel is not None else None
         return self._native
 
     def _mapped(self, k: int) -> tuple[int, Buffered]:
