@@ -21,6 +21,25 @@ def cap_arm():
     return arm
 
 
+def _python(problem):
+    """The same problem solved and evaluated in Python only (no kernel anywhere)."""
+    asm = problem.evaluate
+    return dataclasses.replace(problem, evaluate=asm.evaluate_python, kernel=None)
+
+
+def _count_codes(monkeypatch) -> list:
+    """The kernel's Newton result (code, iterations, pd) of every call, recorded."""
+    seen = []
+    real = native.NativeAssembly.newton
+
+    def newton(self, *args):
+        out = real(self, *args)
+        seen.append((out[0], out[1], out[7]))
+        return out
+    monkeypatch.setattr(native.NativeAssembly, "newton", newton)
+    return seen
+
+
 def _states(arm, count=12, seed=3):
     """Solved states under several loads, and random states around them (contact on
     and off between the struts)."""
@@ -56,15 +75,35 @@ def test_native_evaluation_is_the_python_one(cap_arm):
 def test_native_newton_takes_the_python_steps(cap_arm, monkeypatch):
     m = cap_arm.model
     pb = m.problem
-    python = dataclasses.replace(pb, kernel=None)
+    python = _python(pb)
+    states = _states(cap_arm, count=6)
+    codes = _count_codes(monkeypatch)
     rng = np.random.default_rng(7)
-    for x, p in _states(cap_arm, count=6):
+    for x, p in states:
         start = x + rng.normal(size=m.n) * 0.05 * m.scale
         a, b = nw.newton(python, start, p), nw.newton(pb, start, p)
         assert (a.status, a.iterations, a.message) == (b.status, b.iterations, b.message)
         assert a.status == "ok"
         np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-9)
         assert b.grad_norm < nw.GRAD_TOL
+    # the kernel did the iterating (handing back only for eigen-shifted directions) and
+    # tested the stability of what it converged to itself
+    assert {c for c, _, _ in codes} <= {native.CONVERGED, native.DIRECTION_IN_PYTHON}
+    converged = [(it, pd) for c, it, pd in codes if c == native.CONVERGED]
+    assert len(converged) >= len(codes) // 2 and all(pd is True for _, pd in converged)
+    assert sum(it for _, it, _ in codes) >= 3 * len(codes)
+
+
+def test_native_newton_stops_as_python_on_a_nan(cap_arm):
+    """A NaN in the state (so in the gradient) is never a converged answer: the kernel's
+    stopping test keeps a NaN as numpy's maximum does."""
+    pb = cap_arm.model.problem
+    st = cap_arm.solve({g: 0.2 for g in cap_arm.group_names})
+    start = st.x.copy()
+    start[3] = np.nan
+    a, b = nw.newton(_python(pb), start, st.params), nw.newton(pb, start, st.params)
+    assert a.status == b.status == "failed"
+    assert (a.iterations, a.message) == (b.iterations, b.message)
 
 
 def test_native_hands_an_indefinite_step_back_to_python(cap_arm, monkeypatch):
@@ -72,7 +111,7 @@ def test_native_hands_an_indefinite_step_back_to_python(cap_arm, monkeypatch):
     Python iteration continues from its state: the same answer as Python throughout."""
     m = cap_arm.model
     pb = m.problem
-    python = dataclasses.replace(pb, kernel=None)
+    python = _python(pb)
     shifted = []
     real = nw._direction
 
@@ -104,14 +143,71 @@ def test_native_hands_an_indefinite_step_back_to_python(cap_arm, monkeypatch):
     np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-9)
 
 
-def test_no_native_kernel_without_compiled_pieces_or_for_pair_sets(cap_arm, monkeypatch):
+def test_no_native_kernel_when_turned_off_or_a_piece_is_interpreted(cap_arm, monkeypatch):
+    import casadi as ca
+
+    from modarm.physics.arm import Assembly, Piece
     A = cap_arm.model.assembly
     monkeypatch.setenv("MODARM_NATIVE", "0")
     assert native.native_assembly(A) is None
     monkeypatch.delenv("MODARM_NATIVE")
     assert native.native_assembly(A) is not None
-    arm3 = load_arm("arms/cap_opener.yaml", model="3d")
-    assert arm3.model.assembly.pair_sets and native.native_assembly(arm3.model.assembly) is None
+    # the same pieces but one interpreted (not a compiled shared object): Python's path
+    pieces = list(A.pieces)
+    chain = pieces[-1]
+    q, p = ca.SX.sym("q", chain.fgh.size1_in(0)), ca.SX.sym("p", chain.fgh.size1_in(1))
+    interpreted = ca.Function("chain_interpreted", [q, p], chain.fgh.call([q, p]))
+    pieces[-1] = Piece(chain.name, interpreted, chain.energy, chain.coords, chain.params)
+    B = Assembly(pieces, A.n, A.n_params)
+    assert B.native() is None
+    x, prm = cap_arm.model.x_rest, cap_arm.params({g: 0.2 for g in cap_arm.group_names})
+    np.testing.assert_allclose(B(x, prm)[1], A(x, prm)[1], rtol=0, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def arm3():
+    arm = load_arm("arms/cap_opener.yaml", model="3d")
+    if arm.model.assembly.native() is None:
+        pytest.fail("the 3D cap opener has no native kernel")
+    return arm
+
+
+def test_native_3d_evaluation_with_strut_pairs_is_the_python_one(arm3):
+    """The 3D arm: strut-pair contact (distances in one compiled call, the pairs in
+    contact one call each) and the pieces, against the Python evaluation."""
+    A = arm3.model.assembly
+    kernel = A.native()
+    ev = A.pair_sets[0]
+    rng = np.random.default_rng(4)
+    st = arm3.solve({g: 0.3 for g in arm3.group_names})
+    in_contact = 0
+    for _ in range(6):
+        x = st.x + rng.normal(size=arm3.model.n) * 0.01 * arm3.model.scale
+        U0, G0, H0 = A.evaluate_python(x, st.params)
+        active = list(ev.last_active)
+        U1, G1, H1 = kernel(x, st.params)
+        assert ev.last_active == active
+        in_contact += len(active)
+        assert U1 == pytest.approx(U0, rel=1e-13)
+        np.testing.assert_allclose(G1, G0, rtol=0, atol=1e-13 * np.abs(G0).max())
+        np.testing.assert_allclose(H1, H0, rtol=0, atol=1e-13 * np.abs(H0).max())
+    assert in_contact > 0
+
+
+def test_native_3d_newton_retracts_and_takes_the_python_steps(arm3):
+    m = arm3.model
+    pb = m.problem
+    assert pb.retract is not None and pb.retract.idx.shape == (24, 3)
+    python = _python(pb)
+    st = arm3.solve({g: 0.3 for g in arm3.group_names})
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        start = st.x + rng.normal(size=m.n) * 0.01 * m.scale
+        a, b = nw.newton(python, start, st.params), nw.newton(pb, start, st.params)
+        assert a.status == b.status == "ok" and a.iterations == b.iterations
+        np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-9)
+        norms = np.linalg.norm(b.x[pb.retract.idx], axis=1)
+        np.testing.assert_allclose(norms, 1.0, rtol=0, atol=1e-12)
 
 
 def test_native_dynamic_step_is_the_python_one(cap_arm):
@@ -122,6 +218,7 @@ def test_native_dynamic_step_is_the_python_one(cap_arm):
     dyn = ArmDynamics(cap_arm)
     fast = dyn.integrator
     slow = VariationalIntegrator(cap_arm.model, dyn.Mv, dyn.elements, use_native=False)
+    slow.assembly = cap_arm.model.assembly.evaluate_python     # no kernel anywhere
     assert fast.damped
     rest = cap_arm.solve({g: 0.0 for g in cap_arm.group_names})
     p = cap_arm.params({g: 0.35 for g in cap_arm.group_names}, torque_nmm=5.0)
@@ -140,27 +237,31 @@ def test_native_dynamic_step_is_the_python_one(cap_arm):
     assert worst_x < 1e-9 and worst_mu < 1e-9
 
 
-def test_native_stability_test_decides_as_python(cap_arm):
+def test_native_stability_test_decides_as_python(cap_arm, monkeypatch):
     """The kernel tests a converged answer's Hessian itself (Cholesky of the scaled,
-    shifted H, as newton._positive_definite): minima and saddles are told apart as in
-    Python."""
+    shifted H, as newton._positive_definite): a minimum and a saddle are told apart as
+    in Python."""
     m = cap_arm.model
     pb = m.problem
-    python = dataclasses.replace(pb, kernel=None)
+    python = _python(pb)
     st = cap_arm.solve({g: 0.3 for g in cap_arm.group_names})
     rng = np.random.default_rng(5)
-    seen = set()
-    for _ in range(60):
+    found = {}
+    for _ in range(80):      # a minimum and a saddle, found in Python
         start = st.x + rng.normal(size=m.n) * 0.25 * m.scale
-        a, b = nw.newton(python, start, st.params), nw.newton(pb, start, st.params)
-        assert a.status == b.status
-        if b.status in ("ok", "saddle"):
-            with np.errstate(all="ignore"):     # a failed factor is NaN, not an error
-                assert nw._positive_definite(b.hessian_scaled) == (b.status == "ok")
-        seen.add(b.status)
-        if {"ok", "saddle"} <= seen:
+        a = nw.newton(python, start, st.params)
+        found.setdefault(a.status, a)
+        if {"ok", "saddle"} <= set(found):
             break
-    assert {"ok", "saddle"} <= seen
+    assert {"ok", "saddle"} <= set(found)
+    codes = _count_codes(monkeypatch)
+    for status in ("ok", "saddle"):
+        a = found[status]
+        b = nw.newton(pb, a.x, st.params)      # stationary at once: only the test runs
+        assert codes[-1] == (native.CONVERGED, 0, status == "ok")
+        assert b.status == status
+        with np.errstate(all="ignore"):     # a failed factor is NaN, not an error
+            assert nw._positive_definite(b.hessian_scaled) == (status == "ok")
 
 
 def test_native_study_is_the_lockstep_one(monkeypatch):
@@ -169,8 +270,10 @@ def test_native_study_is_the_lockstep_one(monkeypatch):
     from modarm.config.materials import default_materials
     from modarm.physics.newton import MappedFGH
     from modarm.study import StudyConfig, run_study, study_energy
+    from modarm.study import _mapped
     cfg = StudyConfig(default_materials())
     energy = study_energy(cfg)
+    assert _mapped(energy[0]).native() is not None
     fast = run_study(cfg, energy=energy, check_3d=False)
     monkeypatch.setattr(MappedFGH, "native", lambda self: None)
     slow = run_study(cfg, energy=energy, check_3d=False)

@@ -251,6 +251,8 @@ class _PairSetEvaluator:
         self.Pc = ps.params.const
         width = max(k, 1)          # fixed for the arm: mapped over exactly its pairs
         self._dist = Buffered(_pair_distances(width) if width > 1 else _pair_functions()[2])
+        #: one pair's (U, ∇U, ∇²U): what the mapped calls map (and the native kernel calls)
+        self.pair_fgh = _pair_functions()[1]
         self.width = width
         self._dist.inputs[1].reshape(width, 2)[:k] = ps.lengths
         # per pair: its gradient and Hessian entries scattered into the arm's (bincount)
@@ -544,15 +546,22 @@ def function_kernel(fgh: ca.Function):
     return native_assembly(Assembly([Piece(fgh.name(), fgh, lambda: None, ident(n), ident(m))], n, m))
 
 
-def unit_directions(idx: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """x -> x with the coordinate triples ``idx`` (k, 3) scaled to unit length."""
-    idx = np.asarray(idx, int)
+class UnitDirections:
+    """x -> x with the coordinate triples ``idx`` (k, 3) scaled to unit length (a
+    Problem's ``retract``; the native kernel reads ``idx``)."""
 
-    def retract(x: np.ndarray) -> np.ndarray:
-        V = x[idx]
-        x[idx] = V / np.sqrt(np.einsum("ij,ij->i", V, V))[:, None]
+    def __init__(self, idx: np.ndarray):
+        self.idx = np.asarray(idx, int)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        V = x[self.idx]
+        x[self.idx] = V / np.sqrt(np.einsum("ij,ij->i", V, V))[:, None]
         return x
-    return retract
+
+
+def unit_directions(idx: np.ndarray) -> UnitDirections:
+    """x -> x with the coordinate triples ``idx`` (k, 3) scaled to unit length."""
+    return UnitDirections(idx)
 
 
 class ArmKinematics:

@@ -65,7 +65,82 @@ typedef struct {
     int64_t *active;                 /* n_gated: the gated pieces evaluated, in order */
     int64_t n_active;
     int64_t evaluations;
+    /* one set of strut pairs (the 3D arm's contact; n_pairs 0: none), as arm.py's
+     * _PairSetEvaluator: every pair's distance in one compiled call, the penalty of the
+     * pairs nearer than the contact distance one compiled call each */
+    int64_t n_pairs;
+    int64_t pz_n_sel;                /* the gather Z (12 per pair) = A x + c */
+    const int64_t *pz_sel_rows, *pz_sel_cols;
+    int64_t pz_n_rest;
+    const int64_t *pz_rest_rows;
+    const double *pz_rest_const;
+    double *pz_rest_acc;
+    int64_t pz_n_terms;
+    const int64_t *pz_term_slot, *pz_term_cols;
+    const double *pz_term_coef;
+    double *Z;                       /* the distance call's input: 12 per pair */
+    void *const *dist_call;
+    const double *D;                 /* its output: the distances */
+    const double *contact;           /* (contact distance, stiffness) at the parameters */
+    const double *lengths;           /* 2 per pair: the struts' lengths */
+    void *const *pair_call;          /* one pair: (z, (La, Lb, d, k)) -> U, g (12), H (144) */
+    double *pz, *pp;
+    const double *pU, *pg, *pH;
+    const int64_t *pg_seg, *pg_to;   /* per pair: its gradient entries (12 weights each... */
+    const int64_t *pg_from;
+    const double *pg_w;
+    const int64_t *ph_seg, *ph_from, *ph_to;   /* ... and Hessian entries) */
+    const double *ph_w;
+    int64_t *pair_active;            /* out: the pairs in contact at the last evaluation */
+    int64_t n_pair_active;
 } asm_t;
+
+static void gather(int64_t n_sel, const int64_t *sel_rows, const int64_t *sel_cols, int64_t n_rest,
+                   const int64_t *rest_rows, const double *rest_const, double *acc, int64_t n_terms,
+                   const int64_t *slot, const int64_t *cols, const double *coef, const double *x,
+                   double *out)
+{
+    for (int64_t i = 0; i < n_sel; i++)
+        out[sel_rows[i]] = x[sel_cols[i]];
+    if (n_rest) {
+        memset(acc, 0, (size_t)n_rest * sizeof(double));
+        for (int64_t j = 0; j < n_terms; j++)
+            acc[slot[j]] += coef[j] * x[cols[j]];
+        for (int64_t i = 0; i < n_rest; i++)
+            out[rest_rows[i]] = rest_const[i] + acc[i];
+    }
+}
+
+/* the pairs' contact energy, its gradient and Hessian added into a->G, a->H */
+static double pairs(asm_t *a, const double *x)
+{
+    a->n_pair_active = 0;
+    if (!a->n_pairs || !(a->contact[1] > 0))
+        return 0.0;
+    gather(a->pz_n_sel, a->pz_sel_rows, a->pz_sel_cols, a->pz_n_rest, a->pz_rest_rows,
+           a->pz_rest_const, a->pz_rest_acc, a->pz_n_terms, a->pz_term_slot, a->pz_term_cols,
+           a->pz_term_coef, x, a->Z);
+    call5(a->dist_call);
+    const double dc = a->contact[0], kc = a->contact[1];
+    double U = 0.0;
+    for (int64_t j = 0; j < a->n_pairs; j++) {
+        if (!(a->D[j] < dc))
+            continue;
+        a->pair_active[a->n_pair_active++] = j;
+        memcpy(a->pz, a->Z + 12 * j, 12 * sizeof(double));
+        a->pp[0] = a->lengths[2 * j];
+        a->pp[1] = a->lengths[2 * j + 1];
+        a->pp[2] = dc;
+        a->pp[3] = kc;
+        call5(a->pair_call);
+        U += *a->pU;
+        for (int64_t e = a->pg_seg[j]; e < a->pg_seg[j + 1]; e++)
+            a->G[a->pg_to[e]] += a->pg[a->pg_from[e]] * a->pg_w[e];
+        for (int64_t e = a->ph_seg[j]; e < a->ph_seg[j + 1]; e++)
+            a->H[a->ph_to[e]] += a->pH[a->ph_from[e]] * a->ph_w[e];
+    }
+    return U;
+}
 
 static void scatter(const asm_t *a, int64_t seg)
 {
@@ -79,15 +154,8 @@ static void scatter(const asm_t *a, int64_t seg)
 int modarm_asm_eval(asm_t *a, const double *x)
 {
     int64_t n = a->n;
-    for (int64_t i = 0; i < a->n_sel; i++)
-        a->Q[a->sel_rows[i]] = x[a->sel_cols[i]];
-    if (a->n_rest) {
-        memset(a->rest_acc, 0, (size_t)a->n_rest * sizeof(double));
-        for (int64_t j = 0; j < a->n_terms; j++)
-            a->rest_acc[a->term_slot[j]] += a->term_coef[j] * x[a->term_cols[j]];
-        for (int64_t i = 0; i < a->n_rest; i++)
-            a->Q[a->rest_rows[i]] = a->rest_const[i] + a->rest_acc[i];
-    }
+    gather(a->n_sel, a->sel_rows, a->sel_cols, a->n_rest, a->rest_rows, a->rest_const,
+           a->rest_acc, a->n_terms, a->term_slot, a->term_cols, a->term_coef, x, a->Q);
     for (int64_t k = 0; k < a->n_calls; k++)
         call5(a->calls + 5 * k);
     for (int64_t k = 0; k < a->n_gate_calls; k++)
@@ -110,6 +178,7 @@ int modarm_asm_eval(asm_t *a, const double *x)
     scatter(a, 0);
     for (int64_t i = 0; i < a->n_active; i++)
         scatter(a, 1 + a->active[i]);
+    *a->U = U + pairs(a, x);
     a->evaluations++;
     return 0;
 }
@@ -147,6 +216,10 @@ typedef struct {
     double pd_tol;
     void *potrf;
     int64_t pd;                      /* out: 1 positive definite, 0 not, -1 not tested */
+    /* Problem.retract: coordinate triples scaled to unit length at every trial point
+     * (the 3D strut directions); n_dirs 0: none */
+    int64_t n_dirs;
+    const int64_t *dirs;
 } newton_t;
 
 enum { CONVERGED = 0, LINE_SEARCH_FAILED = 1, NO_CONVERGENCE = 2, DIRECTION_IN_PYTHON = 3 };
@@ -206,7 +279,7 @@ static int direction(newton_t *w, int64_t n)
     double big = 0.0;
     for (int64_t i = 0; i < n; i++) {
         double v = fabs(w->dz[i]);
-        if (!(v <= big))
+        if (v > big || v != v)
             big = v;
     }
     if (big > w->step_limit) {
@@ -269,8 +342,10 @@ static double gmax_of(const newton_t *w, int64_t n)
     double m = 0.0;
     for (int64_t i = 0; i < n; i++) {
         double v = fabs(w->g[i] * w->s[i]);
-        if (!(v <= m))               /* NaN propagates, as numpy's max */
+        if (v > m || v != v)         /* a NaN stays, as in numpy's max */
             m = v;
+        if (m != m)
+            break;
     }
     return m;
 }
@@ -312,6 +387,14 @@ int modarm_newton(asm_t *a, newton_t *w)
         for (int ls = 0; ls < 30; ls++) {
             for (int64_t i = 0; i < n; i++)
                 w->xt[i] = w->x[i] + t * w->dx[i];
+            for (int64_t k = 0; k < w->n_dirs; k++) {
+                double *v0 = w->xt + w->dirs[3 * k], *v1 = w->xt + w->dirs[3 * k + 1],
+                       *v2 = w->xt + w->dirs[3 * k + 2];
+                double norm = sqrt(*v0 * *v0 + *v1 * *v1 + *v2 * *v2);
+                *v0 /= norm;
+                *v1 /= norm;
+                *v2 /= norm;
+            }
             modarm_asm_eval(a, w->xt);
             double Ut = *a->U;
             if (Ut <= U + 1e-4 * t * slope + slack) {   /* false for NaN too */
@@ -454,8 +537,10 @@ static double dyn_err(const dyn_t *d, const double *R)
     double m = 0.0;
     for (int64_t i = 0; i < d->n; i++) {
         double v = fabs(d->s[i] * R[i]);
-        if (!(v <= m))
+        if (v > m || v != v)         /* a NaN stays, as in numpy's max */
             m = v;
+        if (m != m)
+            break;
     }
     return m / (d->h * d->L);
 }

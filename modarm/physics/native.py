@@ -53,7 +53,15 @@ class _Asm(ctypes.Structure):
                 ("g_from", _P), ("g_to", _P), ("g_w", _P), ("g_seg", _P),
                 ("h_from", _P), ("h_to", _P), ("h_w", _P), ("h_seg", _P),
                 ("G_pieces", _P), ("H_pieces", _P), ("U", _P), ("G", _P), ("H", _P),
-                ("active", _P), ("n_active", _I), ("evaluations", _I)]
+                ("active", _P), ("n_active", _I), ("evaluations", _I),
+                ("n_pairs", _I), ("pz_n_sel", _I), ("pz_sel_rows", _P), ("pz_sel_cols", _P),
+                ("pz_n_rest", _I), ("pz_rest_rows", _P), ("pz_rest_const", _P),
+                ("pz_rest_acc", _P), ("pz_n_terms", _I), ("pz_term_slot", _P),
+                ("pz_term_cols", _P), ("pz_term_coef", _P), ("Z", _P), ("dist_call", _P),
+                ("D", _P), ("contact", _P), ("lengths", _P), ("pair_call", _P), ("pz", _P),
+                ("pp", _P), ("pU", _P), ("pg", _P), ("pH", _P), ("pg_seg", _P), ("pg_to", _P),
+                ("pg_from", _P), ("pg_w", _P), ("ph_seg", _P), ("ph_from", _P), ("ph_to", _P),
+                ("ph_w", _P), ("pair_active", _P), ("n_pair_active", _I)]
 
 
 class _Newton(ctypes.Structure):
@@ -62,7 +70,8 @@ class _Newton(ctypes.Structure):
                 ("xt", _P), ("dz", _P), ("dx", _P), ("gs", _P), ("A", _P), ("ipiv", _P),
                 ("x", _P), ("U", _P), ("g", _P), ("H", _P),
                 ("code", _I), ("iterations", _I), ("gmax", _D),
-                ("ss_l2", _P), ("pd_tol", _D), ("potrf", _P), ("pd", _I)]
+                ("ss_l2", _P), ("pd_tol", _D), ("potrf", _P), ("pd", _I),
+                ("n_dirs", _I), ("dirs", _P)]
 
 
 def enabled() -> bool:
@@ -114,7 +123,13 @@ class _Call:
         path = library_of(fn)
         if path is None:
             raise _Unavailable(f"{fn.name()} is not compiled")
-        lib, name = _library(path), fn.name()
+        try:
+            lib, name = _library(path), fn.name()
+        except OSError as exc:
+            raise _Unavailable(str(exc)) from None
+        for what in ("casadi_int_size", "casadi_real_size", "work"):
+            if not hasattr(lib, f"{name}_{what}"):     # another CasADi's generated code
+                raise _Unavailable(f"{name}: no {what}")
         for what in ("casadi_int_size", "casadi_real_size"):
             size = getattr(lib, f"{name}_{what}")
             size.restype = ctypes.c_int
@@ -237,6 +252,9 @@ class NativeAssembly:
         s.G_pieces, s.H_pieces = asm.G.ctypes.data, asm._H_all.ctypes.data
         s.U, s.G, s.H = self.U.ctypes.data, self.G.ctypes.data, self.H.ctypes.data
         s.active = self._active.ctypes.data
+        self._pairs = None
+        if asm.pair_sets:
+            self._init_pairs(asm.pair_sets[0], arr)
         self._ps = ctypes.addressof(s)
         self._px = self.x.ctypes.data
         # Newton's work space and state
@@ -261,7 +279,60 @@ class NativeAssembly:
         w.potrf = (ctypes.cast(potrf[0], ctypes.c_void_p).value
                    if potrf is not None and (potrf[1] is ctypes.c_int64) == bool(w.lapack64) else None)
         self._pw = ctypes.addressof(w)
-        self._scale_of = self._ss_l2_of = None
+        self._scale_of = self._ss_l2_of = self._dirs_of = None
+        self._dirs = np.zeros(0, np.int64)
+
+    def _init_pairs(self, ev, arr) -> None:
+        """The strut-pair set ``ev`` (arm.py's _PairSetEvaluator) in the kernel."""
+        s, k = self.s, ev.k
+        if not k:
+            return
+        g = ev._gather
+        s.n_pairs = k
+        s.pz_n_sel, s.pz_sel_rows = len(g._sel_rows), arr(_i64(g._sel_rows))
+        s.pz_sel_cols = arr(_i64(g._sel_cols))
+        s.pz_n_rest = len(g._rest) if not g.selection else 0
+        s.pz_rest_rows, s.pz_rest_const = arr(_i64(g._rest)), arr(_f64(g._rest_const))
+        s.pz_rest_acc = arr(np.zeros(max(1, len(g._rest))))
+        s.pz_n_terms = len(g._rest_slot)
+        s.pz_term_slot, s.pz_term_cols = arr(_i64(g._rest_slot)), arr(_i64(g._rest_cols))
+        s.pz_term_coef = arr(_f64(g._rest_coef))
+        width = ev.width
+        Z, lengths, D = np.zeros(12 * width), np.zeros(2 * width), np.zeros(width)
+        lengths.reshape(width, 2)[:k] = ev.ps.lengths
+        dist = _Call(ev._dist.fn, [Z, lengths], [D])
+        pz, pp, pU, pg, pH = np.zeros(12), np.zeros(4), np.zeros(1), np.zeros(12), np.zeros(144)
+        pair = _Call(ev.pair_fgh, [pz, pp], [pU, pg, pH])
+        self._calls += [dist, pair]
+        s.Z, s.D, s.lengths = arr(Z), arr(D), arr(_f64(ev.ps.lengths.reshape(-1)))
+        s.dist_call = arr(np.array(dist.pointers, np.uint64))
+        s.pair_call = arr(np.array(pair.pointers, np.uint64))
+        s.pz, s.pp, s.pU, s.pg, s.pH = arr(pz), arr(pp), arr(pU), arr(pg), arr(pH)
+        self._contact = np.zeros(2)
+        s.contact = arr(self._contact)
+        parts = ev._scatter        # per pair: (r, c, w, h_from, h_to, h_w)
+        s.pg_seg = arr(_i64(np.concatenate([[0], np.cumsum([len(p[0]) for p in parts])])))
+        s.pg_from = arr(_i64(np.concatenate([p[0] for p in parts])))
+        s.pg_to = arr(_i64(np.concatenate([p[1] for p in parts])))
+        s.pg_w = arr(_f64(np.concatenate([p[2] for p in parts])))
+        s.ph_seg = arr(_i64(np.concatenate([[0], np.cumsum([len(p[3]) for p in parts])])))
+        s.ph_from = arr(_i64(np.concatenate([p[3] for p in parts])))
+        s.ph_to = arr(_i64(np.concatenate([p[4] for p in parts])))
+        s.ph_w = arr(_f64(np.concatenate([p[5] for p in parts])))
+        self._pair_active = np.zeros(k, np.int64)
+        s.pair_active = arr(self._pair_active)
+        self._pairs = ev
+
+    def _set_params(self, p) -> None:
+        self.asm.set_params(p)
+        ev = self._pairs
+        if ev is not None:
+            self._contact[:] = ev.P @ p + ev.Pc
+
+    def _pairs_done(self) -> None:
+        """The pair set's ``last_active`` as its own evaluation leaves it (read by the
+        inverse problem's third derivatives)."""
+        self._pairs.last_active = self._pair_active[:self.s.n_pair_active].tolist()
 
     @property
     def active(self) -> tuple[int, ...]:
@@ -271,22 +342,33 @@ class NativeAssembly:
     def __call__(self, x, p):
         """(U, ∇U, ∇²U) at (x, p), as :meth:`Assembly.evaluate_python`."""
         asm = self.asm
-        asm.set_params(p)
+        self._set_params(p)
         self.x[:] = x
         self.lib.modarm_asm_eval(self._ps, self._px)
         asm.calls += 1
+        if self._pairs is not None:
+            self._pairs_done()
         return float(self.U[0]), self.G.copy(), self.H.copy()
 
     def newton(self, x0, p, max_iter: int, stop: float, s: np.ndarray, ss: np.ndarray,
                step_limit: float, chol_min: int, ss_l2: np.ndarray | None = None,
-               pd_tol: float = 0.0):
+               pd_tol: float = 0.0, directions: np.ndarray | None = None):
         """Newton's iteration of :func:`~modarm.physics.newton._newton` from ``x0``:
         (code, iterations, gmax, x, U, g, H, pd).  With ``ss_l2`` (the verification's
         scaling of H) a converged answer's Hessian is tested as
         :func:`~modarm.physics.newton._positive_definite` does: ``pd`` True or False
-        (None when not tested)."""
+        (None when not tested).  ``directions``: (k, 3) coordinate triples scaled to unit
+        length at every trial point (:class:`~modarm.physics.arm.UnitDirections`)."""
         asm, w, nw = self.asm, self.w, self._nw
-        asm.set_params(p)
+        self._set_params(p)
+        if directions is None:
+            w.n_dirs = 0
+        elif self._dirs_of is not directions:
+            self._dirs = _i64(np.asarray(directions).reshape(-1))
+            w.n_dirs, w.dirs = len(self._dirs) // 3, self._dirs.ctypes.data
+            self._dirs_of = directions
+        else:
+            w.n_dirs = len(self._dirs) // 3
         if self._scale_of is not s:
             nw["s"][:] = s
             nw["ss"][:] = np.ravel(ss)
@@ -304,6 +386,8 @@ class NativeAssembly:
         before = self.s.evaluations
         self.lib.modarm_newton(self._ps, self._pw)
         asm.calls += self.s.evaluations - before
+        if self._pairs is not None:
+            self._pairs_done()
         pd = w.pd
         return (int(w.code), int(w.iterations), float(w.gmax), nw["xs"].copy(),
                 float(nw["U"][0]), nw["g"].copy(), nw["H"].copy(), None if pd < 0 else pd == 1)
@@ -420,9 +504,9 @@ def native_dynamics(integrator) -> NativeDynamics | None:
 
 
 def native_assembly(asm) -> NativeAssembly | None:
-    """The kernel for ``asm``, or None where it does not apply (strut-pair sets, a piece
-    not compiled, no compiler, ``MODARM_NATIVE=0``)."""
-    if not enabled() or asm.pair_sets:
+    """The kernel for ``asm``, or None where it does not apply (more than one strut-pair
+    set, a piece not compiled, no compiler, ``MODARM_NATIVE=0``)."""
+    if not enabled() or len(asm.pair_sets) > 1:
         return None
     lib = kernel()
     if lib is None:

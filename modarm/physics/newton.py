@@ -346,7 +346,10 @@ def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
 def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
     retract = problem.retract
     x = np.array(x0, float) if retract is None else retract(np.array(x0, float))
-    native = problem.kernel() if problem.kernel is not None and retract is None else None
+    # the kernel retracts triples to unit length itself (the 3D directions); any other
+    # retract keeps the Python iteration
+    native = (problem.kernel() if problem.kernel is not None and
+              (retract is None or hasattr(retract, "idx")) else None)
     if native is None:
         U, g, H = problem.evaluate(x, p)
         return _iterate(problem, x, U, g, H, p, 0, max_iter)
@@ -363,7 +366,8 @@ def _newton_native(problem: Problem, native, x, p, max_iter: int,
     # the stability test in C too, where it is the plain one (no gauge to project out)
     code, done, gmax, x, U, g, H, pd = native.newton(
         x, p, max_iter, stop, s, ss, STEP_LIMIT, _CHOLESKY_MIN,
-        ss_l2 if problem.gauge is None else None, PD_TOL)
+        ss_l2 if problem.gauge is None else None, PD_TOL,
+        None if problem.retract is None else problem.retract.idx)
     if code == 0:
         return _verify(problem, x, U, g, H, done, "newton", "", gmax, pd)
     if code == 1:
