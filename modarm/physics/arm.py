@@ -444,8 +444,9 @@ class Assembly:
 
     def native(self):
         """The native kernel of this assembly (:mod:`modarm.physics.native`: the same
-        evaluation and Newton iteration in C, ~3x faster), or None where it does not
-        apply; made on first use."""
+        evaluation and Newton iteration in C; a C3 cap opener's evaluation 56 -> 41 us,
+        its solve per tick 0.32 -> 0.21 ms), or None where it does not apply; made on
+        first use."""
         if self._native is _UNSET:
             from .native import native_assembly
             self._native = native_assembly(self)

@@ -1,19 +1,23 @@
-"""The native arm kernel: an arm's evaluation and Newton iteration in C (``native.c``).
+"""The native arm kernel: an arm's evaluation, Newton iteration and dynamic step in C
+(``native.c``).
 
 An arm's energy is the sum of compiled pieces (:mod:`modarm.physics.arm`).  In Python
-an evaluation costs ~3× its compiled calls (the gather, a call per piece, the gates and
-the scatter: ~40 µs around ~15 µs of compiled code on the C3 cap opener), and a Newton
-solve adds the direction, the step limit and the line search around each.  The kernel
-does the same operations in C on the same arrays, calling each piece's compiled code
-through CasADi's C API (the shared objects :func:`~modarm.physics.compiled.compiled`
-already made).  ``native.c`` is compiled once per machine; it is not specific to an arm.
+an evaluation of the C3 cap opener cost ~56 µs around ~30 µs of compiled code (the
+gather, a call per piece, the contact gates, the scatter; measured with the modules'
+strut contact on), and a Newton solve added the direction, the step limit and the line
+search around each.  The kernel does the same operations in C on the same arrays,
+calling each piece's compiled code through CasADi's C API (the shared objects
+:func:`~modarm.physics.compiled.compiled` already made): 41 µs an evaluation.
+``native.c`` is compiled once per machine; it is not specific to an arm.
 
-Used for every arm whose pieces are all compiled and that has no strut-pair set (the
-C3 family); otherwise, with ``MODARM_NATIVE=0``, without a compiler or with
-``MODARM_JIT=0``, the Python evaluation runs (the same numbers to rounding: a few units
-in the last place, tested).  Where Newton's direction needs the Hessian's eigenvalues
-(H singular or not positive definite) the kernel hands the state back to
-:func:`~modarm.physics.newton.newton`, which continues in Python from there.
+Used for every arm whose pieces are all compiled, C3 and 3D (the 3D arm's strut-pair
+set and its unit-direction retract included), for a module alone (the study's lock-step
+rows) and for the dynamic step where the geometry is compiled; otherwise, with
+``MODARM_NATIVE=0``, without a compiler or with ``MODARM_JIT=0``, the Python path runs
+(the same numbers to rounding: a few units in the last place, tests/test_native.py).
+Where Newton's direction needs the Hessian's eigenvalues (H singular or not positive
+definite) the kernel hands the state back to :func:`~modarm.physics.newton.newton`,
+which continues in Python from there.
 
 This module defines no CasADi graph: it is left out of the physics digest that keys the
 compiled Functions (editing it recompiles only ``native.c``, nothing else).

@@ -358,9 +358,10 @@ def _newton(problem: Problem, x0, p, max_iter: int) -> Equilibrium:
 
 def _newton_native(problem: Problem, native, x, p, max_iter: int,
                    evaluate: Evaluate | None = None) -> Equilibrium:
-    """:func:`_newton`'s iteration by the native kernel ``native`` from x (not retracted:
-    a problem without ``retract``); ``evaluate`` the same energy in Python, where an
-    eigen-shifted direction hands the iteration back (default: ``native`` itself)."""
+    """:func:`_newton`'s iteration by the native kernel ``native`` from x (already
+    retracted; the kernel retracts every trial point by ``problem.retract.idx``);
+    ``evaluate`` the same energy for Python's iterations, where an eigen-shifted
+    direction hands the iteration back (default: ``native``'s own evaluation)."""
     s, ss, ss_l2, _ = problem._scaling
     stop = problem.stop_tol * problem.length_ref
     # the stability test in C too, where it is the plain one (no gauge to project out)
