@@ -171,6 +171,19 @@ def _f64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
+def _set_gather(s: "_Asm", prefix: str, g, arr) -> None:
+    """The fields ``prefix + n_sel ... term_coef`` of ``s`` from arm.py's ``_Gather``
+    ``g`` (selected rows copied, the others summed: native.c's ``gather``)."""
+    rest = len(g._rest) if not g.selection else 0
+    for name, value in (("n_sel", len(g._sel_rows)), ("sel_rows", arr(_i64(g._sel_rows))),
+                        ("sel_cols", arr(_i64(g._sel_cols))), ("n_rest", rest),
+                        ("rest_rows", arr(_i64(g._rest))), ("rest_const", arr(_f64(g._rest_const))),
+                        ("rest_acc", arr(np.zeros(max(1, len(g._rest))))),
+                        ("n_terms", len(g._rest_slot)), ("term_slot", arr(_i64(g._rest_slot))),
+                        ("term_cols", arr(_i64(g._rest_cols))), ("term_coef", arr(_f64(g._rest_coef)))):
+        setattr(s, prefix + name, value)
+
+
 class NativeAssembly:
     """An :class:`~modarm.physics.arm.Assembly` evaluated (and solved) by ``native.c``,
     writing into the assembly's own arrays (its pieces' q, U, gradients and Hessians),
@@ -235,13 +248,7 @@ class NativeAssembly:
         self._active = np.zeros(max(1, len(gated_calls)), np.int64)
         s = self.s = _Asm()
         s.n = n
-        s.n_sel, s.sel_rows, s.sel_cols = len(gather._sel_rows), arr(_i64(gather._sel_rows)), arr(_i64(gather._sel_cols))
-        s.n_rest = len(gather._rest) if not gather.selection else 0
-        s.rest_rows, s.rest_const = arr(_i64(gather._rest)), arr(_f64(gather._rest_const))
-        s.rest_acc = arr(np.zeros(max(1, len(gather._rest))))
-        s.n_terms = len(gather._rest_slot)
-        s.term_slot, s.term_cols = arr(_i64(gather._rest_slot)), arr(_i64(gather._rest_cols))
-        s.term_coef = arr(_f64(gather._rest_coef))
+        _set_gather(s, "", gather, arr)
         s.Q = asm.Q.ctypes.data
         s.n_calls, s.calls = len(calls), table(calls)
         s.n_gate_calls, s.gate_calls = len(gate_calls), table(gate_calls)
@@ -291,16 +298,8 @@ class NativeAssembly:
         s, k = self.s, ev.k
         if not k:
             return
-        g = ev._gather
         s.n_pairs = k
-        s.pz_n_sel, s.pz_sel_rows = len(g._sel_rows), arr(_i64(g._sel_rows))
-        s.pz_sel_cols = arr(_i64(g._sel_cols))
-        s.pz_n_rest = len(g._rest) if not g.selection else 0
-        s.pz_rest_rows, s.pz_rest_const = arr(_i64(g._rest)), arr(_f64(g._rest_const))
-        s.pz_rest_acc = arr(np.zeros(max(1, len(g._rest))))
-        s.pz_n_terms = len(g._rest_slot)
-        s.pz_term_slot, s.pz_term_cols = arr(_i64(g._rest_slot)), arr(_i64(g._rest_cols))
-        s.pz_term_coef = arr(_f64(g._rest_coef))
+        _set_gather(s, "pz_", ev._gather, arr)
         width = ev.width
         Z, lengths, D = np.zeros(12 * width), np.zeros(2 * width), np.zeros(width)
         lengths.reshape(width, 2)[:k] = ev.ps.lengths
