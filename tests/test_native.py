@@ -290,3 +290,63 @@ def test_native_study_is_the_lockstep_one(monkeypatch):
         ends += 1
     assert ends >= 20
     assert fast.optimum == slow.optimum == ("(A11 A21, A12 C22)", "(A11 B21, A12 A22)")
+
+
+def _slow_follow(monkeypatch, arm):
+    """The arm's follow with its first attempt in Python (no FirstAttempt)."""
+    monkeypatch.setitem(arm.model.__dict__, "first_attempt", None)
+
+
+def test_first_attempt_is_the_python_one(cap_arm, monkeypatch):
+    """A tick's first attempt in C (secant guess, Newton, jump and admissibility tests)
+    takes the same guess, iterations and answer as the Python path, for a valve group
+    filling (linear then quadratic guesses), a turn of the loads (no guess) and a step
+    too large to be accepted at once (the continuation takes over from it)."""
+    from modarm.arm import statics
+    arm = cap_arm
+    fa = arm.model.first_attempt
+    assert fa is not None
+    twist = [g for g in arm.group_names if g.endswith(".twist+")]
+    path = [arm.params({g: v for g in twist}) for v in (0.1, 0.101, 0.102, 0.103, 0.104)]
+    path.append(arm.params({g: 0.1 for g in twist}))                    # the loads turn back
+    path.append(arm.params({g: 0.4 for g in arm.group_names}))          # far: not at once
+    kinds = []
+    real = native.FirstAttempt.__call__
+
+    def spy(self, *args):
+        out = real(self, *args)
+        kinds.append(self.f.guess)
+        return out
+    monkeypatch.setattr(native.FirstAttempt, "__call__", spy)
+    drives = []
+    real_drive = statics.drive
+    monkeypatch.setattr(statics, "drive", lambda *a, **k: drives.append(1) or real_drive(*a, **k))
+    fast = [statics.resting(arm)]
+    for p in path:
+        fast.append(statics.follow(arm, fast[-1], p))
+    monkeypatch.undo()
+    # from the resting pose no guess, then a linear one, then the parabola; the turn none
+    # resting, then from the resting pose no guess, a linear one, the parabola; the turn
+    # and the step to all groups: none
+    assert kinds == [0, 0, 1, 2, 2, 2, 0, 0]
+    assert drives and fast[-1].eq.ok     # the far step went on in the continuation
+    with monkeypatch.context() as m:
+        _slow_follow(m, arm)
+        slow = [statics.resting(arm)]
+        for p in path:
+            slow.append(statics.follow(arm, slow[-1], p))
+        for a, b in zip(fast[1:], slow[1:]):
+            assert (a.eq.status, a.eq.iterations, a.snaps) == (b.eq.status, b.eq.iterations, b.snaps)
+            np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.eq.hessian_scaled, b.eq.hessian_scaled, rtol=0, atol=1e-9)
+    # the guesses themselves: the C secant against statics.secant_guess
+    for k in range(2, len(fast) - 1):
+        start, target = fast[k], path[k]
+        want = statics.secant_guess(start, target)
+        first, guess, _ = statics._first_attempt(fa, arm.model.problem, start, target,
+                                                 start.params + 1.0 * (target - start.params))
+        if want is None:
+            assert fa.f.guess == 0
+        else:
+            assert fa.f.guess in (1, 2)
+            np.testing.assert_allclose(fa._xg, want, rtol=0, atol=1e-12 * np.abs(want).max())

@@ -19,8 +19,9 @@ from typing import TYPE_CHECKING, Mapping
 import numpy as np
 
 from ..errors import LoadPathError, SolverError
+from ..physics.continuation import QUADRATIC_AGREEMENT as _QUADRATIC_AGREEMENT
 from ..physics.continuation import QUASI_STATIC, drive, trace
-from ..physics.newton import Equilibrium, newton, solve
+from ..physics.newton import Equilibrium, _verify, native_outcome, newton, solve
 
 if TYPE_CHECKING:
     from .arm import Arm
@@ -197,8 +198,9 @@ def solve_from(arm: Arm, x0: np.ndarray, params: np.ndarray) -> ArmState:
 
 
 #: the quadratic guess is taken where it is within this (scaled units) of the linear one:
-#: further apart, the path bends too much for either (a valve switched, a contact began)
-QUADRATIC_AGREEMENT = 1e-3
+#: further apart, the path bends too much for either (a valve switched, a contact began);
+#: defined beside the continuation, which the native kernel's first attempt reads it from
+QUADRATIC_AGREEMENT = _QUADRATIC_AGREEMENT
 
 
 def secant_guess(start: ArmState, target: np.ndarray) -> np.ndarray | None:
@@ -327,18 +329,25 @@ def _follow(arm: Arm, start: ArmState, p0: np.ndarray, target: np.ndarray, guess
     model = arm.model
     problem = model.problem
     delta = target - p0
-    if guess is None:
-        guess = secant_guess(start, target)
     kin = model.kinematics
     # The continuation's first attempt is the whole way at once; at almost every simulator
     # tick it is accepted, so it is tried here first without the continuation's machinery
     # (exactly the same solve and test), which then resumes from it only when needed.
     p1 = p0 + 1.0 * delta
-    first = newton(problem, start.x if guess is None else guess, p1)
-    if (first.ok and float(np.max(np.abs(first.x - start.x) / problem.scale)) <= QUASI_STATIC.jump_tol
-            and kin.admissible(first.x)):
-        return ArmState(arm, first.x, target, first, start.snaps,
-                        start.with_short_history() if keep_previous else None)
+    fast = model.first_attempt if guess is None and p0 is start.params else None
+    if fast is not None:
+        first, guess, accepted = _first_attempt(fast, problem, start, target, p1)
+        if accepted:
+            return ArmState(arm, first.x, target, first, start.snaps,
+                            start.with_short_history() if keep_previous else None)
+    else:
+        if guess is None:
+            guess = secant_guess(start, target)
+        first = newton(problem, start.x if guess is None else guess, p1)
+        if (first.ok and float(np.max(np.abs(first.x - start.x) / problem.scale)) <= QUASI_STATIC.jump_tol
+                and kin.admissible(first.x)):
+            return ArmState(arm, first.x, target, first, start.snaps,
+                            start.with_short_history() if keep_previous else None)
     branch = drive(problem, trace(problem, start.x, lambda s: p0 + s * delta, [1.0],
                                   QUASI_STATIC, first_guess=guess, admissible=kin.admissible),
                    first=first)
@@ -359,6 +368,33 @@ def _follow(arm: Arm, start: ArmState, p0: np.ndarray, target: np.ndarray, guess
                             fraction=fraction, last=where)
     return ArmState(arm, end.eq.x, target, end.eq, start.snaps + branch.snaps,
                     start.with_short_history() if keep_previous else None)
+
+
+def _first_attempt(fast, problem, start: ArmState, target: np.ndarray, p1: np.ndarray):
+    """:func:`_follow`'s first attempt by the native kernel (``fast``: the model's
+    :attr:`~modarm.physics.arm.ArmModel.first_attempt`): the same secant guess, Newton
+    iteration and tests in one call.  Returns (the first answer, the guess it started
+    from or None, whether the step is accepted)."""
+    prev = start.previous
+    if prev is None:
+        xs, ps = (start.x,), (start.params,)
+    elif prev.previous is None:
+        xs, ps = (start.x, prev.x), (start.params, prev.params)
+    else:
+        before = prev.previous
+        xs, ps = (start.x, prev.x, before.x), (start.params, prev.params, before.params)
+    code, done, gmax, x, U, pd, Hs, jump, admissible = fast(xs, ps, target, p1)
+    if code == 0 and pd and math.isfinite(U):
+        # _verify's "ok" without its arithmetic: converged below the stopping bound (half
+        # the verification's) with the Hessian tested positive definite in C
+        first = _verify(problem, x, U, None, None, done, "newton", "", gmax, pd, Hs)
+    else:
+        g, H = fast.state()
+        with np.errstate(all="ignore"):
+            first = native_outcome(problem, fast.kernel, (code, done, gmax, x, U, g, H, pd),
+                                   p1, fast.max_iter, problem.evaluate)
+    accepted = first.ok and jump <= QUASI_STATIC.jump_tol and admissible
+    return first, (None if accepted else fast.guess()), accepted
 
 
 def advanced_history(arm: Arm, state: ArmState) -> np.ndarray:

@@ -92,6 +92,19 @@ class AffineMap:
         """Numeric (ndarray) or symbolic (SX/MX column) application."""
         if not isinstance(x, (ca.SX, ca.MX)):
             x = np.asarray(x, float)
+            pick = self.__dict__.get("_pick")
+            if pick is None:
+                # every row at most one entry (a module's coordinates and parameters): the
+                # same numbers as A x + c for a finite x, without the dense product
+                single = len(np.unique(self.rows)) == len(self.rows)
+                pick = ((self.rows, self.cols, None if np.all(self.coef == 1.0) else self.coef)
+                        if single else False)
+                object.__setattr__(self, "_pick", pick)
+            if pick and x.ndim == 1:
+                rows, cols, coef = pick
+                out = self.const.copy()
+                out[rows] += x[cols] if coef is None else coef * x[cols]
+                return out
             A = self.__dict__.get("_A")
             if A is None or A.shape[1] != len(x):
                 A = self.dense(len(x))
@@ -568,6 +581,10 @@ def unit_directions(idx: np.ndarray) -> UnitDirections:
 class ArmKinematics:
     """What a model family tells about an arm state x (see ``c3/arm.py``)."""
 
+    #: coordinates that must be positive, where :meth:`admissible` is exactly that test
+    #: (the native kernel then makes it in C); None: another test
+    positive_coords: np.ndarray | None = None
+
     def module_coords(self, x: np.ndarray) -> list[np.ndarray]:
         raise NotImplementedError
 
@@ -687,6 +704,28 @@ class ArmModel:
                        stop_tol=0.5 * GRAD_TOL, gauge=self.gauge,
                        retract=None if self.directions is None else unit_directions(self.directions),
                        kernel=self.assembly.native)
+
+    @functools.cached_property
+    def first_attempt(self):
+        """A simulator tick's first attempt in C (:class:`~modarm.physics.native.FirstAttempt`:
+        the secant guess, Newton and the tests :func:`~modarm.arm.statics.follow` accepts
+        it by), or None: no native kernel, a gauge or a retract (the 3D model), or an
+        admissibility test the kernel cannot make."""
+        problem = self.problem
+        positive = self.kinematics.positive_coords
+        if problem.gauge is not None or problem.retract is not None or positive is None:
+            return None
+        kernel = problem.kernel() if problem.kernel is not None else None
+        if kernel is None:
+            return None
+        from .continuation import QUADRATIC_AGREEMENT, QUASI_STATIC
+        from .native import FirstAttempt
+        from .newton import _CHOLESKY_MIN, NEWTON_MAX_ITER, PD_TOL, STEP_LIMIT
+        s, ss, ss_l2, _ = problem._scaling
+        return FirstAttempt(kernel, self.layout.size, s, ss, ss_l2,
+                            problem.stop_tol * problem.length_ref, NEWTON_MAX_ITER, STEP_LIMIT,
+                            _CHOLESKY_MIN, PD_TOL, QUADRATIC_AGREEMENT, QUASI_STATIC.jump_tol,
+                            positive)
 
     def module_params(self, k: int, p: np.ndarray) -> np.ndarray:
         """Module k's own parameter vector for arm parameters ``p``."""

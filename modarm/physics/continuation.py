@@ -54,6 +54,12 @@ STUDY = Policy(secant=True, jump_tol=JUMP_TOL, jump_from="prediction", at_smalle
 QUASI_STATIC = Policy(secant=False, jump_tol=NEAR, jump_from="previous", at_smallest="snap_through",
                       step_min=1.0 / 1024, solve_start=False)
 
+#: a simulator tick's quadratic guess (through the last three states,
+#: :func:`modarm.arm.statics.secant_guess`) is taken where it is within this (scaled
+#: units) of the linear one: further apart, the path bends too much for either (a valve
+#: switched, a contact began)
+QUADRATIC_AGREEMENT = 1e-3
+
 
 @dataclass(frozen=True)
 class SolveRequest:

@@ -224,9 +224,100 @@ typedef struct {
 
 enum { CONVERGED = 0, LINE_SEARCH_FAILED = 1, NO_CONVERGENCE = 2, DIRECTION_IN_PYTHON = 3 };
 
+/* Below this size the factorisations are done here, not by LAPACK: OpenBLAS's dgesv
+ * took ~6 us on a C3 arm's 29 coordinates, most of it in call overhead and level-2
+ * kernels that do not pay at this size; the loops below take ~1.5. */
+#define SMALL_N 64
+
+/* LU with partial pivoting (the first largest |a| of the column, as LAPACK's dgetf2)
+ * and the solve of A z = b, A column-major n x n (overwritten), z in b: 0 when a
+ * pivot is exactly zero (LAPACK's info > 0). */
+static int small_lu_solve(int64_t n, double *A, int64_t *piv, double *b)
+{
+    for (int64_t j = 0; j < n; j++) {
+        double *cj = A + j * n;
+        int64_t p = j;
+        double big = fabs(cj[j]);
+        for (int64_t i = j + 1; i < n; i++) {
+            double v = fabs(cj[i]);
+            if (v > big) {
+                big = v;
+                p = i;
+            }
+        }
+        piv[j] = p;
+        if (cj[p] == 0.0)
+            return 0;
+        if (p != j)
+            for (int64_t k = 0; k < n; k++) {
+                double t = A[k * n + j];
+                A[k * n + j] = A[k * n + p];
+                A[k * n + p] = t;
+            }
+        double r = 1.0 / cj[j];
+        for (int64_t i = j + 1; i < n; i++)
+            cj[i] *= r;
+        for (int64_t k = j + 1; k < n; k++) {
+            double *ck = A + k * n, f = ck[j];
+            if (f != 0.0)
+                for (int64_t i = j + 1; i < n; i++)
+                    ck[i] -= cj[i] * f;
+        }
+    }
+    for (int64_t j = 0; j < n; j++) {
+        int64_t p = piv[j];
+        if (p != j) {
+            double t = b[j];
+            b[j] = b[p];
+            b[p] = t;
+        }
+    }
+    for (int64_t j = 0; j < n; j++) {
+        double bj = b[j];
+        const double *cj = A + j * n;
+        for (int64_t i = j + 1; i < n; i++)
+            b[i] -= cj[i] * bj;
+    }
+    for (int64_t j = n - 1; j >= 0; j--) {
+        const double *cj = A + j * n;
+        b[j] /= cj[j];
+        double bj = b[j];
+        for (int64_t i = 0; i < j; i++)
+            b[i] -= cj[i] * bj;
+    }
+    return 1;
+}
+
+/* Cholesky A = L L^T of the symmetric A (row-major or column-major alike: the lower
+ * triangle by rows is read), in place: 0 where a pivot is not > 0 (or NaN), as LAPACK's
+ * dpotrf. */
+static int small_cholesky(int64_t n, double *A)
+{
+    for (int64_t j = 0; j < n; j++) {
+        double *rj = A + j * n;
+        double d = rj[j];
+        for (int64_t k = 0; k < j; k++)
+            d -= rj[k] * rj[k];
+        if (!(d > 0.0))
+            return 0;
+        d = sqrt(d);
+        rj[j] = d;
+        for (int64_t i = j + 1; i < n; i++) {
+            double *ri = A + i * n;
+            double v = ri[j];
+            for (int64_t k = 0; k < j; k++)
+                v -= ri[k] * rj[k];
+            ri[j] = v / d;
+        }
+    }
+    return 1;
+}
+
 static int solve_lu(newton_t *w, int64_t n)
 {
     /* A z = gs with A = Hs copied column-major (as numpy's solve passes it) */
+    if (n < SMALL_N)
+        return small_lu_solve(n, w->A, (int64_t *)w->ipiv, w->dz);
     if (w->lapack64) {
         int64_t nn = n, one = 1, info = 0;
         ((gesv64_t)w->gesv)(&nn, &one, w->A, &nn, (int64_t *)w->ipiv, w->dz, &nn, &info);
@@ -322,7 +413,9 @@ static int64_t positive_definite(newton_t *w, int64_t n)
     for (int64_t i = 0; i < n; i++)
         w->A[i * n + i] -= eps;
     int ok;
-    if (w->lapack64) {
+    if (n < SMALL_N) {
+        ok = small_cholesky(n, w->A);
+    } else if (w->lapack64) {
         int64_t nn = n, info = 0;
         ((potrf64_t)w->potrf)("L", &nn, w->A, &nn, &info, 1);
         ok = info == 0;
@@ -416,6 +509,122 @@ int modarm_newton(asm_t *a, newton_t *w)
     w->gmax = gmax_of(w, n);
     w->code = NO_CONVERGENCE;
     w->iterations = w->max_iter;
+    return 0;
+}
+
+/* ------------------------------------------------------------------------------------
+ * A simulator tick's first attempt (modarm/arm/statics.py: _follow): the secant guess
+ * from the last two or three states (secant_guess), Newton's iteration from it, and at a
+ * converged answer the continuation's jump test and the admissibility test, with the
+ * scaled Hessian the verification keeps.  The same arithmetic as the Python, but for the
+ * dot products' summation order (the guess moves by a few units in the last place).
+ * ------------------------------------------------------------------------------------ */
+typedef struct {
+    int64_t np;                      /* parameters */
+    int64_t hist;                    /* states behind the start: 0, 1 or 2 */
+    const double *x0, *x1, *x2;      /* start, previous and the one before: x */
+    const double *p0, *p1, *p2;      /* ... and their parameters */
+    const double *target;            /* the loads the guess is made for */
+    double agreement;                /* QUADRATIC_AGREEMENT */
+    double jump_tol;                 /* QUASI_STATIC.jump_tol */
+    int64_t n_pos;                   /* admissible: every x[pos[k]] > 0 */
+    const int64_t *pos;
+    double *lin;                     /* work, n */
+    double *xg;                      /* out, n: the guess (a copy of x0 when none) */
+    double *Hs;                      /* out, n * n: H * ss_l2 at a converged answer */
+    int64_t guess;                   /* out: 0 none, 1 linear, 2 quadratic */
+    double jump;                     /* out: max |x - x0| / s (NaN: not converged) */
+    int64_t admissible;              /* out */
+} follow_t;
+
+static int64_t secant(const follow_t *f, int64_t n, const double *s, double *out)
+{
+    if (f->hist < 1)
+        return 0;
+    int64_t m = f->np;
+    const double *p0 = f->p0, *p1 = f->p1, *p2 = f->p2, *tg = f->target;
+    double n0 = 0.0, dd0 = 0.0, dd = 0.0;
+    for (int64_t i = 0; i < m; i++) {
+        double d0 = p0[i] - p1[i], delta = tg[i] - p0[i];
+        n0 += d0 * d0;
+        dd0 += delta * d0;
+        dd += delta * delta;
+    }
+    if (n0 == 0.0)
+        return 0;
+    double ratio = dd0 / n0;
+    double den = sqrt(n0 * dd);
+    double cosine = dd0 / (den != 0.0 ? den : 1.0);
+    if (cosine < 0.99 || !(0.0 < ratio && ratio < 2.0))
+        return 0;
+    const double *x0 = f->x0, *x1 = f->x1, *x2 = f->x2;
+    double *lin = f->lin;
+    for (int64_t i = 0; i < n; i++)
+        lin[i] = x0[i] + ratio * (x0[i] - x1[i]);
+    if (f->hist < 2) {
+        memcpy(out, lin, (size_t)n * sizeof(double));
+        return 1;
+    }
+    double ed0 = 0.0, ee = 0.0;
+    for (int64_t i = 0; i < m; i++) {
+        double e = p2[i] - p0[i];
+        ed0 += e * (p0[i] - p1[i]);
+        ee += e * e;
+    }
+    double s2 = ed0 / n0, oo = 0.0;
+    for (int64_t i = 0; i < m; i++) {
+        double off = (p2[i] - p0[i]) - s2 * (p0[i] - p1[i]);
+        oo += off * off;
+    }
+    if (!(s2 < -1.0 - 1e-9) || oo > 1e-4 * ee) {
+        memcpy(out, lin, (size_t)n * sizeof(double));
+        return 1;
+    }
+    double s1 = ratio;
+    double cb = (s1 + 1.0) * s1 / ((s2 + 1.0) * s2);
+    double cp = (s1 - s2) * s1 / ((-1.0 - s2) * -1.0);
+    double cs = (s1 - s2) * (s1 + 1.0) / (-s2 * 1.0);
+    double big = 0.0;
+    for (int64_t i = 0; i < n; i++) {
+        double q = cb * x2[i] + cp * x1[i] + cs * x0[i];
+        double v = fabs((q - lin[i]) / s[i]);
+        out[i] = q;
+        if (v > big || v != v)
+            big = v;
+    }
+    if (big < f->agreement)
+        return 2;
+    memcpy(out, lin, (size_t)n * sizeof(double));
+    return 1;
+}
+
+int modarm_follow_first(asm_t *a, newton_t *w, follow_t *f)
+{
+    int64_t n = a->n;
+    f->guess = secant(f, n, w->s, w->x);
+    if (!f->guess)
+        memcpy(w->x, f->x0, (size_t)n * sizeof(double));
+    memcpy(f->xg, w->x, (size_t)n * sizeof(double));
+    modarm_newton(a, w);
+    f->jump = NAN;
+    f->admissible = 0;
+    if (w->code != CONVERGED)
+        return 0;
+    double big = 0.0;
+    for (int64_t i = 0; i < n; i++) {
+        double v = fabs(w->x[i] - f->x0[i]) / w->s[i];
+        if (v > big || v != v)
+            big = v;
+    }
+    f->jump = big;
+    int64_t ok = 1;
+    for (int64_t k = 0; k < f->n_pos; k++)
+        if (!(w->x[f->pos[k]] > 0.0))
+            ok = 0;
+    f->admissible = ok;
+    if (w->ss_l2)
+        for (int64_t i = 0; i < n * n; i++)
+            f->Hs[i] = w->H[i] * w->ss_l2[i];
     return 0;
 }
 
@@ -583,7 +792,9 @@ int modarm_dyn_step(asm_t *a, dyn_t *d)
         for (int64_t i = 0; i < n; i++)
             d->dx[i] = -d->R[i];
         int ok;
-        if (d->lapack64) {
+        if (n < SMALL_N) {
+            ok = small_lu_solve(n, d->K, (int64_t *)d->ipiv, d->dx);
+        } else if (d->lapack64) {
             int64_t nn = n, one = 1, info = 0;
             ((gesv64_t)d->gesv)(&nn, &one, d->K, &nn, (int64_t *)d->ipiv, d->dx, &nn, &info);
             ok = info == 0;

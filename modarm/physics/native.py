@@ -111,6 +111,7 @@ def kernel() -> ctypes.CDLL | None:
         return None
     k.modarm_asm_eval.argtypes = [_P, _P]
     k.modarm_newton.argtypes = [_P, _P]
+    k.modarm_follow_first.argtypes = [_P, _P, _P]
     return k
 
 
@@ -182,6 +183,32 @@ def _set_gather(s: "_Asm", prefix: str, g, arr) -> None:
                         ("n_terms", len(g._rest_slot)), ("term_slot", arr(_i64(g._rest_slot))),
                         ("term_cols", arr(_i64(g._rest_cols))), ("term_coef", arr(_f64(g._rest_coef)))):
         setattr(s, prefix + name, value)
+
+
+def _newton_space(n: int) -> tuple["_Newton", dict]:
+    """A Newton iteration's settings struct for ``n`` coordinates, with its work arrays
+    (by name) and LAPACK's routines set."""
+    w = _Newton()
+    nw = {k: np.zeros(n) for k in ("xt", "dz", "dx", "gs", "s", "g", "xs")}
+    nw["A"], nw["ss"], nw["H"] = np.zeros(n * n), np.zeros(n * n), np.zeros((n, n))
+    nw["ss_l2"] = np.zeros(n * n)
+    nw["ipiv"] = np.zeros(n, np.int64)
+    nw["U"] = np.zeros(1)
+    for k in ("xt", "dz", "dx", "gs", "A", "ipiv", "s", "ss", "g", "H", "U"):
+        setattr(w, k, nw[k].ctypes.data)
+    w.x = nw["xs"].ctypes.data
+    gesv, posv = lapack("dgesv", 8), lapack("dposv", 8)
+    if gesv is None:
+        raise _Unavailable("no LAPACK dgesv")
+    w.gesv = ctypes.cast(gesv[0], ctypes.c_void_p).value
+    w.posv = None if posv is None else ctypes.cast(posv[0], ctypes.c_void_p).value
+    w.lapack64 = 1 if gesv[1] is ctypes.c_int64 else 0
+    if posv is not None and (posv[1] is ctypes.c_int64) != bool(w.lapack64):
+        w.posv = None
+    potrf = lapack("dpotrf", 5)
+    w.potrf = (ctypes.cast(potrf[0], ctypes.c_void_p).value
+               if potrf is not None and (potrf[1] is ctypes.c_int64) == bool(w.lapack64) else None)
+    return w, nw
 
 
 class NativeAssembly:
@@ -269,27 +296,8 @@ class NativeAssembly:
         self._ps = ctypes.addressof(s)
         self._px = self.x.ctypes.data
         # Newton's work space and state
-        w = self.w = _Newton()
-        self._nw = {k: np.zeros(n) for k in ("xt", "dz", "dx", "gs", "s", "g", "xs")}
-        self._nw["A"], self._nw["ss"], self._nw["H"] = np.zeros(n * n), np.zeros(n * n), np.zeros((n, n))
-        self._nw["ss_l2"] = np.zeros(n * n)
-        self._nw["ipiv"] = np.zeros(n, np.int64)
-        self._nw["U"] = np.zeros(1)
-        for k in ("xt", "dz", "dx", "gs", "A", "ipiv", "s", "ss", "g", "H", "U"):
-            setattr(w, k, self._nw[k].ctypes.data)
-        w.x = self._nw["xs"].ctypes.data
-        gesv, posv = lapack("dgesv", 8), lapack("dposv", 8)
-        if gesv is None:
-            raise _Unavailable("no LAPACK dgesv")
-        w.gesv = ctypes.cast(gesv[0], ctypes.c_void_p).value
-        w.posv = None if posv is None else ctypes.cast(posv[0], ctypes.c_void_p).value
-        w.lapack64 = 1 if gesv[1] is ctypes.c_int64 else 0
-        if posv is not None and (posv[1] is ctypes.c_int64) != bool(w.lapack64):
-            w.posv = None
-        potrf = lapack("dpotrf", 5)
-        w.potrf = (ctypes.cast(potrf[0], ctypes.c_void_p).value
-                   if potrf is not None and (potrf[1] is ctypes.c_int64) == bool(w.lapack64) else None)
-        self._pw = ctypes.addressof(w)
+        self.w, self._nw = _newton_space(n)
+        self._pw = ctypes.addressof(self.w)
         self._scale_of = self._ss_l2_of = self._dirs_of = None
         self._dirs = np.zeros(0, np.int64)
 
@@ -394,6 +402,104 @@ class NativeAssembly:
         pd = w.pd
         return (int(w.code), int(w.iterations), float(w.gmax), nw["xs"].copy(),
                 float(nw["U"][0]), nw["g"].copy(), nw["H"].copy(), None if pd < 0 else pd == 1)
+
+
+class _Follow(ctypes.Structure):
+    _fields_ = [("np", _I), ("hist", _I), ("x0", _P), ("x1", _P), ("x2", _P), ("p0", _P),
+                ("p1", _P), ("p2", _P), ("target", _P), ("agreement", _D), ("jump_tol", _D),
+                ("n_pos", _I), ("pos", _P), ("lin", _P), ("xg", _P), ("Hs", _P), ("guess", _I),
+                ("jump", _D), ("admissible", _I)]
+
+
+class FirstAttempt:
+    """A simulator tick's first attempt in one call of ``native.c``
+    (``modarm_follow_first``): :func:`~modarm.arm.statics.secant_guess` from the last
+    states, Newton's iteration of :func:`~modarm.physics.newton.newton` from it with the
+    stability test, and at a converged answer the continuation's jump and the
+    admissibility test (every ``x[positive]`` > 0) :func:`~modarm.arm.statics.follow`
+    accepts it by.  For a problem without gauge and retract; its own Newton settings
+    (fixed) and work space, beside the kernel's.
+
+    Parameters
+    ----------
+    kernel : NativeAssembly
+    n_params : int
+    s, ss, ss_l2 : ndarray
+        The problem's scaling (``Problem._scaling``).
+    stop : float
+        Newton's stopping bound on max |s ⊙ ∇U|.
+    max_iter, step_limit, chol_min, pd_tol
+        As :meth:`NativeAssembly.newton` takes them.
+    agreement : float
+        The quadratic guess's agreement bound (``statics.QUADRATIC_AGREEMENT``).
+    jump_tol : float
+        The continuation's jump bound (``QUASI_STATIC.jump_tol``).
+    positive : (k,) int
+        Coordinates that must be positive for an admissible state.
+    """
+
+    def __init__(self, kernel: "NativeAssembly", n_params: int, s, ss, ss_l2, stop: float,
+                 max_iter: int, step_limit: float, chol_min: int, pd_tol: float,
+                 agreement: float, jump_tol: float, positive) -> None:
+        self.kernel, self.lib = kernel, kernel.lib
+        n = kernel.asm.n
+        self.lib.modarm_follow_first.argtypes = [_P, _P, _P]
+        w, nw = self.w, self._nw = _newton_space(n)
+        nw["s"][:] = s
+        nw["ss"][:] = np.ravel(ss)
+        nw["ss_l2"][:] = np.ravel(ss_l2)
+        w.ss_l2, w.pd_tol = nw["ss_l2"].ctypes.data, float(pd_tol)
+        w.stop, w.max_iter, w.step_limit, w.chol_min = float(stop), int(max_iter), float(step_limit), int(chol_min)
+        w.n_dirs = 0
+        f = self.f = _Follow()
+        self._pos = _i64(positive)
+        self._lin, self._xg, self._Hs = np.zeros(n), np.zeros(n), np.zeros((n, n))
+        f.np, f.agreement, f.jump_tol = int(n_params), float(agreement), float(jump_tol)
+        f.n_pos, f.pos = len(self._pos), self._pos.ctypes.data if len(self._pos) else None
+        f.lin, f.xg, f.Hs = self._lin.ctypes.data, self._xg.ctypes.data, self._Hs.ctypes.data
+        # the states are copied in (a few hundred numbers): cheaper than reading each
+        # array's address (~1.5 us apiece), and any memory layout will do
+        self._X, self._Pm, self._target = np.zeros((3, n)), np.zeros((3, n_params)), np.zeros(n_params)
+        f.x0, f.x1, f.x2 = (self._X[i].ctypes.data for i in range(3))
+        f.p0, f.p1, f.p2 = (self._Pm[i].ctypes.data for i in range(3))
+        f.target = self._target.ctypes.data
+        self._args = (kernel._ps, ctypes.addressof(w), ctypes.addressof(f))
+        self.max_iter = int(max_iter)
+
+    def __call__(self, xs, ps, target, p1):
+        """From the states' coordinates ``xs`` and parameters ``ps`` (the start first, then
+        up to two before it), for the loads ``target``, solved at ``p1``: (code,
+        iterations, gmax, x, U, pd, Hs, jump, admissible); ``Hs`` None unless converged.
+        :meth:`guess` and :meth:`state` read the rest."""
+        f = self.f
+        f.hist = len(xs) - 1
+        X, P = self._X, self._Pm
+        for i, (x, p) in enumerate(zip(xs, ps)):
+            X[i] = x
+            P[i] = p
+        self._target[:] = target
+        kernel = self.kernel
+        kernel._set_params(p1)
+        before = kernel.s.evaluations
+        self.lib.modarm_follow_first(*self._args)
+        kernel.asm.calls += kernel.s.evaluations - before
+        if kernel._pairs is not None:
+            kernel._pairs_done()
+        w, nw = self.w, self._nw
+        code = int(w.code)
+        pd = w.pd
+        return (code, int(w.iterations), float(w.gmax), nw["xs"].copy(), float(nw["U"][0]),
+                None if pd < 0 else pd == 1, self._Hs.copy() if code == CONVERGED else None,
+                float(f.jump), bool(f.admissible))
+
+    def guess(self):
+        """The last call's start of Newton: a copy, or None where there was no secant
+        guess (it started from the start state)."""
+        return self._xg.copy() if self.f.guess else None
+
+    def state(self) -> tuple:
+        """The last call's (g, H) at its answer (copies)."""
+        return self._nw["g"].copy(), self._nw["H"].copy()
 
 
 class _Parts(ctypes.Structure):
@@ -520,4 +626,4 @@ def native_assembly(asm) -> NativeAssembly | None:
         return None
 
 
-__all__ = ["NativeAssembly", "NativeDynamics", "native_assembly", "native_dynamics", "kernel", "enabled"]
+__all__ = ["NativeAssembly", "FirstAttempt", "NativeDynamics", "native_assembly", "native_dynamics", "kernel", "enabled"]

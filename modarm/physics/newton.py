@@ -258,13 +258,16 @@ def verify(problem: Problem, x, U, g, H, iterations, method, message) -> Equilib
 
 
 def _verify(problem: Problem, x, U, g, H, iterations, method, message,
-            gmax: float | None = None, pd: bool | None = None) -> Equilibrium:
+            gmax: float | None = None, pd: bool | None = None,
+            Hs: np.ndarray | None = None) -> Equilibrium:
     """``gmax``: ‖scale ⊙ ∇U‖∞ when the caller has it (Newton's stopping test); ``pd``:
     the result of :func:`_positive_definite` on the scaled H when the caller has it (the
-    native kernel tests it in C)."""
+    native kernel tests it in C); ``Hs``: ``H`` scaled (H ⊙ outer(s, s) / L²) when the
+    caller has it (the kernel's first attempt of a tick)."""
     s, _, ss_l2, _ = problem._scaling
     gn = float(np.abs(s * g).max() if gmax is None else gmax) / problem.length_ref
-    Hs = H * ss_l2
+    if Hs is None:
+        Hs = H * ss_l2
     finite = None     # whether every entry of Hs is finite: tested where it decides
     if problem.gauge is not None:
         finite = bool(np.isfinite(Hs).all())
@@ -332,7 +335,11 @@ def _direction(Hs: np.ndarray, gs: np.ndarray) -> np.ndarray:
     return dz
 
 
-def newton(problem: Problem, x0, p, max_iter: int = 60) -> Equilibrium:
+#: Newton's iterations by default
+NEWTON_MAX_ITER = 60
+
+
+def newton(problem: Problem, x0, p, max_iter: int = NEWTON_MAX_ITER) -> Equilibrium:
     """Damped Newton with Hessian modification and Armijo backtracking on U.
 
     One compiled call per iteration: the trial point's (U, ∇U, ∇²U) is reused as the
@@ -365,10 +372,19 @@ def _newton_native(problem: Problem, native, x, p, max_iter: int,
     s, ss, ss_l2, _ = problem._scaling
     stop = problem.stop_tol * problem.length_ref
     # the stability test in C too, where it is the plain one (no gauge to project out)
-    code, done, gmax, x, U, g, H, pd = native.newton(
+    result = native.newton(
         x, p, max_iter, stop, s, ss, STEP_LIMIT, _CHOLESKY_MIN,
         ss_l2 if problem.gauge is None else None, PD_TOL,
         None if problem.retract is None else problem.retract.idx)
+    return native_outcome(problem, native, result, p, max_iter, evaluate)
+
+
+def native_outcome(problem: Problem, native, result: tuple, p, max_iter: int,
+                   evaluate: Evaluate | None = None) -> Equilibrium:
+    """The :class:`Equilibrium` of the native kernel's iteration ``result`` (code,
+    iterations, gmax, x, U, g, H, pd), continued in Python where the kernel handed it
+    back (see :func:`_newton_native`)."""
+    code, done, gmax, x, U, g, H, pd = result
     if code == 0:
         return _verify(problem, x, U, g, H, done, "newton", "", gmax, pd)
     if code == 1:

@@ -43,6 +43,7 @@ class C3Kinematics(ArmKinematics):
         self._src = np.concatenate([m.cols for m in maps])
         self.h_idx = np.array([self._index(i, H) for i in range(k)])
         self.psi_idx = np.array([self._index(i, PSI) for i in range(k)])
+        self.positive_coords = self.h_idx       # admissible: every height > 0
 
     def _index(self, module: int, coord: int) -> int:
         m = self.maps[module]
@@ -72,13 +73,22 @@ class C3Kinematics(ArmKinematics):
         return rot, np.array([0.0, 0.0, float(x[self.h_idx].sum())]), R
 
     def world_vertices(self, x):
-        # one call of the SX graph of world_vertices_sx (the simulator draws the arm 25
-        # times a second: the loop below took ~170 us a frame for 4 modules)
+        # one call of world_vertices_sx compiled (the simulator draws the arm 25 times a
+        # second: the loop below took ~170 us a frame for 4 modules, the interpreted graph
+        # ~27 us and building it ~40 ms at every run's first frame): keyed on what defines
+        # the graph, so that a run loads it instead of building it
         fn = self.__dict__.get("_world_fn")
         if fn is None or fn[1] != len(x):
-            xs = ca.SX.sym("x", len(x))
-            f = ca.Function("c3_world_vertices", [xs], [ca.densify(self.world_vertices_sx(xs))])
-            fn = self.__dict__["_world_fn"] = (Buffered(f), len(x))
+            from ..compiled import cache_key, compiled
+            n = len(x)
+            key = cache_key("c3-world-vertices", n, [
+                (float(slot.model.L), m.size, m.rows.tolist(), m.cols.tolist(), m.coef.tolist(),
+                 m.const.tolist()) for slot, m in zip(self.slots, self.maps)])
+
+            def build():
+                xs = ca.SX.sym("x", n)
+                return ca.Function("c3_world_vertices", [xs], [ca.densify(self.world_vertices_sx(xs))])
+            fn = self.__dict__["_world_fn"] = (Buffered(compiled("c3_world_vertices", key, build)), n)
         b = fn[0]
         b.inputs[0][:] = x
         V = b()[0].reshape(3, -1).T
