@@ -15,6 +15,9 @@ $(PY):
 $(STAMP): $(PY) pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,plots]'
+	@# bytecode for the editable sources, as pip writes it for an installed package: where
+	@# PYTHONDONTWRITEBYTECODE is set, every command would compile ~70 modules (~0.1 s)
+	$(PY) -m compileall -q modarm modules tasks > /dev/null
 	@touch $(STAMP)
 
 venv: $(STAMP)

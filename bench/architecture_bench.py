@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import textwrap
 
-from baseline import ISSUE8_BASELINE, alternate, baseline_tree, median
+from baseline import ISSUE8_BASELINE, ROOT, alternate, baseline_tree, compile_tree, median
 
 PIN = textwrap.dedent("""
     import ctypes, glob, os, numpy as np, json, statistics, time, tempfile
@@ -97,6 +97,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     tree = baseline_tree(ISSUE8_BASELINE)
+    compile_tree(ROOT)        # both trees with bytecode, as installed packages have it
     run_s = 17.5
     print(f"baseline: commit {ISSUE8_BASELINE} (before the architecture issue); {args.rounds} "
           f"alternating rounds, medians")

@@ -30,10 +30,20 @@ def baseline_tree(commit: str) -> Path:
                              capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
     (folder / "modarm_modules").symlink_to(folder / "modules")
+    compile_tree(folder)
     import atexit
     import shutil
     atexit.register(shutil.rmtree, folder, True)
     return folder
+
+
+def compile_tree(folder: Path) -> None:
+    """Bytecode for a tree's sources, as an installed package has it (``make`` writes it
+    for today's tree): the snippets run with PYTHONDONTWRITEBYTECODE, so without it
+    every process would compile the sources again (~0.1 s of each command)."""
+    subprocess.run([sys.executable, "-m", "compileall", "-q", *(str(folder / d) for d in
+                    ("modarm", "modules", "tasks") if (folder / d).is_dir())],
+                   check=True, capture_output=True)
 
 
 def run_snippet(code: str, tree: Path | None, timeout: float = 600.0) -> dict:

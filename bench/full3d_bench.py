@@ -23,7 +23,7 @@ from __future__ import annotations
 import argparse
 import textwrap
 
-from baseline import alternate, baseline_tree, median, run_snippet
+from baseline import ROOT, alternate, baseline_tree, compile_tree, median, run_snippet
 
 #: the last commit before the full-3D issue (#9)
 ISSUE9_BASELINE = "dc6a790"
@@ -130,6 +130,7 @@ def main() -> None:
           f"target 3D >= 5x: {'met' if run_s / d3 >= 5 else 'MISSED'}   "
           f"({caps[0]['cap_3d_outcome']} / {caps[0]['cap_c3_outcome']})")
     tree = baseline_tree(ISSUE9_BASELINE)
+    compile_tree(ROOT)        # both trees with bytecode, as installed packages have it
     new, old = alternate(C3_TODAY, C3_BASE, tree, max(args.rounds, 4))
     n, o = median(new, "cpu_s"), median(old, "cpu_s")
     nw, ow = median(new, "plain_s"), median(old, "plain_s")

@@ -183,7 +183,7 @@ class Arm:
         """
         idx = self._indices
         p = idx["base"].copy()
-        if pressures is not None and not isinstance(pressures, Mapping):
+        if pressures is not None and type(pressures) is not dict and not isinstance(pressures, Mapping):
             raise ConfigError(f"pressures: expected a mapping of 'module.group' to MPa, got "
                               f"{type(pressures).__name__}")
         if pressures:
@@ -207,7 +207,8 @@ class Arm:
                 if k is None:
                     known = ", ".join(self.extra_names) or "none"
                     raise ConfigError(f"unknown extra parameter '{shorten(name)}' (known: {known})")
-                value = _number(name, value, "")
+                if type(value) is not float:
+                    value = _number(name, value, "")
                 if not math.isfinite(value):
                     raise ConfigError(f"{name} must be a finite number, got {value}")
                 p[k] = value

@@ -608,11 +608,12 @@ class RerunSink:
         vertices = np.asarray(geometry.vertices, dtype=float)
         pressure = np.asarray(geometry.muscle_pressure_mpa, dtype=float)
         self._geometry_times.append(t_s)
+        colors = pressure_colors(pressure, self.pmax_mpa)   # every muscle at once
         for topo, buf in zip(topology, self._geometry):
             buf.struts.append(vertices[topo.struts])
             buf.threads.append(vertices[topo.threads])
             buf.muscles.append(vertices[topo.muscles])
-            buf.muscle_colors.append(pressure_colors(pressure[topo.muscle_rows], self.pmax_mpa))
+            buf.muscle_colors.append(colors[topo.muscle_rows])
             buf.vertices.append(vertices[topo.vertices])
 
     def _topology_for(self, arm: ArmTopology) -> list[_ModuleTopology]:

@@ -109,6 +109,7 @@ class SimBackend:
         self._solved: ArmState | None = None    # the last state solved (tasks may solve twice)
         self._open = False
         self._names = {m.name: i for i, m in enumerate(arm.modules)}
+        self._module_names = tuple(m.name for m in arm.modules)
 
     # ------------------------------------------------------------------ Backend
     def open(self, valves: tuple[ValveSpec, ...], supply_mpa: float, log: RunSink) -> None:
@@ -281,9 +282,9 @@ class SimBackend:
             bends = [math.degrees(b) for b, _ in self.arm.model.kinematics.bends(state.x)]
             modules = tuple(ModuleTelemetry(m.name, float(p), float(h), b) for m, p, h, b in
                             zip(self.arm.modules, state.psi_deg, state.height_mm, bends))
-        else:
-            modules = tuple(ModuleTelemetry(m.name, float(p), float(h))
-                            for m, p, h in zip(self.arm.modules, state.psi_deg, state.height_mm))
+        else:   # psi_deg and height_mm are lists of floats
+            modules = tuple([ModuleTelemetry(name, p, h) for name, p, h in
+                             zip(self._module_names, state.psi_deg, state.height_mm)])
         if self.stability_hz and t_s >= self._next_stability_s - 1e-9:
             # between two checks the last value stands (a plot, not a safety check)
             self._softest = (Scalar("stability/min_eigenvalue", "softest 3D mode (N/mm)",
