@@ -86,22 +86,30 @@ class ArmState:
     def q(self) -> list:
         return self._get("q", lambda: self.arm.model.kinematics.module_coords(self.x))
 
-    def _psi_h(self):
-        return self._get("psi_h", lambda: self.arm.model.kinematics.psi_height(self.x))
+    def _readout(self) -> tuple:
+        # ψ, heights (and in C3 the tip rotation) at once: the simulator reads all three
+        # at every tick (without the lambdas of _get: ~1/3 of their cost there)
+        r = self._cache.get("readout")
+        if r is None:
+            r = self._cache["readout"] = self.arm.model.kinematics.readout(self.x)
+        return r
 
     @property
     def psi_deg(self) -> list:
-        return self._get("psi_deg", lambda: np.degrees(self._psi_h()[0]).tolist())
+        return self._readout()[0]
 
     @property
     def height_mm(self) -> list:
-        return self._get("height_mm", lambda: [float(v) for v in self._psi_h()[1]])
+        return self._readout()[1]
 
     def _tip(self):
         return self._get("tip", lambda: self.arm.model.kinematics.tip(self.x, self.params))
 
     @property
     def tip_rotation_abs_deg(self) -> float:
+        rot = self._readout()[2]
+        if rot is not None:
+            return math.degrees(rot)
         return self._get("rot", lambda: math.degrees(self.arm.model.kinematics.tip_rotation(self.x, self.params)))
 
     @property
@@ -165,7 +173,10 @@ class _Outputs:
 def _module_outputs(state: ArmState, k: int) -> dict:
     arm, model = state.arm, state.arm.model
     m, mm = arm.modules[k], model.modules[k]
-    q = state.q[k]
+    # module k's coordinates alone unless every module's are already at hand (the
+    # simulator asks for the gripper's outputs only, at every tick)
+    qs = state._cache.get("q")
+    q = qs[k] if qs is not None else model.kinematics.module_q(state.x, k)
     pm = model.module_params(k, state.params)
     out = mm.outputs(q, pm)
     if m.has_numeric_outputs:

@@ -592,6 +592,17 @@ class ArmKinematics:
         """Per module ψ (rad, relative to the module's rest twist) and height (mm)."""
         raise NotImplementedError
 
+    def readout(self, x: np.ndarray) -> tuple[list[float], list[float], float | None]:
+        """Per module ψ (deg) and height (mm) as lists of floats, and the tip rotation
+        about the arm axis (rad) where it comes with them at no cost (else None: ask
+        :meth:`tip_rotation`).  What a state reports at every simulator tick."""
+        psi, h = self.psi_height(x)
+        return np.degrees(psi).tolist(), [float(v) for v in h], None
+
+    def module_q(self, x: np.ndarray, k: int) -> np.ndarray:
+        """Module k's coordinates alone (:meth:`module_coords` ``[k]``)."""
+        return self.module_coords(x)[k]
+
     def tip_rotation(self, x: np.ndarray, p: np.ndarray | None = None) -> float:
         """Tip rotation about the (fixed) arm axis, rad: what a torque about that axis
         works through."""

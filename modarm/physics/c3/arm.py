@@ -60,8 +60,19 @@ class C3Kinematics(ArmKinematics):
     def module_coords(self, x):
         return list(self.coords(x))
 
+    def module_q(self, x, k):
+        # one row of coords(x): the same numbers without the other modules'
+        q = self._Q0[k].copy()
+        m = self.maps[k]
+        q[m.rows] = x[m.cols]
+        return q
+
     def psi_height(self, x):
         return x[self.psi_idx], x[self.h_idx]
+
+    def readout(self, x):
+        psi = x[self.psi_idx]
+        return np.degrees(psi).tolist(), x[self.h_idx].tolist(), float(psi.sum())
 
     def tip_rotation(self, x, p=None):
         return float(x[self.psi_idx].sum())
@@ -69,8 +80,8 @@ class C3Kinematics(ArmKinematics):
     def tip(self, x, p=None):
         rot = float(x[self.psi_idx].sum())
         c, s = math.cos(rot), math.sin(rot)
-        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        return rot, np.array([0.0, 0.0, float(x[self.h_idx].sum())]), R
+        R = np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
+        return rot, np.array((0.0, 0.0, float(x[self.h_idx].sum()))), R
 
     def world_vertices(self, x):
         # one call of world_vertices_sx compiled (the simulator draws the arm 25 times a

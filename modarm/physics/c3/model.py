@@ -418,8 +418,7 @@ class C3Model:
         fn, names = self._output_fn
         fn.inputs[0][:] = q
         fn.inputs[1][:] = p
-        values = fn()[0]
-        return {k: float(v) for k, v in zip(names, values)}
+        return dict(zip(names, fn()[0].tolist()))
 
 
 __all__ = ["C3Model", "PSI", "H"]
