@@ -13,9 +13,12 @@ does not derive from the kind's base class.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from importlib.metadata import EntryPoint, entry_points
+from typing import TYPE_CHECKING, Iterator, Sequence
 
 from modarm.errors import ConfigError
+
+if TYPE_CHECKING:
+    from importlib.metadata import EntryPoint
 
 
 @dataclass(frozen=True)
@@ -35,12 +38,50 @@ LINKS = Kind("modarm.links", "serial protocol", "modarm.hw.link.Link")
 def available(kind: Kind) -> dict[str, EntryPoint]:
     """Installed plugins of ``kind``: name -> entry point (rescanned on every call, so a
     package installed while the process runs is seen)."""
+    # imported here: importlib.metadata costs ~20 ms of every start-up (email, zipfile,
+    # ...), and commands such as `modarm study` never ask for a plugin
+    from importlib.metadata import entry_points
     return {ep.name: ep for ep in entry_points(group=kind.group)}
 
 
 def names(kind: Kind) -> list[str]:
     """Sorted names of the installed plugins of ``kind``."""
     return sorted(available(kind))
+
+
+class InstalledNames(Sequence[str]):
+    """:func:`names` of ``kind``, scanned when first read: an argparse ``choices`` that
+    costs nothing to a command which never reads it (see :func:`lazy_choices`)."""
+
+    def __init__(self, kind: Kind):
+        self.kind = kind
+        self._names: list[str] | None = None
+
+    def _get(self) -> list[str]:
+        if self._names is None:
+            self._names = names(self.kind)
+        return self._names
+
+    def __getitem__(self, i):
+        return self._get()[i]
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._get()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._get())
+
+
+def lazy_choices(action):
+    """An argparse option added with ``choices=InstalledNames(...)`` and a placeholder
+    ``metavar`` (argparse formats the option once when it is added, which would read the
+    choices): the metavar removed again, so that help and usage show the choices,
+    scanned only then."""
+    action.metavar = None
+    return action
 
 
 def load(kind: Kind, name: str, base: type) -> type:
@@ -72,4 +113,5 @@ def where(kind: Kind, name: str) -> str:
     return f"{kind.what} '{name}'" + (f" ({ep.value})" if ep is not None else "")
 
 
-__all__ = ["Kind", "MODULES", "TASKS", "LINKS", "available", "names", "load", "where"]
+__all__ = ["Kind", "MODULES", "TASKS", "LINKS", "available", "names", "InstalledNames", "lazy_choices",
+           "load", "where"]

@@ -183,7 +183,7 @@ def run_study(config: StudyConfig, progress: Callable[[int, int, str], None] | N
     if check_3d is True and not checks_3d(config):
         check_3d = False
     tell = _StudyProgress(progress, len(arrangements), [a.name for a in active], config.pmax_mpa,
-                          sweep_share=0.4 if check_3d else 1.0)   # the 3D checks: ~60 % of the time
+                          sweep_share=0.4 if check_3d else 1.0)   # the 3D checks: 60 % of the bar (~1/3 of the time)
     E, orbits = energy or study_energy(config)
     problem = E.problem
     rest = solve(problem, E.rest.q, E.params(0.0, installed=np.zeros(len(orbits))))

@@ -30,8 +30,9 @@ def add(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--connect", metavar="URL", help="stream to a running rerun viewer")
     p.add_argument("--json", metavar="PATH", help="write the run log (JSON)")
     p.add_argument("--port", metavar="URL", help="serial port or pyserial URL (serial backend)")
-    p.add_argument("--protocol", choices=plugins.names(plugins.LINKS),
-                   help="the valve controller's serial protocol (default: the arm file's)")
+    plugins.lazy_choices(p.add_argument(
+        "--protocol", choices=plugins.InstalledNames(plugins.LINKS), metavar="NAME",
+        help="the valve controller's serial protocol (default: the arm file's)"))
     p.add_argument("--baud", type=int, help="serial baud rate (default: the arm file's)")
     p.add_argument("--tick-hz", type=float, default=100.0,
                    help="state updates per second (default 100)")

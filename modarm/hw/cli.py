@@ -21,11 +21,12 @@ def add_subcommands(subparsers: argparse._SubParsersAction) -> None:
         "emulate", help="emulate a valve bank on a pseudo-terminal (prints its path)",
         description="Emulate a valve bank behind a pseudo-terminal. The first line printed is "
                     "the port path to give `modarm run --port`. Stop with Ctrl-C.")
-    # Names only (an entry-point scan, no import): a broken third-party link must not
-    # break `modarm --help`; it fails when chosen, in one line.
-    emulate.add_argument("--protocol", choices=plugins.names(plugins.LINKS), default="firmata",
-                         help="the device's serial protocol, one of the installed ones "
-                              "(default: firmata)")
+    # Names only (an entry-point scan, no import, when the option is read): a broken
+    # third-party link must not break `modarm --help`; it fails when chosen, in one line.
+    plugins.lazy_choices(emulate.add_argument(
+        "--protocol", choices=plugins.InstalledNames(plugins.LINKS), default="firmata",
+        metavar="NAME", help="the device's serial protocol, one of the installed ones "
+                             "(default: firmata)"))
     emulate.add_argument("--drop", type=int, default=0, metavar="N",
                          help="drop every N-th reply")
     emulate.add_argument("--corrupt", type=int, default=0, metavar="N",

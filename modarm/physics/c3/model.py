@@ -374,9 +374,16 @@ class C3Model:
 
     @functools.cached_property
     def _distances(self) -> Buffered:
-        q = ca.SX.sym("q", 8)
-        d = ca.vertcat(*contact.strut_distances_sx(vertices(q, self.L)))
-        return Buffered(ca.Function("c3_strut_distances", [q], [d]))
+        # compiled, with the strut length an input: one shared object for every length,
+        # loaded instead of built (building the graph was ~20 ms of every `modarm study`)
+        name = "c3_strut_distances"
+
+        def build():
+            q, L = ca.SX.sym("q", 8), ca.SX.sym("L")
+            return ca.Function(name, [q, L], [ca.vertcat(*contact.strut_distances_sx(vertices(q, L)))])
+        fn = Buffered(compiled(name, cache_key("c3-strut-distances-L"), build))
+        fn.inputs[1][:] = self.L
+        return fn
 
     def strut_distances(self, q: np.ndarray) -> np.ndarray:
         """Axis distances of the 15 strut pairs, mm (one compiled call)."""
