@@ -206,8 +206,11 @@ class BottleCapTask(Task):
         r = self.diameter_mm / 2
         c = np.asarray(state.tip_position_mm, float)
         th = math.radians(self.rotation_deg)
+        circle = self.__dict__.get("_circle")
+        if circle is None:
+            circle = self._circle = r * self._CIRCLE      # the cap's size is fixed
         strips = np.empty((2, 33, 3))
-        strips[0] = r * self._CIRCLE + c
+        strips[0] = circle + c
         strips[1] = c + [r * math.cos(th), r * math.sin(th), 0.0]   # one (K, 3) shape for both
         strips[1, 0] = c
         return Lines("task/cap", strips, color=(60, 160, 60), radius_mm=1.0)

@@ -58,7 +58,7 @@ import tempfile
 import time
 import uuid
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 from urllib.parse import urlsplit
@@ -251,17 +251,6 @@ class _ModuleTopology:
     muscle_rows: np.ndarray  # (Mm,) int, rows of muscle_pressure_mpa
 
 
-@dataclass
-class _GeometryBuffer:
-    """Frames of one module's geometry waiting for the next flush."""
-
-    struts: list[np.ndarray] = field(default_factory=list)        # each (Sm, 2, 3)
-    threads: list[np.ndarray] = field(default_factory=list)       # each (Tm, 2, 3)
-    muscles: list[np.ndarray] = field(default_factory=list)       # each (Mm, 4, 3)
-    muscle_colors: list[np.ndarray] = field(default_factory=list)  # each (Mm, 3)
-    vertices: list[np.ndarray] = field(default_factory=list)      # each (Vm, 3)
-
-
 class RerunSink:
     """A :class:`~modarm.run.backend.RunSink` that writes a rerun recording.
 
@@ -356,7 +345,10 @@ class RerunSink:
         self._module_names: list[str] = []
         self._topology: list[_ModuleTopology] | None = None
         self._topology_key: ArmTopology | None = None
-        self._geometry: list[_GeometryBuffer] = []
+        # the frames waiting for the next flush: every vertex and muscle pressure of the
+        # arm per frame, split by module and coloured at the flush for all frames at once
+        self._frame_vertices: list[np.ndarray] = []       # each (V, 3)
+        self._frame_pressures: list[np.ndarray] = []      # each (M,)
         self._geometry_times: list[float] = []
         self._tip_times: list[float] = []
         self._tip_translation: list[Sequence[float]] = []
@@ -604,17 +596,10 @@ class RerunSink:
         geometry = state.drawing
         if geometry is None:
             return
-        topology = self._topology_for(geometry.topology)
-        vertices = np.asarray(geometry.vertices, dtype=float)
-        pressure = np.asarray(geometry.muscle_pressure_mpa, dtype=float)
+        self._topology_for(geometry.topology)
         self._geometry_times.append(t_s)
-        colors = pressure_colors(pressure, self.pmax_mpa)   # every muscle at once
-        for topo, buf in zip(topology, self._geometry):
-            buf.struts.append(vertices[topo.struts])
-            buf.threads.append(vertices[topo.threads])
-            buf.muscles.append(vertices[topo.muscles])
-            buf.muscle_colors.append(colors[topo.muscle_rows])
-            buf.vertices.append(vertices[topo.vertices])
+        self._frame_vertices.append(np.array(geometry.vertices, dtype=float))
+        self._frame_pressures.append(np.array(geometry.muscle_pressure_mpa, dtype=float))
 
     def _topology_for(self, arm: ArmTopology) -> list[_ModuleTopology]:
         """Split the stacked index arrays by module, once (they are fixed for a run)."""
@@ -645,7 +630,6 @@ class RerunSink:
             mount = rr.Transform3D(mat3x3=np.asarray(arm.base_to_world, float))
             self._rec.log("arm", mount, static=True)
             self._rec.log("task", mount, static=True)
-        self._geometry = [_GeometryBuffer() for _ in range(n_modules)]
         for name in self._module_names:
             self._log_module_style(name)
         return self._topology
@@ -669,28 +653,30 @@ class RerunSink:
             return
         times = [_time_column(self._geometry_times)]
         n_frames = len(self._geometry_times)
-        for name, buf in zip(self._module_names, self._geometry):
+        V = np.stack(self._frame_vertices)                                    # (F, V, 3)
+        colors = pressure_colors(np.concatenate(self._frame_pressures), self.pmax_mpa)
+        colors = colors.reshape(n_frames, -1, 3)                              # (F, M, 3)
+        for name, topo in zip(self._module_names, self._topology):
             base = f"arm/{name}"
-            for kind, frames, colors in (("struts", buf.struts, None),
-                                         ("threads", buf.threads, None),
-                                         ("muscles", buf.muscles, buf.muscle_colors)):
-                per_frame = len(frames[0])
+            for kind, index, rows in (("struts", topo.struts, None),
+                                      ("threads", topo.threads, None),
+                                      ("muscles", topo.muscles, topo.muscle_rows)):
+                per_frame = len(index)
                 if per_frame == 0:
                     continue
-                strips = np.concatenate(frames)
+                # frame after frame, each frame's strips in order (as a concatenation)
+                strips = V[:, index].reshape(n_frames * per_frame, index.shape[1], 3)
                 columns = rr.LineStrips3D.columns(
                     strips=_strips_array(strips),
-                    colors=None if colors is None else np.concatenate(colors))
+                    colors=None if rows is None else colors[:, rows].reshape(-1, 3))
                 self._rec.send_columns(f"{base}/{kind}", times,
                                        columns.partition([per_frame] * n_frames))
-                frames.clear()
-                if colors is not None:
-                    colors.clear()
-            if len(buf.vertices[0]):
+            if len(topo.vertices):
                 self._rec.send_columns(f"{base}/vertices", times, rr.Points3D.columns(
-                    positions=np.concatenate(buf.vertices)).partition(
-                        [len(buf.vertices[0])] * n_frames))
-            buf.vertices.clear()
+                    positions=V[:, topo.vertices].reshape(-1, 3)).partition(
+                        [len(topo.vertices)] * n_frames))
+        self._frame_vertices.clear()
+        self._frame_pressures.clear()
         self._geometry_times.clear()
 
     # ------------------------------------------------------------------- static
