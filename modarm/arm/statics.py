@@ -344,7 +344,7 @@ def _follow(arm: Arm, start: ArmState, p0: np.ndarray, target: np.ndarray, guess
     # The continuation's first attempt is the whole way at once; at almost every simulator
     # tick it is accepted, so it is tried here first without the continuation's machinery
     # (exactly the same solve and test), which then resumes from it only when needed.
-    p1 = p0 + 1.0 * delta
+    p1 = p0 + delta        # the continuation's p0 + s·delta at s = 1, exactly
     fast = model.first_attempt if guess is None and p0 is start.params else None
     if fast is not None:
         first, guess, accepted = _first_attempt(fast, problem, start, target, p1)

@@ -21,6 +21,7 @@ height, the tip torque and the hold spring on the tip's rotation Σψ.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
@@ -194,9 +195,31 @@ def _pair_orbits() -> list[tuple[int, int]]:
 
 def _interface_contact(La: float, Lb: float):
     """Strut contact between module i and module i+1 of a C3 stack: (q_i, q_i+1) (16) and
-    (contact_mm, contact_stiffness); with a gate (> 0 where it is not zero)."""
-    from .. import contact
+    (contact_mm, contact_stiffness); with a gate (> 0 where it is not zero).  The graph
+    is built only where a Function is (a compilation, no compiler, the IPOPT fallback's
+    whole energy): building it took ~20 ms per interface at every arm's assembly."""
     from ..compiled import cache_key, compiled
+    key = cache_key("c3-interface-contact", La, Lb)
+
+    def build():
+        q, pc, U, _ = _interface_graph(La, Lb)
+        return ca.Function("c3_interface_contact_fgh", [q, pc],
+                           [U, ca.densify(ca.gradient(U, q)), ca.densify(ca.hessian(U, q)[0])])
+
+    def gate():
+        q, pc, _, g = _interface_graph(La, Lb)
+        return ca.Function("c3_interface_gate", [q, pc], [g])
+
+    def energy():
+        q, pc, U, _ = _interface_graph(La, Lb)
+        return ca.Function("c3_interface_contact_U", [q, pc], [U])
+    return energy, compiled("c3_interface_contact_fgh", key, build), compiled("c3_interface_gate", key, gate)
+
+
+@functools.lru_cache(maxsize=8)
+def _interface_graph(La: float, Lb: float):
+    """(q, pc, U, gate) of :func:`_interface_contact`, symbolic."""
+    from .. import contact
     from ..topology import STRUT_INDEX
     q = ca.SX.sym("q", 16)
     pc = ca.SX.sym("pc", 2)
@@ -217,15 +240,7 @@ def _interface_contact(La: float, Lb: float):
         ds.append(contact.segment_distance_sx(Va[a, :], Va[b, :], Vb[c, :], Vb[d, :]))
     U = sum(3 * contact.penalty(d, pc[0], pc[1]) for d in ds)
     gate = ca.if_else(pc[1] > 0, pc[0] - ca.mmin(ca.vertcat(*ds)), -1)
-    key = cache_key("c3-interface-contact", La, Lb)
-
-    def build():
-        return ca.Function("c3_interface_contact_fgh", [q, pc],
-                           [U, ca.densify(ca.gradient(U, q)), ca.densify(ca.hessian(U, q)[0])])
-    fgh = compiled("c3_interface_contact_fgh", key, build)
-    gate_fn = compiled("c3_interface_gate", key,
-                       lambda: ca.Function("c3_interface_gate", [q, pc], [gate]))
-    return ca.Function("c3_interface_contact_U", [q, pc], [U]), fgh, gate_fn
+    return q, pc, U, gate
 
 
 def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: str = "free",
@@ -300,12 +315,12 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
     # strut contact between neighbouring modules (gated: evaluated only near contact)
     cparams = AffineMap.build(2, [], [contact_mm, contact_stiffness])
     for i in range(len(slots) - 1):
-        f, fgh, gate = _interface_contact(slots[i].model.L, slots[i + 1].model.L)
+        energy, fgh, gate = _interface_contact(slots[i].model.L, slots[i + 1].model.L)
         a, b = maps[i], maps[i + 1]
         imap = AffineMap.build(16, list(zip(a.rows, a.cols, a.coef)) +
                                [(8 + r, c, w) for r, c, w in zip(b.rows, b.cols, b.coef)],
                                np.concatenate([a.const, b.const]))
-        pieces.append(Piece(f"contact {slots[i].name}/{slots[i + 1].name}", fgh, (lambda f=f: f),
+        pieces.append(Piece(f"contact {slots[i].name}/{slots[i + 1].name}", fgh, energy,
                             imap, cparams, gate=gate))
     kin = C3Kinematics(slots, maps)
     k = len(slots)
