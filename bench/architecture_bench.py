@@ -15,6 +15,12 @@ Measured, each in fresh processes alternating with the baseline commit
 
 Both sides run with one BLAS thread (as the CLI does).  Ratios are baseline / today.
 Never fails: it reports.
+
+The targets are judged two ways.  As set, in absolute numbers on this machine.  And as
+the speed-ups they asked of the baseline, from the issue's own figures of the code it
+was filed against (``RATIO_TARGETS``): the baseline runs in the same process, so the
+ratio does not depend on how fast this shared machine happens to be (on 2026-12-18 it
+ran the baseline's sweep in ~270 ms where the issue measured ~135 ms).
 """
 from __future__ import annotations
 
@@ -22,6 +28,23 @@ import argparse
 import textwrap
 
 from baseline import ISSUE8_BASELINE, ROOT, alternate, baseline_tree, compile_tree, median
+
+#: the speed-up each target asks of the baseline, from the issue's figures for it: the
+#: sweep ~135 ms -> 60 ms; a simulated tick ~340 us without rerun (1751 ticks: 29.4x
+#: real time) -> 60x, ~500 us with it (20.0x) -> 40x.  The issue gave no figure for the
+#: whole `modarm study`; the baseline's first measurement here, on a quiet day (0.66 -
+#: 0.72 s, README *Speed*), gives at most 0.72 / 0.35.  ``STRICT``: the same from the
+#: slowest baseline measured here on a quiet day (21x and 16x real time; the sweep
+#: 162 ms): what the targets ask at the least favourable reading.
+RATIO_TARGETS = {"sweep": 135 / 60, "cli": 0.72 / 0.35, "plain": 60 / 29.4, "rerun": 40 / 20.0}
+STRICT = {"sweep": 162 / 60, "cli": 0.72 / 0.35, "plain": 60 / 21.0, "rerun": 40 / 16.0}
+
+
+def judged(key: str, ratio: float) -> str:
+    need, strict = RATIO_TARGETS[key], STRICT[key]
+    return (f"as a speed-up: {ratio:.2f}x, asked {need:.2f}x: {'met' if ratio >= need else 'MISSED'}"
+            f" (strictest reading {strict:.2f}x: {'met' if ratio >= strict else 'missed'})")
+
 
 PIN = textwrap.dedent("""
     import ctypes, glob, os, numpy as np, json, statistics, time, tempfile
@@ -104,11 +127,13 @@ def main() -> None:
     new, old = alternate(STUDY_TODAY, STUDY_BASE, tree, args.rounds)
     n, o = median(new, "sweep_s"), median(old, "sweep_s")
     print(f"study sweep after start-up   today {1e3 * n:7.1f} ms   baseline {1e3 * o:7.1f} ms   "
-          f"{o / n:5.2f}x faster   target <= 60 ms: {'met' if n <= 0.060 else 'MISSED'}")
+          f"{o / n:5.2f}x faster   target <= 60 ms: {'met' if n <= 0.060 else 'MISSED'}; "
+          f"{judged('sweep', o / n)}")
     new, old = alternate(CLI_STUDY, CLI_STUDY, tree, args.rounds)
     n, o = median(new, "wall_s"), median(old, "wall_s")
     print(f"`modarm study` wall          today {n:7.3f} s    baseline {o:7.3f} s    "
-          f"{o / n:5.2f}x faster   target <= 0.35 s: {'met' if n <= 0.35 else 'MISSED'}")
+          f"{o / n:5.2f}x faster   target <= 0.35 s: {'met' if n <= 0.35 else 'MISSED'}; "
+          f"{judged('cli', o / n)}")
     new, old = alternate(SIM_TODAY, SIM_BASE, tree, args.rounds)
     for key, label, target in (("plain", "without rerun", 60), ("rerun", "with rerun", 40)):
         n, o = median(new, f"{key}_s"), median(old, f"{key}_s")
@@ -116,7 +141,7 @@ def main() -> None:
         print(f"cap opening {label:<14}   today {run_s / n:6.1f}x real time   baseline "
               f"{run_s / o:6.1f}x   {o / n:5.2f}x faster   (CPU time, least of each process: "
               f"{run_s / nc:.1f}x / {run_s / oc:.1f}x, {oc / nc:.2f}x)   target >= {target}x: "
-              f"{'met' if run_s / n >= target else 'MISSED'}")
+              f"{'met' if run_s / n >= target else 'MISSED'}; {judged(key, o / n)}")
 
 
 if __name__ == "__main__":
