@@ -87,8 +87,8 @@ class ArmState:
         return self._get("q", lambda: self.arm.model.kinematics.module_coords(self.x))
 
     def _readout(self) -> tuple:
-        # ψ, heights (and in C3 the tip rotation) at once: the simulator reads all three
-        # at every tick (without the lambdas of _get: ~1/3 of their cost there)
+        # ψ, heights (and in C3 the tip) at once: the simulator reads them all at every
+        # tick (without the lambdas of _get: ~1/3 of their cost there)
         r = self._cache.get("readout")
         if r is None:
             r = self._cache["readout"] = self.arm.model.kinematics.readout(self.x)
@@ -103,6 +103,9 @@ class ArmState:
         return self._readout()[1]
 
     def _tip(self):
+        tip = self._readout()[3]
+        if tip is not None:
+            return tip
         return self._get("tip", lambda: self.arm.model.kinematics.tip(self.x, self.params))
 
     @property

@@ -592,12 +592,13 @@ class ArmKinematics:
         """Per module ψ (rad, relative to the module's rest twist) and height (mm)."""
         raise NotImplementedError
 
-    def readout(self, x: np.ndarray) -> tuple[list[float], list[float], float | None]:
-        """Per module ψ (deg) and height (mm) as lists of floats, and the tip rotation
-        about the arm axis (rad) where it comes with them at no cost (else None: ask
-        :meth:`tip_rotation`).  What a state reports at every simulator tick."""
+    def readout(self, x: np.ndarray) -> tuple[list[float], list[float], float | None, tuple | None]:
+        """Per module ψ (deg) and height (mm) as lists of floats; the tip rotation about
+        the arm axis (rad) and :meth:`tip` where they come with them at little cost (else
+        None: ask :meth:`tip_rotation`, :meth:`tip`).  What a state reports at every
+        simulator tick."""
         psi, h = self.psi_height(x)
-        return np.degrees(psi).tolist(), [float(v) for v in h], None
+        return np.degrees(psi).tolist(), [float(v) for v in h], None, None
 
     def module_q(self, x: np.ndarray, k: int) -> np.ndarray:
         """Module k's coordinates alone (:meth:`module_coords` ``[k]``)."""

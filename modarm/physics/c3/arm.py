@@ -72,17 +72,16 @@ class C3Kinematics(ArmKinematics):
         return x[self.psi_idx], x[self.h_idx]
 
     def readout(self, x):
-        psi = x[self.psi_idx]
-        return np.degrees(psi).tolist(), x[self.h_idx].tolist(), float(psi.sum())
+        # the tip too: the simulator reports it at every tick, from the same two picks
+        psi, hs = x[self.psi_idx], x[self.h_idx]
+        rot = float(psi.sum())
+        return np.degrees(psi).tolist(), hs.tolist(), rot, _tip(rot, float(hs.sum()))
 
     def tip_rotation(self, x, p=None):
         return float(x[self.psi_idx].sum())
 
     def tip(self, x, p=None):
-        rot = float(x[self.psi_idx].sum())
-        c, s = math.cos(rot), math.sin(rot)
-        R = np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
-        return rot, np.array((0.0, 0.0, float(x[self.h_idx].sum()))), R
+        return _tip(float(x[self.psi_idx].sum()), float(x[self.h_idx].sum()))
 
     def world_vertices(self, x):
         # one call of world_vertices_sx compiled (the simulator draws the arm 25 times a
@@ -146,6 +145,12 @@ class C3Kinematics(ArmKinematics):
         worst = int(np.argmin(hs))
         return (f"the arm collapses {where}: module '{self.slots[worst].name}' would turn inside "
                 f"out (height {hs[worst]:.1f} mm); its strut contact cannot carry this load")
+
+
+def _tip(rot: float, z: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """A C3 tip turned by ``rot`` about the axis at height ``z``: (rot, position, R)."""
+    c, s = math.cos(rot), math.sin(rot)
+    return rot, np.array((0.0, 0.0, z)), np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
 
 
 def _chain_piece(k: int) -> tuple[ca.Function, ca.Function]:
