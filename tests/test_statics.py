@@ -208,3 +208,26 @@ def test_secant_guess_is_quadratic_on_a_straight_load_path():
     d0 = c2.params - b2.params
     ratio = float((target - c2.params) @ d0) / float(d0 @ d0)
     assert np.array_equal(secant_guess(c2, target), c2.x + ratio * (c2.x - b2.x))
+
+
+@pytest.mark.parametrize("family", ["c3", "3d"])
+def test_module_outputs_from_the_arm_state_are_the_modules_own(family):
+    """A module's outputs read straight off the arm's state (its outputs Function composed
+    with the arm's maps, what the simulator asks for at every tick) are the numbers of
+    the module's own outputs at its coordinates and parameters, bit for bit, for a
+    gripper holding an object and for every other module (none: {})."""
+    from pathlib import Path
+    from modarm.api import load_arm
+    from modarm.arm.statics import follow, resting
+    arm = load_arm(str(Path(__file__).resolve().parents[1] / "arms" / "cap_opener.yaml"), model=family)
+    model = arm.model
+    held = follow(arm, resting(arm), arm.params({"hand.grip": 0.3, "torsion_1.twist+": 0.2},
+                                                extra={"hand.object_diameter_mm": 40.0}))
+    for state in (resting(arm), held):
+        for k, mm in enumerate(model.modules):
+            own = mm.outputs(model.kinematics.module_q(state.x, k), model.module_params(k, state.params))
+            got = model.module_outputs(k, state.x, state.params)
+            assert got == own and list(got) == list(own)
+            assert state.outputs[k] == own
+    hand = [k for k, m in enumerate(arm.modules) if m.name == "hand"][0]
+    assert held.outputs[hand]["grip_force_n"] > 0 and list(model.module_outputs(0, held.x, held.params)) == []

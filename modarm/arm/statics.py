@@ -176,13 +176,12 @@ class _Outputs:
 def _module_outputs(state: ArmState, k: int) -> dict:
     arm, model = state.arm, state.arm.model
     m, mm = arm.modules[k], model.modules[k]
-    # module k's coordinates alone unless every module's are already at hand (the
-    # simulator asks for the gripper's outputs only, at every tick)
-    qs = state._cache.get("q")
-    q = qs[k] if qs is not None else model.kinematics.module_q(state.x, k)
-    pm = model.module_params(k, state.params)
-    out = mm.outputs(q, pm)
+    # straight from the arm's state (the simulator asks for the gripper's at every tick)
+    out = model.module_outputs(k, state.x, state.params)
     if m.has_numeric_outputs:
+        qs = state._cache.get("q")
+        q = qs[k] if qs is not None else model.kinematics.module_q(state.x, k)
+        pm = model.module_params(k, state.params)
         ex = mm.layout.slices["extra"]
         out.update(m.outputs(q, dict(zip(m.extra_parameters, pm[ex]))))
     return out

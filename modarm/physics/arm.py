@@ -743,6 +743,32 @@ class ArmModel:
         """Module k's own parameter vector for arm parameters ``p``."""
         return self.assembly.pieces[self.module_pieces[k]].params(p)
 
+    def module_outputs(self, k: int, x: np.ndarray, p: np.ndarray) -> dict[str, float]:
+        """Module k's symbolic outputs (:meth:`ModuleModel.output_function`) at the arm's
+        (x, p): the module's outputs composed with its piece's maps of the arm's
+        coordinates and parameters, one interpreted call (the simulator asks for the
+        gripper's at every tick: ~7 us as three steps, ~3 us as one).  {} without
+        outputs."""
+        calls = self.__dict__.setdefault("_output_calls", {})
+        call = calls.get(k)
+        if call is None:
+            out = self.modules[k].output_function()
+            if out is None:
+                call = calls[k] = False
+            else:
+                fn, names = out
+                piece = self.assembly.pieces[self.module_pieces[k]]
+                xs, ps = ca.SX.sym("x", self.assembly.n), ca.SX.sym("p", self.assembly.n_params)
+                composed = ca.Function(f"{fn.name()}_of_arm", [xs, ps],
+                                       [fn(piece.coords(xs), piece.params(ps))])
+                call = calls[k] = (Buffered(composed), names)
+        if call is False:
+            return {}
+        b, names = call
+        b.inputs[0][:] = x
+        b.inputs[1][:] = p
+        return dict(zip(names, b()[0].tolist()))
+
     def module_coords(self, x: np.ndarray) -> list[np.ndarray]:
         return self.kinematics.module_coords(x)
 

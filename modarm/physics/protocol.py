@@ -131,5 +131,8 @@ class ModuleModel(Protocol):
     def outputs(self, q: np.ndarray, p: np.ndarray) -> dict[str, float]:
         """The module type's compiled outputs at a state."""
 
+    def output_function(self) -> tuple[ca.Function, list[str]] | None:
+        """(q, p) -> the outputs stacked, and their names; None without outputs."""
+
 
 __all__ = ["ParamLayout", "ExtraTerms", "NO_EXTRA", "ModuleModel"]

@@ -418,6 +418,14 @@ class C3Model:
         fn = ca.Function(f"{self.label}_outputs", [q, p], [ca.vertcat(*[exprs[k] for k in names])])
         return Buffered(fn), names
 
+    def output_function(self):
+        """(q, p) -> the module type's outputs stacked (a Function, interpreted) and their
+        names (:attr:`output_names`' order); None when it has none."""
+        if self.extra.outputs is None:
+            return None
+        fn, names = self._output_fn
+        return fn.fn, list(names)
+
     def outputs(self, q: np.ndarray, p: np.ndarray) -> dict[str, float]:
         """The module type's symbolic outputs at ``q`` (one compiled call)."""
         if self.extra.outputs is None:

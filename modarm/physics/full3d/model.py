@@ -327,6 +327,14 @@ class Full3DModel:
         fn = ca.Function(f"{self.label}_outputs3", [q, p], [ca.vertcat(*[exprs[k] for k in names])])
         return Buffered(fn), names
 
+    def output_function(self):
+        """(q, p) -> the module type's outputs stacked (a Function, interpreted) and their
+        names (:attr:`output_names`' order); None when it has none."""
+        if self.extra.outputs is None:
+            return None
+        fn, names = self._output_fn
+        return fn.fn, list(names)
+
     def outputs(self, q: np.ndarray, p: np.ndarray) -> dict[str, float]:
         if self.extra.outputs is None:
             return {}
