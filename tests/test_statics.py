@@ -231,3 +231,24 @@ def test_module_outputs_from_the_arm_state_are_the_modules_own(family):
             assert state.outputs[k] == own
     hand = [k for k, m in enumerate(arm.modules) if m.name == "hand"][0]
     assert held.outputs[hand]["grip_force_n"] > 0 and list(model.module_outputs(0, held.x, held.params)) == []
+
+
+def test_c3_readout_is_the_kinematics_own_numbers():
+    """The C3 readout (ψ, heights, tip rotation and tip, what a state reports at every
+    tick) gives exactly the numbers of psi_height, tip_rotation and tip, at states far
+    from the rest shape too."""
+    from pathlib import Path
+    from modarm.api import load_arm
+    arm = load_arm(str(Path(__file__).resolve().parents[1] / "arms" / "cap_opener.yaml"))
+    kin = arm.model.kinematics
+    rng = np.random.default_rng(11)
+    x0 = arm.model.x_rest
+    for _ in range(200):
+        x = x0 * (1 + 0.3 * rng.normal(size=len(x0))) + rng.normal(size=len(x0))
+        psi_deg, heights, rot, (rot2, pos, R) = kin.readout(x)
+        psi, h = kin.psi_height(x)
+        assert psi_deg == np.degrees(psi).tolist() and heights == h.tolist()
+        assert rot == kin.tip_rotation(x) == rot2 == float(psi.sum())
+        r, p_, R_ = kin.tip(x)
+        assert r == rot and np.array_equal(pos, p_) and np.array_equal(R, R_)
+        assert pos[2] == float(h.sum())

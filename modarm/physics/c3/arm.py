@@ -74,8 +74,14 @@ class C3Kinematics(ArmKinematics):
     def readout(self, x):
         # the tip too: the simulator reports it at every tick, from the same two picks
         psi, hs = x[self.psi_idx], x[self.h_idx]
-        rot = float(psi.sum())
-        return np.degrees(psi).tolist(), hs.tolist(), rot, _tip(rot, float(hs.sum()))
+        heights = hs.tolist()
+        if len(heights) < 8:
+            # Python's sum adds left to right, as numpy does below 8 terms (its pairwise
+            # blocks start at 8): the same numbers, ~1 us less than ndarray.sum a call
+            rot, z = sum(psi.tolist()), sum(heights)
+        else:
+            rot, z = float(psi.sum()), float(hs.sum())
+        return np.degrees(psi).tolist(), heights, rot, _tip(rot, z)
 
     def tip_rotation(self, x, p=None):
         return float(x[self.psi_idx].sum())
