@@ -27,7 +27,6 @@ import hashlib
 import inspect
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -256,15 +255,30 @@ def _compile_unlocked(name, build, on_compile, cc, folder: Path, lib: Path) -> c
             c_file = Path(tmp) / f"{name}.c"
             c_file.write_text(gen.dump())
             out = Path(tmp) / lib.name
-            subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"], check=True,
-                           capture_output=True, timeout=600)
+            gcc(cc, c_file, out, timeout=600)
             os.replace(out, lib)  # atomic: concurrent processes never see half a file
-    except (OSError, subprocess.SubprocessError):
+    except OSError:
         return shared_subexpressions(fn)     # interpreted after all
     try:
         return _external(name, lib)
     except RuntimeError:
         return shared_subexpressions(fn)
+
+
+def gcc(cc: str, source: Path, out: Path, timeout: float) -> None:
+    """Compile the C file ``source`` to the shared object ``out`` with ``CFLAGS``.
+
+    Raises
+    ------
+    OSError
+        The compiler could not run, failed or timed out.
+    """
+    import subprocess   # here: ~4 ms of every start-up, and a start-up seldom compiles
+    try:
+        subprocess.run([cc, *CFLAGS, str(source), "-o", str(out), "-lm"], check=True,
+                       capture_output=True, timeout=timeout)
+    except subprocess.SubprocessError as exc:
+        raise OSError(f"{cc} failed on {source.name}: {exc}") from None
 
 
 def shared_subexpressions(fn: ca.Function) -> ca.Function:
@@ -332,5 +346,5 @@ def matrix(flat: np.ndarray, rows: int, cols: int) -> np.ndarray:
     return flat.reshape(cols, rows).T.copy()
 
 
-__all__ = ["compiled", "library_of", "shared_subexpressions", "notify_compilation", "cache_key", "source_digest", "physics_digest", "Buffered", "matrix",
+__all__ = ["compiled", "library_of", "gcc", "shared_subexpressions", "notify_compilation", "cache_key", "source_digest", "physics_digest", "Buffered", "matrix",
            "cache_dir", "CFLAGS"]

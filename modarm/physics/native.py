@@ -28,14 +28,13 @@ import ctypes
 import functools
 import hashlib
 import os
-import subprocess
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .blas import lapack
-from .compiled import CFLAGS, _compile_lock, _jit_enabled, cache_dir, library_of
+from .compiled import CFLAGS, _compile_lock, _jit_enabled, cache_dir, gcc, library_of
 
 _SOURCE = Path(__file__).with_name("native.c")
 
@@ -103,11 +102,10 @@ def kernel() -> ctypes.CDLL | None:
                 if not lib.exists():
                     with tempfile.TemporaryDirectory(dir=folder) as tmp:
                         out = Path(tmp) / lib.name
-                        subprocess.run([cc, *CFLAGS, str(_SOURCE), "-o", str(out), "-lm"],
-                                       check=True, capture_output=True, timeout=300)
+                        gcc(cc, _SOURCE, out, timeout=300)
                         os.replace(out, lib)
         k = ctypes.CDLL(str(lib))
-    except (OSError, subprocess.SubprocessError):
+    except OSError:
         return None
     k.modarm_asm_eval.argtypes = [_P, _P]
     k.modarm_newton.argtypes = [_P, _P]
