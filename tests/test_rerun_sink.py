@@ -195,3 +195,30 @@ def test_close_is_idempotent_and_final(tmp_path: Path) -> None:
     sink.close()
     with pytest.raises(RuntimeError, match="after close"):
         sink.message(0.1, "too late")
+
+
+def test_a_drawing_without_muscles_or_threads(tmp_path: Path) -> None:
+    """An arm drawn with struts only (no muscle, no thread: a module type may have none)
+    is recorded at every 25 Hz frame, its struts where the drawing put them."""
+    topo = ArmTopology(module_names=("bare",), struts=np.array([[0, 1], [2, 3]]),
+                       threads=np.zeros((0, 2), int), muscles=np.zeros((0, 4), int),
+                       muscle_groups=(), module_of_vertex=np.zeros(4, int))
+    rng = np.random.default_rng(2)
+    frames = [rng.normal(size=(4, 3)) for _ in range(3)]
+    path = tmp_path / "bare.rrd"
+    sink = RerunSink(str(path))
+    for k, V in enumerate(frames):
+        sink.state(0.04 * k, Telemetry(drawing=ArmDrawing(topo, V, np.zeros(0))))
+    sink.close()
+    found = read_chunks(path)
+    assert sorted(found["arm/bare/struts"]["times"]) == pytest.approx([0.0, 0.04, 0.08])
+    assert "arm/bare/muscles" not in found or not found["arm/bare/muscles"]["times"]
+    strips = []
+    for chunk in rr.chunk.RrdReader(path).stream():
+        if chunk.entity_path.lstrip("/") == "arm/bare/struts" and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            col = [f.name for f in batch.schema if f.name.endswith("strips")][0]
+            strips += batch.column(col).to_pylist()
+    got = np.array([s for frame in strips for s in frame], float).reshape(3, 2, 2, 3)
+    want = np.stack([V[[[0, 1], [2, 3]]] for V in frames])
+    np.testing.assert_allclose(got, want, rtol=1e-6)      # float32 in the recording
