@@ -61,24 +61,50 @@ def _demo_out(path: str) -> None:
                           field="--out") from None
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: the subcommands, in the order help lists them
+COMMANDS = ("study", "explore", "arm", "run", "mocap", "calibrate", "inverse", "ports", "emulate",
+            "demo")
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The `modarm` parser.  Given the command line ``argv`` that names a subcommand
+    first, only that subcommand is added: each one's module is imported to add it (~25 to
+    45 ms for all of them, which e.g. `modarm study` would pay for nothing); help, usage
+    and a mistyped command (``argv`` None or without one) get them all."""
     parser = Parser(prog="modarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    from ..hw.cli import add_subcommands as add_hardware
-    from . import arm, explore, run, study
-    study.add(sub)
-    explore.add(sub)
-    arm.add(sub)
-    run.add(sub)
-    from . import calibrate, mocap
-    mocap.add(sub)
-    calibrate.add(sub)
-    from . import inverse
-    inverse.add(sub)
-    add_hardware(sub)
-    p = sub.add_parser("demo", help="the main job on the embedded default: the simulated cap opening")
-    p.add_argument("--out", default="out", metavar="DIR")
-    p.set_defaults(func=cmd_demo)
+    named = argv[0] if argv and argv[0] in COMMANDS else None
+
+    def wanted(*names: str) -> bool:
+        return named is None or named in names
+    if wanted("study"):
+        from . import study
+        study.add(sub)
+    if wanted("explore"):
+        from . import explore
+        explore.add(sub)
+    if wanted("arm"):
+        from . import arm
+        arm.add(sub)
+    if wanted("run"):
+        from . import run
+        run.add(sub)
+    if wanted("mocap"):
+        from . import mocap
+        mocap.add(sub)
+    if wanted("calibrate"):
+        from . import calibrate
+        calibrate.add(sub)
+    if wanted("inverse"):
+        from . import inverse
+        inverse.add(sub)
+    if wanted("ports", "emulate"):
+        from ..hw.cli import add_subcommands as add_hardware
+        add_hardware(sub)
+    if wanted("demo"):
+        p = sub.add_parser("demo", help="the main job on the embedded default: the simulated cap opening")
+        p.add_argument("--out", default="out", metavar="DIR")
+        p.set_defaults(func=cmd_demo)
     return parser
 
 
@@ -100,7 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     from ..physics import blas
     from ..physics.compiled import notify_compilation
     blas.set_threads(1)   # small dense solves in a loop: threads only compete (physics/blas.py)
-    parser = build_parser()
+    if argv is None:
+        argv = sys.argv[1:]
+    parser = build_parser(argv)
     try:
         args = parser.parse_args(argv)
         if not getattr(args, "quiet", False):
