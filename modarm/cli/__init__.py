@@ -61,9 +61,12 @@ def _demo_out(path: str) -> None:
                           field="--out") from None
 
 
-#: the subcommands, in the order help lists them
-COMMANDS = ("study", "explore", "arm", "run", "mocap", "calibrate", "inverse", "ports", "emulate",
-            "demo")
+#: the subcommands in the order help lists them: (names, module, the function that adds them)
+SUBCOMMANDS = ((("study",), ".study", "add"), (("explore",), ".explore", "add"),
+               (("arm",), ".arm", "add"), (("run",), ".run", "add"), (("mocap",), ".mocap", "add"),
+               (("calibrate",), ".calibrate", "add"), (("inverse",), ".inverse", "add"),
+               (("ports", "emulate"), "..hw.cli", "add_subcommands"))
+COMMANDS = tuple(n for names, _, _ in SUBCOMMANDS for n in names) + ("demo",)
 
 
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
@@ -71,36 +74,16 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     first, only that subcommand is added: each one's module is imported to add it (~25 to
     45 ms for all of them, which e.g. `modarm study` would pay for nothing); help, usage
     and a mistyped command (``argv`` None or without one) get them all."""
+    import importlib
     parser = Parser(prog="modarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     named = argv[0] if argv and argv[0] in COMMANDS else None
 
     def wanted(*names: str) -> bool:
         return named is None or named in names
-    if wanted("study"):
-        from . import study
-        study.add(sub)
-    if wanted("explore"):
-        from . import explore
-        explore.add(sub)
-    if wanted("arm"):
-        from . import arm
-        arm.add(sub)
-    if wanted("run"):
-        from . import run
-        run.add(sub)
-    if wanted("mocap"):
-        from . import mocap
-        mocap.add(sub)
-    if wanted("calibrate"):
-        from . import calibrate
-        calibrate.add(sub)
-    if wanted("inverse"):
-        from . import inverse
-        inverse.add(sub)
-    if wanted("ports", "emulate"):
-        from ..hw.cli import add_subcommands as add_hardware
-        add_hardware(sub)
+    for names, module, adder in SUBCOMMANDS:
+        if wanted(*names):
+            getattr(importlib.import_module(module, __name__), adder)(sub)
     if wanted("demo"):
         p = sub.add_parser("demo", help="the main job on the embedded default: the simulated cap opening")
         p.add_argument("--out", default="out", metavar="DIR")

@@ -135,4 +135,27 @@ class ModuleModel(Protocol):
         """(q, p) -> the outputs stacked, and their names; None without outputs."""
 
 
-__all__ = ["ParamLayout", "ExtraTerms", "NO_EXTRA", "ModuleModel"]
+class SymbolicOutputs:
+    """:meth:`ModuleModel.outputs` and :meth:`ModuleModel.output_function` of a module
+    model whose ``_output_fn`` is (Buffered (q, p) -> the outputs stacked, their names),
+    built from its ``extra.outputs``."""
+
+    def output_function(self):
+        """(q, p) -> the module type's outputs stacked (a Function, interpreted) and their
+        names; None when it has none."""
+        if self.extra.outputs is None:
+            return None
+        fn, names = self._output_fn
+        return fn.fn, list(names)
+
+    def outputs(self, q: np.ndarray, p: np.ndarray) -> dict[str, float]:
+        """The module type's symbolic outputs at ``q`` under ``p`` (one call); {} without."""
+        if self.extra.outputs is None:
+            return {}
+        fn, names = self._output_fn
+        fn.inputs[0][:] = q
+        fn.inputs[1][:] = p
+        return dict(zip(names, fn()[0].tolist()))
+
+
+__all__ = ["ParamLayout", "ExtraTerms", "NO_EXTRA", "ModuleModel", "SymbolicOutputs"]

@@ -27,7 +27,7 @@ from ..compiled import Buffered, cache_key, compiled, source_digest
 from ..hysteresis import PER_ORBIT
 from ..materials import DESIGN_NAMES, LawValues, Materials, design_block
 from ..newton import GatedFGH, Problem
-from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout
+from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout, SymbolicOutputs
 from ..topology import (STRUT_INDEX, STRUT_PAIR_ORBITS, THREAD_ORBITS, VERTEX_INDEX, RestShape)
 from .geometry import COORD_NAMES, LENGTH_COORDS, bottom_centroid, vertices
 
@@ -38,7 +38,7 @@ def _ident(text: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in text)
 
 
-class C3Model:
+class C3Model(SymbolicOutputs):
     """Energy of one six-bar module whose muscles are C3 orbits.
 
     Parameters
@@ -417,23 +417,6 @@ class C3Model:
         names = list(exprs)
         fn = ca.Function(f"{self.label}_outputs", [q, p], [ca.vertcat(*[exprs[k] for k in names])])
         return Buffered(fn), names
-
-    def output_function(self):
-        """(q, p) -> the module type's outputs stacked (a Function, interpreted) and their
-        names (:attr:`output_names`' order); None when it has none."""
-        if self.extra.outputs is None:
-            return None
-        fn, names = self._output_fn
-        return fn.fn, list(names)
-
-    def outputs(self, q: np.ndarray, p: np.ndarray) -> dict[str, float]:
-        """The module type's symbolic outputs at ``q`` (one compiled call)."""
-        if self.extra.outputs is None:
-            return {}
-        fn, names = self._output_fn
-        fn.inputs[0][:] = q
-        fn.inputs[1][:] = p
-        return dict(zip(names, fn()[0].tolist()))
 
 
 __all__ = ["C3Model", "PSI", "H"]

@@ -28,7 +28,7 @@ import numpy as np
 from .. import contact
 from ..compiled import Buffered, cache_key, compiled, source_digest
 from ..materials import DESIGN_NAMES, LawValues, Materials, design_block
-from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout
+from ..protocol import NO_EXTRA, ExtraTerms, ParamLayout, SymbolicOutputs
 from ..topology import (STRUT_INDEX, STRUT_PAIRS, THREAD_INDEX, VERTEX_INDEX, RestShape,
                         strut_partner)
 from . import geometry as g
@@ -56,7 +56,7 @@ def _ident(text: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in text)
 
 
-class Full3DModel:
+class Full3DModel(SymbolicOutputs):
     """Energy of one six-bar module in full 3D.
 
     Parameters
@@ -326,22 +326,6 @@ class Full3DModel:
         names = list(exprs)
         fn = ca.Function(f"{self.label}_outputs3", [q, p], [ca.vertcat(*[exprs[k] for k in names])])
         return Buffered(fn), names
-
-    def output_function(self):
-        """(q, p) -> the module type's outputs stacked (a Function, interpreted) and their
-        names (:attr:`output_names`' order); None when it has none."""
-        if self.extra.outputs is None:
-            return None
-        fn, names = self._output_fn
-        return fn.fn, list(names)
-
-    def outputs(self, q: np.ndarray, p: np.ndarray) -> dict[str, float]:
-        if self.extra.outputs is None:
-            return {}
-        fn, names = self._output_fn
-        fn.inputs[0][:] = q
-        fn.inputs[1][:] = p
-        return {k: float(v) for k, v in zip(names, fn()[0])}
 
     def muscle_list(self) -> list[tuple[str, str, int]]:
         """(a, b, group) of every muscle that can act (for drawing)."""
