@@ -241,10 +241,8 @@ def run_sequence(seq, options=None, *, arm=None, sinks=(), engine=None):
         # Build the backend first: a bad port or arm fails before any file is opened, and
         # compiling the arm's energies (first run on a machine) is not counted as run time.
         control = getattr(seq, "control", None)
-        if control is not None and not opts.simulated:
-            if control.steps:
-                _refuse_unsensed(seq)
-            control = None      # the plant: simulation only
+        if control is not None and not opts.simulated and not control.steps:
+            control = None      # only a plant: section, which is simulation only
         if opts.simulated:
             if arm is None and control is not None and control.plant.materials:
                 arm = plant_arm(seq, opts.model, engine=engine)
@@ -336,15 +334,13 @@ def recover_run_log(journal, json_path=None):
     return log
 
 
-def _refuse_unsensed(seq) -> None:
-    """A closed-loop step on hardware without the sensors it needs: refused before the
-    first byte (the serial backends read no sensors yet)."""
+def _refuse_unsensed(seq, sensor: str, why: str) -> None:
+    """A closed-loop step on hardware without a sensor it needs: refused before the
+    first byte."""
     from .locations import error_at
     step = seq.control.steps[0]
-    names = ", ".join(n for n, _, _ in seq.control.sensors) or "none in the arm file"
-    raise error_at(seq.spec, step.where, f"step '{step.name}' is closed-loop and needs its "
-                   f"sensors ({names}), which the serial backend does not read; run it on the "
-                   f"simulated arm (--backend sim)")
+    raise error_at(seq.spec, step.where, f"step '{step.name}' is closed-loop and needs sensor "
+                   f"'{sensor}', {why}")
 
 
 def plant_arm(seq, model: str | None = None, *, engine=None):
@@ -357,6 +353,52 @@ def plant_arm(seq, model: str | None = None, *, engine=None):
     rel = Path(seq.path).parent / p
     path = str(p if p.is_absolute() or not rel.is_file() else rel)
     return build_arm_file(_load_arm(seq.arm.path, materials=path), model, engine=engine)
+
+
+def make_plant(arm, *, materials=None, sequence=None, model: str | None = None,
+               dynamics=False, tick_hz: float = 100.0, faults=(), engine=None):
+    """The simulated arm behind an emulated controller (``modarm emulate --plant``):
+    give it to :class:`~modarm.hw.emulator.DeviceEmulator` (``plant=``).
+
+    Parameters
+    ----------
+    arm : path or name
+        The plant's arm file (its valve map's channels, its ``sensors:`` with their
+        noise, bias and latency; each sensor wired to an input, docs/hardware.md).
+    materials : path or name, optional
+        The plant's materials instead of the arm file's.
+    sequence : path or name, optional
+        A sequence whose ``plant:`` section the plant plays on its own clock (tip
+        loads, sensor faults, the sensors' seed).
+    model, dynamics, tick_hz, engine
+        As for :func:`make_sim_backend`.
+    faults : sequence of :class:`~modarm.control.sensors.SensorFault`
+        More sensor faults (``--sensor-silent``, ``--sensor-freeze``).
+
+    Raises
+    ------
+    ConfigError
+        A bad file (at its line), a fault naming a sensor the arm file lacks.
+    """
+    from .config.arm_file import load_arm as _load_arm
+    from .config.sequence import valve_specs
+    from .hil.plant import Plant
+    from .shipped import resolve
+    path = resolve("arms", arm)
+    loaded = _load_arm(path, materials=None if materials is None else str(materials))
+    spec = None
+    if sequence is not None:
+        seq = load_sequence(sequence, arm=path, engine=engine)
+        spec = seq.control.plant if getattr(seq, "control", None) is not None else None
+    names = {n for n, _, _ in loaded.sensors}
+    for f in faults:
+        if f.sensor not in names:
+            raise ConfigError(f"unknown sensor '{f.sensor}' (the plant's: "
+                              f"{', '.join(sorted(names)) or 'none'})", field="--sensor-silent")
+    built = build_arm_file(loaded, model, engine=engine)
+    config = (dynamics_config(loaded) if dynamics is True else dynamics) if dynamics else None
+    return Plant(loaded, built, valve_specs(loaded), spec, tick_hz=tick_hz, dynamics=config,
+                 faults=faults)
 
 
 def make_control_loop(seq, backend, *, model: str | None = None, engine=None, progress=None):
@@ -379,13 +421,32 @@ def make_control_loop(seq, backend, *, model: str | None = None, engine=None, pr
     arm = build_arm_file(seq.arm, model, engine=engine)
     sensors = [cls(name, params) for name, cls, params in plan.sensors]
     cm = ControlModel(arm, seq.valves, seq.arm.group_valve, seq.arm.spec.supply_mpa, sensors)
-    if not hasattr(backend, "sensing") and plan.steps:
-        _refuse_unsensed(seq)
+    estimator = plan.estimator_cls(plan.estimator_params)
+    if hasattr(backend, "sense"):
+        # behind a serial port: the controller's inputs (an emulated plant's or a real
+        # rig's); the plant's loads and faults are the plant's business, not ours
+        from .hil.host import DeviceSensors
+        from .hil.wiring import inputs_of
+        wired = inputs_of(plan.sensors)
+        for name, cls, _ in plan.sensors:
+            if name not in wired:
+                _refuse_unsensed(seq, name, f"a {cls.type_name} sensor, which no serial "
+                                 "controller reads (motion capture: docs/live-mocap.md)")
+        if plan.estimator_cls.name == "truth":
+            _refuse_unsensed(seq, "truth", "which only a simulated plant has: use the energy "
+                             "estimator on hardware")
+        sensing = DeviceSensors(backend, plan.sensors)
+        estimator.start(cm, sensing.truth)
+        return ControlLoop(plan, cm, estimator, sensing, sensing.truth, progress)
+    if not hasattr(backend, "sensing"):
+        raise ConfigError(f"a closed loop needs a simulated or serial backend, got "
+                          f"{type(backend).__name__}")
     plant = plan.plant
     placed = [cls(name, params) for name, cls, params in plan.sensors]
     for s in placed:
         s.bind(backend.arm)
-    sensing = SimulatedSensors(placed, plant.seed, [SensorFault(f.sensor, f.stops_at_s, f.nan_at_s)
+    sensing = SimulatedSensors(placed, plant.seed, [SensorFault(f.sensor, f.stops_at_s, f.nan_at_s,
+                                                                f.freezes_at_s)
                                                     for f in plant.faults])
     backend.sensing = sensing
 
@@ -400,7 +461,6 @@ def make_control_loop(seq, backend, *, model: str | None = None, engine=None, pr
         t_s, _, x, _ = sensing.truth
         tq, f = plant.tip_loads(t_s)
         return {n: plant_q.value(n, x) for n in plant_q.all()}, tq, f
-    estimator = plan.estimator_cls(plan.estimator_params)
     estimator.start(cm, truth)
     return ControlLoop(plan, cm, estimator, sensing, truth, progress)
 

@@ -391,7 +391,7 @@ def emulator_stops_at_once():
 
 
 #: what ``modarm emulate`` tells on stderr when it runs (not errors)
-EMULATOR_NOTES = re.compile(r"^(emulating a \S+ valve bank; Ctrl-C to stop|timeline written to .*)$")
+EMULATOR_NOTES = re.compile(r"^(emulating a \S+ valve bank; Ctrl-C to stop|wrote .*)$")
 
 
 @pytest.mark.slow

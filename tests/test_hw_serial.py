@@ -118,25 +118,25 @@ def _frames(*commands):
     return b"".join(lp.encode_frame(seq, *cmd) for seq, cmd in enumerate(commands))
 
 
-MODARM_SEQUENCE = (b"$0,HELLO,1,500*27\n$1,VENT*96\n$2,SET,2,1*6A\n$3,SET,3,1*78\n"
+MODARM_SEQUENCE = (b"$0,HELLO,2,500*81\n$1,VENT*96\n$2,SET,2,1*6A\n$3,SET,3,1*78\n"
                    b"$4,SET,2,0*7C\n$5,VENT*32\n")
 
 
 def test_modarm_exact_bytes_timeline_and_log():
-    assert MODARM_SEQUENCE == _frames(("HELLO", 1, 500), ("VENT",), ("SET", 2, 1),
+    assert MODARM_SEQUENCE == _frames(("HELLO", 2, 500), ("VENT",), ("SET", 2, 1),
                                       ("SET", 3, 1), ("SET", 2, 0), ("VENT",))
     with DeviceEmulator("modarm") as emu:
         sink = ListSink()
         run_short_sequence(SerialBackend(emu.path, protocol="modarm", readback_s=None), sink)
         assert emu.received == MODARM_SEQUENCE
         commands = [(e.command, e.args) for e in emu.timeline]
-        assert commands == [("HELLO", ("1", "500")), ("VENT", ()), ("SET", ("2", "1")),
+        assert commands == [("HELLO", ("2", "500")), ("VENT", ()), ("SET", ("2", "1")),
                             ("SET", ("3", "1")), ("SET", ("2", "0")), ("VENT", ())]
         levels = [(e.outputs[2], e.outputs[3]) for e in emu.timeline]
         assert levels == [(0, 0), (0, 0), (1, 0), (1, 1), (0, 1), (0, 0)]
         assert sink.bytes("tx") == MODARM_SEQUENCE
         assert sink.bytes("rx") == emu.sent == _frames(
-            ("ACK", 1, 16, "PR"), ("ACK",), ("ACK",), ("ACK",), ("ACK",), ("ACK",))
+            ("ACK", 2, 16, "PR"), ("ACK",), ("ACK",), ("ACK",), ("ACK",), ("ACK",))
     # tx then rx per command, each rx stamped no earlier than its tx.
     kinds = [k for _, k, _, _ in sink.io_events]
     assert kinds == ["tx", "rx"] * 6

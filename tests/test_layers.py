@@ -64,11 +64,14 @@ ALLOWED: dict[str, set[str]] = {
                                "control"},  # the sensors:, control: and plant: schemas
     "run": BASE | CHECKS | {"plan", "telemetry", "arm", "tasks", "progress"},
     "hw": BASE | CHECKS | {"plan", "telemetry", "run", "plugins"},
+    # hardware in the loop: the serial layer's sensor inputs and the closed loop's sensors,
+    # both sides of the port (the host's readings; the simulated plant behind an emulator)
+    "hil": BASE | {"plan", "run", "hw", "control", "config"},
     # MuJoCo export (modarm export): the 3D arm, its statics and dynamics
     "export": BASE | {"physics", "arm"},
     "api": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
                    "plugins", "telemetry", "sweep", "experiments", "progress", "plots",
-                   "inverse", "export", "lab", "shipped", "control"},
+                   "inverse", "export", "lab", "shipped", "control", "hil"},
     "cli": BASE | CHECKS | {"physics", "module", "arm", "plan", "tasks", "config", "run", "hw", "study",
                    "plugins", "telemetry", "api", "shipped", "plots", "sweep", "experiments",
                    "progress", "inverse", "export", "lab", "control"},

@@ -21,7 +21,7 @@ from plugin_package import install, uninstall
 
 from modarm import plugins
 from modarm.errors import ConfigError, HardwareError
-from modarm.hw.cli import add_subcommands, cmd_emulate
+from modarm.cli.emulate import add as add_subcommands, cmd_emulate
 from modarm.hw.emulator import DeviceEmulator, Faults
 from modarm.hw.link import Link, TickRequirement
 from modarm.hw.links.firmata import FirmataLink

@@ -66,7 +66,7 @@ SUBCOMMANDS = ((("study",), ".study", "add"), (("explore",), ".explore", "add"),
                (("export",), ".export", "add"),
                (("materials",), ".materials", "add"),
                (("list", "shipped"), ".listing", "add"),
-               (("ports", "emulate"), "..hw.cli", "add_subcommands"))
+               (("ports",), "..hw.cli", "add_subcommands"), (("emulate",), ".emulate", "add"))
 COMMANDS = tuple(n for names, _, _ in SUBCOMMANDS for n in names) + ("demo",)
 
 

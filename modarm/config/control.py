@@ -35,8 +35,25 @@ def load_sensors(spec, sensors: Mapping[str, Deferred] | None, modules, valves) 
             cls(name, params).check(modules, valves)
         except ConfigError as exc:
             raise error_at(params, exc.field or "", exc.detail) from None
+        wired = getattr(params, "input", "")
+        if wired and wired[0] != cls.input_kind:
+            kind = (f"an {cls.input_kind}<n> input" if cls.input_kind
+                    else "no controller input (it is read by motion capture)")
+            raise error_at(params, "input", f"a sensor of type {kind_name(cls)} takes {kind}, "
+                           f"got {wired!r}")
         out.append((name, cls, params))
+    taken: dict[str, str] = {}
+    for name, cls, params in out:
+        wired = getattr(params, "input", "")
+        if wired in taken:
+            raise error_at(params, "input", f"input {wired} is taken by sensor '{taken[wired]}'")
+        if wired:
+            taken[wired] = name
     return out
+
+
+def kind_name(cls) -> str:
+    return cls.type_name or cls.__name__
 
 
 def _scalar_key(node: Deferred, key: str) -> str | None:

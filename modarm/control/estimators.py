@@ -105,8 +105,13 @@ class EnergyParams:
     #: (deg, mm): the quasi-static model's own error while the arm swings (an
     #: assumption, from the cap opener's ringing of a few degrees in --dynamics)
     noise_floor: float = 2.0
+    #: a reading older on arrival than its sensor's latency and one of its periods by more
+    #: than this is dropped and counted, never used (a slow link, a backed-up port), ms
+    max_late_ms: float = 10.0
 
     def __validate__(self, ctx):
+        if not (math.isfinite(self.max_late_ms) and self.max_late_ms >= 0):
+            ctx.error("max_late_ms", f"must be >= 0, got {self.max_late_ms}")
         if not self.loads or len(set(self.loads)) != len(self.loads):
             ctx.error("loads", "name torque and/or force, each once")
         for name in ("torque_std_nmm", "force_std_n", "load_rate_nmm", "noise_floor"):
@@ -260,7 +265,8 @@ def _rest_x(arm) -> np.ndarray:
 
 @dataclass(frozen=True)
 class TruthParams:
-    pass
+    #: as the energy estimator's (readings are checked though this one ignores them), ms
+    max_late_ms: float = 10.0
 
 
 class TruthEstimator(Estimator):

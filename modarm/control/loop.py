@@ -7,7 +7,11 @@ control step runs the step's controller and returns the valve commands to send. 
 watches the run's safety (any of these raises :class:`ControlFault`, which the
 sequencer turns into the usual abort: every valve vented, the log complete, exit 1):
 
-* a sensor silent for three of its periods (nothing arrived);
+* a sensor silent for three of its periods (nothing usable arrived: a reading older on
+  arrival than its sensor's latency plus one of its periods plus the estimator's
+  ``max_late_ms`` is dropped and counted, never used);
+* a noisy sensor frozen (:attr:`~modarm.control.sensors.Sensor.frozen_readings`
+  readings in a row with the very same values);
 * a reading that is NaN (or infinite);
 * the estimator not converging ``max_unconverged`` ticks in a row;
 * the tracking error beyond ``abort_error`` for longer than ``abort_after_s``.
@@ -31,7 +35,7 @@ from ..telemetry import Scalar, Telemetry
 from .controllers import ValveDrive
 from .estimators import Estimate, Estimator
 from .model import ControlModel, unit_of
-from .results import step_entry
+from .results import age_quantiles, step_entry
 from .sensors import Reading
 from .steps import ControlPlan, ControlStep
 
@@ -43,6 +47,9 @@ class ControlFault(ModarmError, RuntimeError):
 
 #: a sensor is silent after this many of its periods without a reading
 SILENT_PERIODS = 3
+#: a reading older on arrival than its sensor's latency and one of its periods by more
+#: than this is dropped (s), unless the estimator says otherwise (``max_late_ms``)
+MAX_LATE_S = 0.010
 
 
 class ControlLoop:
@@ -82,6 +89,11 @@ class ControlLoop:
         self.entries: list[dict] = []
         self.columns: dict[str, list] = {"t_s": [], "step": [], "target": [], "truth": [],
                                          "sensed": [], "estimate": [], "estimated_load": []}
+        #: a plant behind a port reports its truth with its own time (the run time it was
+        #: measured at): a column of its own, to compare runs at the plant's times
+        self._truth_time = getattr(readings, "truth_time", None)
+        if self._truth_time is not None:
+            self.columns["truth_t_s"] = []
         for v in model.spec:
             self.columns[v] = []
         #: per control tick: the wall time of the readings, estimate, law and drive, and
@@ -89,6 +101,15 @@ class ControlLoop:
         self.compute_s: list[float] = []
         self.compute_cpu_s: list[float] = []
         self.estimate: Estimate | None = None
+        self._sensors = {s.name: s for s in model.sensors}
+        late_ms = getattr(estimator.params, "max_late_ms", None)
+        self.max_late_s = MAX_LATE_S if late_ms is None else 1e-3 * late_ms
+        #: readings dropped as too late, per sensor (the run); the ages of those used
+        self.dropped: dict[str, int] = {s: 0 for s in self._sensors}
+        self._late: dict[str, float] = {}
+        self._same: dict[str, int] = {}
+        self._prev: dict[str, tuple] = {}
+        self.ages_s: list[float] = []
         self._unconverged = 0
         self._t_started = 0.0
         self._outside_since: float | None = None
@@ -110,6 +131,7 @@ class ControlLoop:
         self.law = self.controllers[index]
         self.law.start(t_s, self.drive.current_effort(), self.drive.effort_range)
         self._rows0 = len(self.columns["t_s"])
+        self._ages0, self._dropped0 = len(self.ages_s), dict(self.dropped)
         self._saturated = 0
         self._last_t = t_s
 
@@ -119,11 +141,27 @@ class ControlLoop:
         self._t = t_s
         c0, u0 = time.perf_counter(), time.thread_time()
         for r in self.source.take():
+            sensor = self._sensors.get(r.sensor)
+            age = r.received_s - r.t_s
+            if sensor is not None and age - self._normal_age(sensor) > self.max_late_s + 1e-9:
+                self.dropped[r.sensor] += 1        # late but valid: counted, never used
+                self._late[r.sensor] = age
+                continue
+            self.ages_s.append(age)
             self.latest[r.sensor] = r
             self.received[r.sensor] = r.received_s
             if not all(math.isfinite(v) for v in r.value):
                 raise ControlFault(f"sensor '{r.sensor}' read {', '.join(map(str, r.value))} "
                                    f"at t = {r.t_s:.3f} s")
+            if sensor is not None and sensor.frozen_readings and sensor.params.noise > 0:
+                same = self._same[r.sensor] = (self._same.get(r.sensor, 0) + 1
+                                               if self._prev.get(r.sensor) == r.value else 0)
+                self._prev[r.sensor] = r.value
+                if same + 1 >= sensor.frozen_readings:
+                    raise ControlFault(f"sensor '{r.sensor}' frozen: {same + 1} readings in a row "
+                                       f"read exactly {', '.join(f'{v:g}' for v in r.value)} "
+                                       f"(to t = {r.t_s:.3f} s), though its noise is "
+                                       f"{sensor.params.noise:g}")
         pressures = {v: (c.pressure_mpa if c.energised else 0.0) for v, c in self.commanded.items()}
         est = self.estimator.update(t_s, self.latest, pressures)
         self.estimate = est
@@ -190,12 +228,25 @@ class ControlLoop:
                 return r.value[1]
         return math.nan
 
+    @staticmethod
+    def _normal_age(sensor) -> float:
+        """How old a reading may be on arrival without being late, s: its sensor's latency
+        plus one of its periods (a host asks at its own phase, not the sensor's)."""
+        return 1e-3 * sensor.params.latency_ms + sensor.period_s
+
     def _check_sensors(self, t_s: float) -> None:
         for s in self.model.sensors:
             last = self.received.get(s.name, 0.0)
             if t_s - last >= SILENT_PERIODS * s.period_s - 1e-9:
+                late = ""
+                if s.name in self._late:
+                    late = (f"; {self.dropped[s.name]} readings came too late and were dropped, "
+                            f"the last {1e3 * self._late[s.name]:.1f} ms after it was measured "
+                            f"(accepted: its latency {s.params.latency_ms:g} ms, one "
+                            f"{1e3 * s.period_s:g} ms period and {1e3 * self.max_late_s:g} ms)")
                 raise ControlFault(f"sensor '{s.name}' silent since t = {last:.3f} s "
-                                   f"({SILENT_PERIODS} of its {1e3 * s.period_s:g} ms periods)")
+                                   f"({SILENT_PERIODS} of its {1e3 * s.period_s:g} ms periods)"
+                                   + late)
 
     def _check_error(self, t_s: float, target: float, value: float) -> None:
         step = self.step
@@ -217,6 +268,8 @@ class ControlLoop:
         col["step"].append(step.name)
         col["target"].append(target)
         col["truth"].append(truth)
+        if self._truth_time is not None:
+            col["truth_t_s"].append(self._truth_time())
         col["sensed"].append(sensed)
         col["estimate"].append(est.quantities[step.quantity])
         col["estimated_load"].append(est.torque_nmm)
@@ -243,8 +296,12 @@ class ControlLoop:
             return
         self.step = None
         rows = slice(self._rows0, len(self.columns["t_s"]))
-        self.entries.append(step_entry(step, self.columns, rows, self.drive, t_s - self._t_started,
-                                       self._saturated))
+        entry = step_entry(step, self.columns, rows, self.drive, t_s - self._t_started,
+                           self._saturated)
+        entry["readings"] = {
+            "age": age_quantiles(self.ages_s[self._ages0:]),
+            "dropped_late": {n: c - self._dropped0.get(n, 0) for n, c in self.dropped.items()}}
+        self.entries.append(entry)
 
     # ----------------------------------------------------------------- results
     def control_section(self) -> list[dict]:

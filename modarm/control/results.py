@@ -21,6 +21,17 @@ def _finite(v) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def age_quantiles(ages_s) -> dict:
+    """``{"n", "p50_ms", "p95_ms", "max_ms"}`` of the readings' ages (measured to
+    received), ms; None where there are none."""
+    v = sorted(ages_s)
+    n = len(v)
+    if n == 0:
+        return {"n": 0, "p50_ms": None, "p95_ms": None, "max_ms": None}
+    return {"n": n, "p50_ms": 1e3 * v[n // 2], "p95_ms": 1e3 * v[min(n - 1, int(0.95 * n))],
+            "max_ms": 1e3 * v[-1]}
+
+
 def step_entry(step, columns: dict, rows: slice, drive, elapsed_s: float, saturated: int) -> dict:
     """The ``control[]`` entry of one control step from its rows of the signals."""
     t = np.asarray(columns["t_s"][rows], float)

@@ -67,8 +67,15 @@ class SensorParams:
     latency_ms: float = 0.0
     #: probability that a reading is lost
     dropout: float = 0.0
+    #: the controller's input it is wired to on hardware (docs/hardware.md): ``I<n>`` an
+    #: IMU, ``A<n>`` an analog pin, ``L<n>`` a length; empty: the next free one of its kind
+    #: in file order (markers come from motion capture, not the controller)
+    input: str = ""
 
     def __validate__(self, ctx):
+        import re
+        if self.input and not re.fullmatch(r"[IAL](0|[1-9][0-9]?)", self.input):
+            ctx.error("input", f"expected I<n>, A<n> or L<n> (n 0..99), got {self.input!r}")
         if not (math.isfinite(self.rate_hz) and 0 < self.rate_hz <= 10000):
             ctx.error("rate_hz", f"must be in (0, 10000] Hz, got {self.rate_hz}")
         for name in ("noise", "latency_ms"):
@@ -102,6 +109,12 @@ class Sensor:
     fitted: ClassVar[tuple[int, ...]] = ()
     #: the value depends on the arm's coordinates (False: on the valves only)
     depends_on_state: ClassVar[bool] = True
+    #: the kind of controller input it is wired to on hardware (``I`` an IMU, ``A`` an
+    #: analog pin, ``L`` a length; None: not through the controller, e.g. motion capture)
+    input_kind: ClassVar[str | None] = None
+    #: readings in a row with the very same values after which a noisy sensor is taken
+    #: as frozen (a stuck bus); 0: never (a quantised sensor repeats itself honestly)
+    frozen_readings: ClassVar[int] = 0
 
     def __init__(self, name: str, params) -> None:
         self.name, self.params = name, params
@@ -152,6 +165,18 @@ def _module_index(name: str, modules: Sequence[str], field_name: str) -> int:
 class PressureParams(SensorParams):
     #: the valve whose muscles' pressure it reads
     valve: str = ""
+    #: on hardware, an analog input's counts at 0 MPa gauge, and counts per MPa: MPa =
+    #: (counts - zero_counts) / counts_per_mpa.  The defaults are an assumption (a 0.5-4.5 V,
+    #: 0-1 MPa ratiometric transducer on a 10-bit 5 V ADC): calibrate yours (docs/hardware.md)
+    zero_counts: float = 102.3
+    counts_per_mpa: float = 818.4
+
+    def __validate__(self, ctx):
+        super().__validate__(ctx)
+        if not math.isfinite(self.zero_counts):
+            ctx.error("zero_counts", f"must be finite, got {self.zero_counts}")
+        if not (math.isfinite(self.counts_per_mpa) and self.counts_per_mpa > 0):
+            ctx.error("counts_per_mpa", f"must be > 0, got {self.counts_per_mpa}")
 
 
 class PressureSensor(Sensor):
@@ -163,6 +188,7 @@ class PressureSensor(Sensor):
     labels = ("pressure_mpa",)
     fitted = ()
     depends_on_state = False
+    input_kind = "A"
 
     def check(self, modules, valves) -> None:
         if self.params.valve not in valves:
@@ -188,6 +214,8 @@ class ImuSensor(Sensor):
     units = ("deg", "deg/s")
     labels = ("rotation_deg", "rate_deg_s")
     fitted = (0,)
+    input_kind = "I"
+    frozen_readings = 25
 
     def check(self, modules, valves) -> None:
         if self.params.at != "tip":
@@ -267,6 +295,7 @@ class LengthSensor(_TopSensor):
     units = ("mm",)
     labels = ("length_mm",)
     fitted = (0,)
+    input_kind = "L"
 
     def measure(self, arm, x, pressures) -> np.ndarray:
         return np.array([float(np.linalg.norm(self._top(arm, x).mean(axis=0)))])
@@ -281,11 +310,13 @@ def load_sensor_type(name: str) -> type[Sensor]:
 @dataclass
 class SensorFault:
     """A fault the plant gives a sensor (a ``plant:`` section's ``faults``): it stops
-    from ``stops_at_s`` on, or reads NaN from ``nan_at_s`` on."""
+    from ``stops_at_s`` on, reads NaN from ``nan_at_s`` on, or freezes from
+    ``freezes_at_s`` on (it goes on reporting, at its rate, the value it had then)."""
 
     sensor: str
     stops_at_s: float | None = None
     nan_at_s: float | None = None
+    freezes_at_s: float | None = None
 
 
 @dataclass
@@ -296,6 +327,7 @@ class _Channel:
     last_truth: np.ndarray | None = None
     last_t: float = 0.0
     queue: list = field(default_factory=list)    # (received_s, Reading) in the pipe
+    frozen: np.ndarray | None = None
 
 
 class SimulatedSensors:
@@ -343,6 +375,11 @@ class SimulatedSensors:
                     lost = True
                 if fault is not None and fault.nan_at_s is not None and t_s >= fault.nan_at_s - 1e-9:
                     noisy = np.full(len(value), math.nan)
+                if (fault is not None and fault.freezes_at_s is not None
+                        and t_s >= fault.freezes_at_s - 1e-9):
+                    if ch.frozen is None:
+                        ch.frozen = np.array(noisy, float)
+                    noisy = ch.frozen
                 if not lost:
                     r_s = t_s + 1e-3 * p.latency_ms
                     ch.queue.append(Reading(s.name, t_s, round(r_s, 9),

@@ -217,10 +217,11 @@ class FaultSpec:
     sensor: str
     stops_at_s: float | None = None
     nan_at_s: float | None = None
+    freezes_at_s: float | None = None
 
     def __validate__(self, ctx):
-        if self.stops_at_s is None and self.nan_at_s is None:
-            ctx.error("sensor", "a fault says stops_at_s or nan_at_s")
+        if self.stops_at_s is None and self.nan_at_s is None and self.freezes_at_s is None:
+            ctx.error("sensor", "a fault says stops_at_s, nan_at_s or freezes_at_s")
 
 
 @dataclass(frozen=True)

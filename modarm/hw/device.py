@@ -9,7 +9,8 @@ No OS imports here, so a link module may import its device on any platform.
 """
 from __future__ import annotations
 
-from typing import ClassVar, Iterator, NamedTuple
+import time
+from typing import ClassVar, Iterator, Mapping, NamedTuple, Protocol
 
 
 class DeviceEvent(NamedTuple):
@@ -52,6 +53,19 @@ class Device:
 
     def __init__(self, channels: int):
         self.channels = channels
+        #: what is behind the valves (``modarm emulate --plant``), or None: a bare valve bank
+        self.plant: DevicePlant | None = None
+        #: host monotonic time the device was made (its own clock counts from here)
+        self.created = time.monotonic()
+        #: host monotonic time the current session started (None: none yet)
+        self.epoch: float | None = None
+
+    def start_session(self, now: float) -> None:
+        """A host opened a session (modarm: an accepted HELLO; firmata: its handshake):
+        the plant, if any, starts afresh at rest with its clock at 0."""
+        self.epoch = now
+        if self.plant is not None:
+            self.plant.start(now)
 
     def outputs(self) -> dict[int, int]:
         """Level (0/1) of every output pin or channel now."""
@@ -78,4 +92,27 @@ class Device:
         return {}
 
 
-__all__ = ["Device", "DeviceEvent"]
+class DevicePlant(Protocol):
+    """What a device drives and senses when a simulated arm is behind it
+    (:class:`modarm.hil.plant.Plant` is modarm's; any object with these methods will do).
+
+    Times are host monotonic seconds; set-points kPa by channel (0: vented; an on/off
+    channel's set-point is its supply pressure)."""
+
+    def start(self, now: float) -> None: ...
+
+    def step(self, now: float, setpoints_kpa: Mapping[int, float], asked: bool = False) -> None: ...
+
+    def command(self, now: float, setpoints_kpa: Mapping[int, float]) -> None: ...
+
+    def inputs(self) -> tuple[str, ...]: ...
+
+    def latest(self, now: float) -> Mapping[str, tuple[float, tuple[float, ...]]]:
+        """Per input (``I0``, ``A2`` ...): (when it was measured, host monotonic s; its
+        values in the input's wire units, :mod:`modarm.hw.sensing`)."""
+        ...
+
+    def pressures_kpa(self) -> dict[int, float]: ...
+
+
+__all__ = ["Device", "DeviceEvent", "DevicePlant"]

@@ -85,6 +85,9 @@ class Faults:
         Close the pty this long after start (0: never).
     seed : int
         Seed of the probabilistic faults.
+    from_s : float, s
+        The reply faults (drop, corrupt, delay) start this long after the session
+        started (the host's handshake; 0: from the first reply).
     """
 
     drop_every: int = 0
@@ -95,6 +98,7 @@ class Faults:
     disconnect_after: int = 0
     disconnect_after_s: float = 0.0
     seed: int = 0
+    from_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -140,12 +144,15 @@ class DeviceEmulator:
     """
 
     def __init__(self, protocol: str = "firmata", *, faults: Faults = Faults(),
-                 channels: int | None = None, **device_options: object):
+                 channels: int | None = None, plant=None, **device_options: object):
         device_cls = device_class(protocol)
         check_options(device_cls, device_options, f"the {protocol} emulator")
         self.protocol, self.faults = protocol, faults
         self._device: Device = device_cls(
             device_cls.default_channels if channels is None else channels, **device_options)
+        #: the simulated arm behind the valves (:class:`~modarm.hw.device.DevicePlant`)
+        self.plant = plant
+        self._device.plant = plant
         self._master, self._slave = pty.openpty()
         # Raw on both ends: no echo, no CR/LF translation, no ^C or XON handling.
         tty.setraw(self._master)
@@ -213,6 +220,8 @@ class DeviceEmulator:
         doc = {"schema": TIMELINE_SCHEMA, "modarm_version": __version__, "protocol": self.protocol,
                "path": self.path, "started_at": self.started_at,
                "events": [e.as_dict() for e in self.timeline]}
+        if self.plant is not None:   # the truth a run can be scored against
+            doc["plant"] = {**self.plant.describe(), "truth": self.plant.record()}
         Path(path).write_text(json.dumps(doc, indent=1) + "\n")
 
     # -- running
@@ -290,9 +299,21 @@ class DeviceEmulator:
         self._timeline.append(TimelineEvent(now, command, tuple(args), raw,
                                             self._device.outputs()))
 
+    @property
+    def device(self) -> Device:
+        return self._device
+
+    def _faulty(self, now: float) -> bool:
+        start = self._device.epoch if self._device.epoch is not None else self.started_at
+        return now - start >= self.faults.from_s - 1e-9
+
     def _queue_reply(self, reply: bytes, now: float) -> None:
-        self._replies += 1
         f = self.faults
+        if f.from_s > 0 and not self._faulty(now):
+            self._pending.append((now, reply))
+            self._flush_due(now)
+            return
+        self._replies += 1
         if ((f.drop_every and self._replies % f.drop_every == 0)
                 or (f.drop_probability and self._rng.random() < f.drop_probability)):
             return

@@ -184,6 +184,27 @@ class Link(ABC):
 
         Log what is left over (e.g. an unfinished reply line); must not raise."""
 
+    # -- sensors (optional: a link whose device reports none keeps the defaults)
+    def inputs(self) -> tuple[str, ...] | None:
+        """After :meth:`open`: the sensor inputs the device reports (``I0``, ``A2`` ...,
+        :mod:`modarm.hw.sensing`); None when the protocol (or the version the session
+        runs) has no sensor frames."""
+        return None
+
+    def describe(self) -> dict:
+        """After :meth:`open`: what the device said about itself, for the run log."""
+        return {}
+
+    def start_sensing(self, inputs: tuple[str, ...]) -> None:
+        """Read these inputs from now on (each is in :meth:`inputs`)."""
+        raise NotImplementedError(f"the {self.protocol_name} link reads no sensors")
+
+    def readings(self) -> list:
+        """The readings that arrived since the last call
+        (:class:`~modarm.hw.sensing.DeviceReading`), called once per tick after
+        :meth:`poll`."""
+        return []
+
 
 def options_of(cls: type) -> dict[str, inspect.Parameter]:
     """The keyword options ``cls(...)`` accepts: name -> parameter (empty when it takes

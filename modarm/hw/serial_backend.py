@@ -32,6 +32,7 @@ import serial.tools.list_ports
 from modarm import checks, plugins
 from modarm.errors import ConfigError, HardwareError
 from modarm.hw.link import Link, LinkLostError, TickRequirement, check_options
+from modarm.hw.sensing import ClockSync, DeviceReading
 from modarm.plan import EPS_MPA, ValveCommand, ValveSpec
 from modarm.run.backend import RunSink
 from modarm.telemetry import Telemetry
@@ -132,6 +133,13 @@ class SerialBackend:
         # (a call that comes late must not make the log run backwards).  I/O in open(),
         # before the run's first call, is stamped 0.
         self._t_base, self._mono_base, self._last_stamp = 0.0, None, 0.0
+        #: sensing (:meth:`sense`): input -> the sensor it feeds; the controller's clock
+        self._wanted: dict[str, str] = {}
+        self._optional: set[str] = set()
+        self.clock = ClockSync()
+        self._readings: list[DeviceReading] = []
+        #: the link's round trips of the sensor exchanges, s
+        self.round_trips_s: list[float] = []
 
     # -- what the run layer checks before it starts (no I/O)
     @property
@@ -197,6 +205,77 @@ class SerialBackend:
                                       "protocol drives on/off valves only",
                                       field=f"valves.{v.valve}.proportional")
 
+    # -- sensors
+    def sense(self, inputs: Mapping[str, str], optional: tuple[str, ...] = ()) -> None:
+        """Before :meth:`open`: read these controller inputs (input -> the sensor it feeds,
+        for messages) every tick.  :meth:`open` refuses, before any valve is energised,
+        a controller that does not report one of them; ``optional`` inputs (the plant's
+        truth) are read when the controller has them."""
+        self._wanted = dict(inputs)
+        self._optional = set(optional)
+
+    def take_readings(self) -> list[DeviceReading]:
+        """The readings that arrived since the last call, each with its host time
+        (``host_s``: the controller's time of measurement on the host's monotonic clock,
+        from :attr:`clock`; the arrival when the protocol has no timestamps)."""
+        out, self._readings = self._readings, []
+        return out
+
+    def run_time(self, mono_s: float) -> float:
+        """Run time of a host monotonic time (the sequencer's last tick as reference)."""
+        if self._mono_base is None:
+            return 0.0
+        return self._t_base + (mono_s - self._mono_base)
+
+    def link_report(self) -> dict:
+        """What the run log keeps of the link: the device's description, the clock
+        estimate, the round trips of the sensor exchanges."""
+        from modarm.hw.sensing import quantiles_ms
+        doc = {"protocol": self.protocol, "port": self.port_url, **self.link.describe()}
+        if self._wanted:
+            doc["inputs_read"] = sorted(self._reading_inputs)
+            doc["clock"] = {"exchanges": self.clock.samples,
+                            "offset_ms": (1e3 * self.clock.offset_s()
+                                          if self.clock.h_ref is not None else None),
+                            "drift_ppm": self.clock.drift_ppm}
+            doc["round_trip"] = quantiles_ms(self.round_trips_s)
+        return doc
+
+    def _start_sensing(self) -> None:
+        have = self.link.inputs()
+        missing = [(i, n) for i, n in self._wanted.items() if have is None or i not in have]
+        if missing:
+            i, n = missing[0]
+            desc = self.link.describe()
+            if have is None:
+                why = (f"the controller speaks protocol version {desc.get('protocol_version')}, "
+                       "which has no sensor frames" if desc.get("protocol_version") else
+                       f"the {self.protocol} link reads no sensors")
+            else:
+                why = f"the controller reports {', '.join(have) or 'no inputs'}"
+            raise ConfigError(f"sensor '{n}' needs input {i}, which the controller on "
+                              f"{self.port_url} does not have ({why})")
+        self._reading_inputs = [i for i in self._wanted] + [
+            i for i in sorted(self._optional) if have and i in have and i not in self._wanted]
+        self.link.start_sensing(tuple(self._reading_inputs))
+
+    def _take_in(self, readings) -> None:
+        """Feed the clock with each exchange once; put every reading on the host clock."""
+        from dataclasses import replace
+        seen = set()   # the readings of one reply share its exchange
+        for r in readings:
+            key = (r.sent_s, r.reply_s, r.received_s)
+            if r.reply_s is None or key in seen:
+                continue
+            seen.add(key)
+            self.clock.add(r.sent_s, r.reply_s, r.received_s)
+            if r.sent_s is not None:
+                self.round_trips_s.append(r.received_s - r.sent_s)
+        for r in readings:
+            host = (min(self.clock.to_host(r.device_s), r.received_s)
+                    if r.device_s is not None and self.clock.h_ref is not None else r.received_s)
+            self._readings.append(replace(r, host_s=host))
+
     # -- time and logging
     def _mark(self, t_s: float) -> None:
         self._t_base, self._mono_base = t_s, time.monotonic()
@@ -228,6 +307,8 @@ class SerialBackend:
         def handshake() -> None:
             self._port.reset_input_buffer()  # boot chatter or replies from an earlier run
             self.link.open(self._port, valves, self._supply_mpa, self._io)
+            if self._wanted:
+                self._start_sensing()
 
         try:
             self._guard(handshake, "open")
@@ -262,6 +343,8 @@ class SerialBackend:
             if measured is not None:
                 self._last_read_s = now
                 self._pressures_mpa = dict(measured)
+            if self._wanted:
+                self._take_in(self.link.readings())
 
         self._guard(service, "advance")
         return Telemetry(pressures_mpa=dict(self._pressures_mpa), link="ok")

@@ -16,6 +16,7 @@ timeout is short, a few ms: it is the polling slice of every wait).
 """
 from __future__ import annotations
 
+import math
 import re
 import time
 from dataclasses import dataclass
@@ -24,13 +25,19 @@ from typing import Callable, Iterable, Iterator, Mapping, Protocol
 from modarm.errors import HardwareError
 from modarm.hw.link import LinkLostError  # raised by LineSession (the one for every link)
 
-PROTOCOL_VERSION = 1
+#: the newest version this side speaks; a host offers it and negotiates down (docs/protocol.md)
+PROTOCOL_VERSION = 2
+VERSIONS = (1, 2)
 SEQ_MODULO = 256
-MAX_LINE = 96  # bytes, '$' to '\n' inclusive; longer lines are discarded whole
+MAX_LINE = 96  # bytes, '$' to '\n' inclusive; longer lines are discarded whole (version 1)
+#: version 2: a SENSE reply may be this long (a version-2 receiver keeps lines up to it)
+MAX_LINE_V2 = 192
+#: a controller's microsecond clock wraps here (an Arduino's ``micros()``)
+CLOCK_MODULO_US = 1 << 32
 
 # Host -> controller commands.
-HELLO, SET, PSET, VENT, HB, READ = "HELLO", "SET", "PSET", "VENT", "HB", "READ"
-COMMANDS = (HELLO, SET, PSET, VENT, HB, READ)
+HELLO, SET, PSET, VENT, HB, READ, SENSE = "HELLO", "SET", "PSET", "VENT", "HB", "READ", "SENSE"
+COMMANDS = (HELLO, SET, PSET, VENT, HB, READ, SENSE)
 # Controller -> host replies.
 ACK, NAK = "ACK", "NAK"
 # NAK reasons.  Only CRC is transient (the host retries); the rest are refusals.
@@ -94,7 +101,7 @@ class FrameError(ValueError):
         self.reason, self.seq = reason, seq
 
 
-def encode_frame(seq: int, command: str, *args: object) -> bytes:
+def encode_frame(seq: int, command: str, *args: object, max_line: int = MAX_LINE) -> bytes:
     """Bytes of one frame, ``\\n`` included.
 
     Parameters
@@ -119,8 +126,8 @@ def encode_frame(seq: int, command: str, *args: object) -> bytes:
                          "(allowed: A-Z a-z 0-9 . + -)")
     body = b",".join([str(seq).encode("ascii"), *fields])
     line = b"$" + body + b"*%02X\n" % crc8(body)
-    if len(line) > MAX_LINE:
-        raise ValueError(f"frame of {len(line)} bytes exceeds MAX_LINE={MAX_LINE}")
+    if len(line) > max_line:
+        raise ValueError(f"frame of {len(line)} bytes exceeds {max_line}")
     return line
 
 
@@ -208,25 +215,113 @@ def pairs(args: Iterable[str]) -> list[tuple[str, str]]:
 class HelloReply:
     """What a controller says about itself in its ``ACK`` to ``HELLO``.
 
-    ``channels`` valid channels are ``0 .. channels-1``; ``proportional`` it accepts
-    ``PSET``; ``readback`` it answers ``READ`` with measured pressures.
+    ``version`` the protocol version of the session (the lower of the host's and the
+    controller's); ``channels`` valid channels are ``0 .. channels-1``; ``proportional``
+    it accepts ``PSET``; ``readback`` it answers ``READ`` with measured pressures;
+    ``inputs`` (version 2) the sensor inputs it answers ``SENSE`` for (``I0``, ``A2``
+    ...; see :mod:`modarm.hw.sensing`).
     """
 
     version: int
     channels: int
     proportional: bool
     readback: bool
+    inputs: tuple[str, ...] = ()
 
     @classmethod
     def from_args(cls, args: tuple[str, ...]) -> "HelloReply":
-        if len(args) != 3:
+        from modarm.hw.sensing import parse_input
+        if len(args) < 3 or (args[0] == "1" and len(args) != 3):
             raise ValueError(f"HELLO reply needs version,channels,features; got {args}")
         features = "" if args[2] == "-" else args[2]
-        return cls(int(args[0]), int(args[1]), "P" in features, "R" in features)
+        inputs = tuple(args[3:])
+        for token in inputs:
+            parse_input(token)
+        if inputs and "S" not in features:
+            raise ValueError(f"HELLO reply lists inputs {','.join(inputs)} without feature S")
+        return cls(int(args[0]), int(args[1]), "P" in features, "R" in features, inputs)
+
+    @property
+    def senses(self) -> bool:
+        return self.version >= 2 and bool(self.inputs)
 
     def args(self) -> tuple[str, ...]:
         features = ("P" if self.proportional else "") + ("R" if self.readback else "")
+        if self.version >= 2 and self.inputs:
+            features += "S"
+            return (str(self.version), str(self.channels), features, *self.inputs)
         return str(self.version), str(self.channels), features or "-"
+
+
+@dataclass(frozen=True)
+class SenseReply:
+    """A ``SENSE`` ACK: the controller's clock when it answered, and per input the
+    values and how long before that they were measured.
+
+    Wire form (after ``ACK``): ``<t_us>`` then, per input, ``<input>,<age_us>,<value>...``
+    with as many values as the input's kind carries (``I``: 7, ``A``/``L``: 1, ``T``: 4).
+    """
+
+    t_us: int
+    readings: tuple[tuple[str, int, tuple[float, ...]], ...]
+
+    @classmethod
+    def from_args(cls, args: tuple[str, ...]) -> "SenseReply":
+        from modarm.hw.sensing import values_of
+        if not args:
+            raise ValueError("SENSE reply has no controller time")
+        t_us = int(args[0])
+        if not 0 <= t_us < CLOCK_MODULO_US:
+            raise ValueError(f"controller time {t_us} us out of range")
+        out, k = [], 1
+        while k < len(args):
+            name = args[k]
+            n = values_of(name)
+            if k + 2 + n > len(args):
+                raise ValueError(f"input {name} needs its age and {n} values")
+            age = int(args[k + 1])
+            if age < 0:
+                raise ValueError(f"input {name}: negative age {age} us")
+            out.append((name, age, tuple(float(v) for v in args[k + 2:k + 2 + n])))
+            k += 2 + n
+        return cls(t_us, tuple(out))
+
+    def args(self) -> tuple[str, ...]:
+        out = [str(self.t_us)]
+        for name, age, values in self.readings:
+            out += [name, str(int(age)), *(format_value(name, v, i) for i, v in enumerate(values))]
+        return tuple(out)
+
+
+#: decimals per input kind on the wire: quaternion components 5, rates 2 (deg/s),
+#: counts 0, lengths 2 (mm), truth 3
+_DECIMALS = {"I": (5, 5, 5, 5, 2, 2, 2), "A": (0,), "L": (2,), "T": (3, 3, 3, 3)}
+#: the longest a reading of each kind takes in a SENSE reply, with its commas (bytes)
+READING_BYTES = {"I": 4 + 11 + 4 * 9 + 3 * 10, "A": 4 + 11 + 7, "L": 4 + 11 + 10,
+                 "T": 4 + 11 + 4 * 12}
+
+
+def format_value(name: str, value: float, index: int = 0) -> str:
+    """One value of input ``name`` as its wire token (``nan`` for not-a-number)."""
+    if not math.isfinite(value):
+        return "nan"
+    return f"{value:.{_DECIMALS[name[0]][min(index, len(_DECIMALS[name[0]]) - 1)]}f}"
+
+
+def sense_groups(inputs: Iterable[str]) -> list[tuple[str, ...]]:
+    """The inputs in SENSE requests whose replies fit ``MAX_LINE_V2``."""
+    budget = MAX_LINE_V2 - len("$255,ACK,4294967295*CC\n")
+    groups, current, used = [], [], 0
+    for name in inputs:
+        n = READING_BYTES[name[0]]
+        if current and used + n > budget:
+            groups.append(tuple(current))
+            current, used = [], 0
+        current.append(name)
+        used += n
+    if current:
+        groups.append(tuple(current))
+    return groups
 
 
 # --------------------------------------------------------------------------- host session
@@ -297,13 +392,17 @@ class LineSession:
         self.on_io = on_io or (lambda direction, data, note: None)
         self.clock = clock
         self._seq = first_seq % SEQ_MODULO
-        self._lines = LineSplitter()
+        self._lines = LineSplitter(MAX_LINE_V2)   # a version-2 SENSE reply may be long
         self.last_tx_s = float("-inf")  # monotonic time of the last frame written
         self.retries_used = 0            # total over the session (telemetry)
         #: requests sent by :meth:`send` and not yet answered, by seq
         self.outstanding: dict[int, _Outstanding] = {}
         #: the ACKs of requests sent by :meth:`send`, by seq (the caller pops them)
         self.answers: dict[int, Frame] = {}
+        #: when each of :attr:`answers` was asked and read, clock s: ``(sent, received)``;
+        #: ``sent`` is None when the answer came after a retry (which attempt it answers
+        #: is unknown, so its round trip says nothing about the link)
+        self.answer_times: dict[int, tuple[float | None, float]] = {}
 
     # -- raw I/O
     def _write(self, data: bytes, note: str) -> None:
@@ -335,6 +434,14 @@ class LineSession:
                 self._take_answer(frame)
                 frames.append(frame)
         return frames
+
+    def wait_a_little(self) -> None:
+        """Block for one polling slice (the port's read timeout) or until a byte comes;
+        take in what arrived, as :meth:`drain` does."""
+        for line in self._lines.feed(self._read_chunk(block=True)):
+            frame = self._log_line(line, "unsolicited")
+            if frame is not None:
+                self._take_answer(frame)
 
     def send(self, command: str, *args: object) -> int:
         """Send one command without waiting for its ACK; return its seq.
@@ -382,6 +489,8 @@ class LineSession:
         if frame.command == ACK:
             del self.outstanding[frame.seq]
             self.answers[frame.seq] = frame
+            self.answer_times[frame.seq] = (req.sent_s if req.attempt == 0 else None,
+                                            self.clock())
             return
         reason = frame.args[0] if frame.args else "?"
         if reason == NAK_CRC:
@@ -468,16 +577,32 @@ class LineSession:
                 return None, "timeout"
 
     # -- commands
-    def hello(self, watchdog_ms: int = DEFAULT_WATCHDOG_MS) -> HelloReply:
-        """Start a session: the controller vents everything and arms its watchdog."""
+    def hello(self, watchdog_ms: int = DEFAULT_WATCHDOG_MS,
+              version: int = PROTOCOL_VERSION) -> HelloReply:
+        """Start a session: the controller vents everything and arms its watchdog.
+
+        Offers ``version``; a controller that refuses it (``NAK,ARG``: a version-1
+        controller knows only 1) is offered the next lower one, down to 1, so a newer
+        host drives an older controller unchanged."""
         if not MIN_WATCHDOG_MS <= watchdog_ms <= MAX_WATCHDOG_MS:
             raise ValueError(f"watchdog {watchdog_ms} ms outside "
                              f"{MIN_WATCHDOG_MS}..{MAX_WATCHDOG_MS} ms")
-        reply = self.request(HELLO, PROTOCOL_VERSION, int(watchdog_ms))
+        while True:
+            try:
+                reply = self.request(HELLO, version, int(watchdog_ms))
+                break
+            except RefusedError as exc:
+                if exc.reason != NAK_ARG or version <= min(VERSIONS):
+                    raise
+                version -= 1
         try:
-            return HelloReply.from_args(reply.args)
+            hello = HelloReply.from_args(reply.args)
         except ValueError as exc:
             raise HardwareError(f"controller sent a malformed HELLO reply: {exc}") from exc
+        if hello.version != version:
+            raise HardwareError(f"controller answered HELLO version {version} with version "
+                                f"{hello.version}")
+        return hello
 
     def set_valves(self, levels: Mapping[int, bool]) -> None:
         """On/off valves, all channels in one frame (applied together)."""
