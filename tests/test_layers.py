@@ -48,7 +48,10 @@ ALLOWED: dict[str, set[str]] = {
                                 "run"},   # the arm outcome's simulated cap opening
     "plots": BASE | CHECKS,
     "experiments": BASE | CHECKS | {"physics", "module", "config", "run", "telemetry",
-                                    "shipped"},   # the sample recordings by name
+                                    "shipped",    # the sample recordings by name
+                                    # live motion capture (experiments/live.py) makes the
+                                    # markers sensors' readings a control loop takes
+                                    "control"},
     # materials from the bench (modarm materials): tester files read, laws fitted, the
     # materials files written; the module fit builds a module type's C3 model
     "lab": BASE | CHECKS | {"physics", "module", "config"},
