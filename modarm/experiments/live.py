@@ -719,8 +719,8 @@ def mocap_source(spec: str, *, arm_dir=None, clock: Callable[[], float] = time.m
                  settings: MocapSettings = MocapSettings()) -> MocapSource:
     """The source a ``--mocap`` spec names (not opened)."""
     def bad(why: str):
-        raise ConfigError(f"{why} (expected natnet://HOST[:PORT] or replay:PATH[@SPEED])",
-                          field="--mocap")
+        raise ConfigError(f"{why} (expected natnet://HOST[:PORT], natnet+unicast://HOST[:PORT] "
+                          f"or replay:PATH[@SPEED][,mapping=MAP.yaml])", field="--mocap")
 
     if not isinstance(spec, str) or not spec:
         bad(f"got {_shown(spec)}")
@@ -751,7 +751,7 @@ def mocap_source(spec: str, *, arm_dir=None, clock: Callable[[], float] = time.m
             bad(f"no recording in '{spec}'")
         return ReplaySource(_beside(path, arm_dir), mapping=_beside(mapping, arm_dir) if mapping else None,
                             speed=speed, clock=clock, settings=settings)
-    bad(f"unknown source '{_shown(spec)}'")
+    bad(f"unknown source '{spec[:60]}'")
 
 
 def _option(rest: str, key: str, bad) -> tuple[str, str | None]:
