@@ -7,7 +7,7 @@ import math
 import sys
 import threading
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Any, Optional, Tuple
 
 import numpy as np
 import pytest
@@ -470,3 +470,40 @@ def test_the_readings_are_the_marker_sensors_values_on_the_model(sensed_arm):
     np.testing.assert_allclose(sensor_value(fr, rb, offset), expected, atol=1e-9)
     assert sensor_value(MocapFrame(0.0, markers, {}), rb, offset) is None   # the body not seen
     assert live_twist_height(MocapFrame(0.0, {}, {}), m) is None
+
+
+@dataclass(frozen=True)
+class Params:
+    """A markers sensor's arm-file entry with ``mocap:`` kept as plain YAML."""
+
+    type: str
+    module: str = "tip"
+    mocap: Any = None
+
+
+def test_a_sensor_with_the_arm_files_plain_mocap_node_is_parsed_at_its_line():
+    """The arm-file loader may keep ``mocap:`` as plain YAML (a field typed Any): the
+    mapping is parsed when the sensors open, its errors at the arm file's line."""
+    from types import SimpleNamespace
+
+    from modarm.config.loader import load_text
+    good = load_text('type: markers\nmocap:\n  top: "lift:"\n  base: "base:"\n', Params, "arm.yaml")
+    (m,) = MocapSensors(None, [SimpleNamespace(name="cam", params=good)], clock=lambda: 0.0).mappings
+    assert m.sensor == "cam" and m.top.labels[0] == ("A21", "lift:A21")
+    bad = load_text('type: markers\nmodule: lift\nmocap:\n  top: "lift:"\n', Params, "arm.yaml")
+    with pytest.raises(ConfigError, match=r"^arm.yaml:3: sensors.cam.mocap: missing 'base'"):
+        MocapSensors(None, [SimpleNamespace(name="cam", params=bad)], clock=lambda: 0.0)
+    with pytest.raises(ConfigError, match=r"^sensors.cam.mocap: sensor 'cam' has no mocap: mapping"):
+        MocapSensors(None, [SimpleNamespace(name="cam", params=Params("markers"))], clock=lambda: 0.0)
+
+
+def test_a_natnet_frame_that_cannot_be_read_fails_the_next_poll_not_the_thread():
+    src = NatNetSource("127.0.0.1", clock=Clock())
+    frame, desc = _natnet(np.ones((12, 3)), 1.0)
+    src._on_descriptions(desc)
+    src._on_frame(frame)
+    src._on_frame(object())                # not a data frame: the conversion fails
+    from modarm.errors import HardwareError
+    with pytest.raises(HardwareError, match=r"^natnet://127.0.0.1:1510: a frame could not be read "
+                                            r"\(AttributeError: "):
+        src.poll()

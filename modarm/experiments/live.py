@@ -38,7 +38,7 @@ from typing import Callable, Iterable, Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from ..control.sensors import Reading
-from ..errors import ConfigError
+from ..errors import ConfigError, HardwareError
 from ..physics.topology import BOTTOM, TOP, VERTEX_INDEX, VERTEX_NAMES
 from .mocap import MocapSettings, psi_height, vertices_from_markers
 from .recording import Recording, check_six_bar, detect_units, read_recording
@@ -187,6 +187,9 @@ class NatNetSource:
         #: frames that came before the descriptions naming their contents (dropped)
         self.unnamed = 0
         self._queue: queue.SimpleQueue[MocapFrame] = queue.SimpleQueue()
+        #: the first frame the conversion failed on (raised by the next poll: the
+        #: package's thread would otherwise end silently)
+        self._failed: str | None = None
         self._descriptions = None
         self._client = None
         self._lock = threading.Lock()
@@ -231,9 +234,16 @@ class NatNetSource:
         if descriptions is None:
             self.unnamed += 1
             return
-        self._queue.put(natnet_frame(data_frame, descriptions, arrived))
+        try:
+            frame = natnet_frame(data_frame, descriptions, arrived)
+        except Exception as err:  # noqa: BLE001 - reported on the caller's thread by poll()
+            self._failed = self._failed or f"{type(err).__name__}: {err}"
+            return
+        self._queue.put(frame)
 
     def poll(self) -> list[MocapFrame]:
+        if self._failed is not None:
+            raise HardwareError(f"{self.name}: a frame could not be read ({self._failed})")
         out = []
         while True:
             try:
@@ -584,16 +594,24 @@ class LiveTwistHeight:
 
 # ---------------------------------------------------------------- readings
 def _mappings(sensors) -> list[MocapMapping]:
+    """The mappings of ``sensors``: MocapMapping items as they are; a sensor (``name``,
+    ``params``) whose ``params.mocap`` is one, or the arm file's plain ``mocap:`` node
+    (parsed here, its errors at the arm file's line)."""
+    from ..locations import where as where_of
     out = []
     for s in sensors:
         if isinstance(s, MocapMapping):
             out.append(s)
             continue
-        m = getattr(getattr(s, "params", None), "mocap", None)
+        name = getattr(s, "name", str(s))
+        params = getattr(s, "params", None)
+        m = getattr(params, "mocap", None)
+        if isinstance(m, dict):
+            file, line = where_of(params, "mocap")
+            m = mocap_mapping(name, m, f"sensors.{name}.mocap", file=file, line=line)
         if not isinstance(m, MocapMapping):
-            raise ConfigError(f"sensor '{getattr(s, 'name', s)}' has no mocap: mapping (which "
-                              f"markers or rigid body it reads, docs/live-mocap.md)",
-                              field=f"sensors.{getattr(s, 'name', s)}.mocap")
+            raise ConfigError(f"sensor '{name}' has no mocap: mapping (which markers or rigid "
+                              f"body it reads, docs/live-mocap.md)", field=f"sensors.{name}.mocap")
         out.append(m)
     return out
 
