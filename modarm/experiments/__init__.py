@@ -10,6 +10,9 @@
   CasADi NLP (IPOPT);
 * :mod:`.synthetic` makes recordings from the model itself, with their truth
   (``modarm mocap --synthetic``; the shipped ones in ``recordings/``, tests, benchmarks);
+* :mod:`.live` live motion capture as a sensor source: Motive's NatNet stream or a
+  recording replayed in real time (the same readers), as the ``markers`` sensors'
+  readings a control loop takes (docs/live-mocap.md);
 * :mod:`.paper` the paper's measured numbers, with their sources.
 
 Units: mm, MPa, deg at every interface.
