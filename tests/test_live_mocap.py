@@ -507,3 +507,77 @@ def test_a_natnet_frame_that_cannot_be_read_fails_the_next_poll_not_the_thread()
     with pytest.raises(HardwareError, match=r"^natnet://127.0.0.1:1510: a frame could not be read "
                                             r"\(AttributeError: "):
         src.poll()
+
+
+# ------------------------------------------------------------------ the natnet package itself
+def test_the_natnet_package_streams_a_take_from_a_fake_motive_over_loopback(motive_take):
+    """The real client (sockets, its threads, its decoding) against a stand-in for Motive
+    (tests/fake_motive.py): descriptions, then the take's frames in metres as float32,
+    give modarm mocap's twist and height to what float32 keeps."""
+    import time
+
+    from fake_motive import FakeMotive
+    take, mapping = motive_take
+    settings = MocapSettings(reference_frame=0)
+    res = analyse(read_recording(take, mapping=mapping), settings)
+    rec = res.recording
+    labels = {v: f"Tensegrity:Marker{k + 1}" for k, v in enumerate(VERTEX_NAMES)}
+    cam = mocap_mapping("cam", {"top": {"markers": {v: labels[v] for v in ("A21", "A22", "B21", "B22",
+                                                                            "C21", "C22")}},
+                                "base": {"markers": {v: labels[v] for v in ("A11", "A12", "B11",
+                                                                             "B12", "C11", "C12")}}})
+    motive = FakeMotive("Tensegrity", [f"Marker{k + 1}" for k in range(12)])
+    sensors = None
+    try:
+        sensors = open_mocap(f"natnet+unicast://127.0.0.1:{motive.port}", [cam], clock=time.monotonic,
+                             settings=settings)
+        src = sensors.source
+        deadline = time.monotonic() + 5
+        while src.labels is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert src.labels == set(labels.values()) and src.bodies == {"Lift"}
+        frames, readings = [], []
+        for f in range(rec.n_frames):
+            M = np.nan_to_num(rec.markers_mm[f] / 1000.0, nan=0.0)     # Motive: 0, 0, 0 unseen
+            motive.send_frame(f, M, float(rec.time_s[f]), body_pos_m=(0.5, 0.25, 1.0))
+            time.sleep(0.001)
+        while len(frames) < rec.n_frames and time.monotonic() < deadline + 5:
+            readings += sensors.take()
+            frames += sensors.frames
+            time.sleep(0.005)
+        assert [fr.t_s for fr in frames] == list(rec.time_s)
+        np.testing.assert_allclose(frames[0].rigid_bodies["Lift"][0], [500.0, 250.0, 1000.0])
+        tracker = LiveTwistHeight(cam, settings)
+        for f, fr in enumerate(frames):
+            th = tracker.update(fr)
+            if res.markers_seen[f] < 12:
+                assert th is None
+                continue
+            assert th.psi_deg == pytest.approx(res.psi_deg[f], abs=2e-3)      # float32 on the wire
+            assert th.height_mm == pytest.approx(res.height_mm[f], abs=2e-3)
+        assert len(readings) == int((res.markers_seen == 12).sum())
+        # a label this stream does not have, once its descriptions are in
+        other = MocapSensors(src, [mocap_mapping("lift_cam", {"top": "lift:", "base": "base:"})],
+                             clock=time.monotonic)
+        other._opened = True
+        with pytest.raises(ConfigError, match=rf"sensor 'lift_cam': label 'lift:A21' \(A21\) is not "
+                                              rf"in natnet://127.0.0.1:{motive.port} \(its markers: "
+                                              rf"Tensegrity:Marker1, Tensegrity:Marker10"):
+            other.take()
+    finally:
+        if sensors is not None:
+            sensors.close()
+        motive.close()
+
+
+def test_no_answer_from_motive_is_one_line_naming_the_address():
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]              # bound, never answering
+    try:
+        with pytest.raises(ConfigError, match=rf"^--mocap: no answer from Motive at 127.0.0.1:{port} "
+                                              rf"within 0.3 s: is streaming on"):
+            NatNetSource("127.0.0.1", multicast=False, command_port=port, timeout_s=0.3).open()
+    finally:
+        s.close()
