@@ -493,6 +493,9 @@ def test_a_sensor_with_the_arm_files_plain_mocap_node_is_parsed_at_its_line():
     bad = load_text('type: markers\nmodule: lift\nmocap:\n  top: "lift:"\n', Params, "arm.yaml")
     with pytest.raises(ConfigError, match=r"^arm.yaml:3: sensors.cam.mocap: missing 'base'"):
         MocapSensors(None, [SimpleNamespace(name="cam", params=bad)], clock=lambda: 0.0)
+    imu = SimpleNamespace(name="tip_imu", params=SimpleNamespace(type="imu"))
+    assert MocapSensors(None, [imu, SimpleNamespace(name="cam", params=good)],
+                        clock=lambda: 0.0).mappings == [m]   # not motion capture's: left out
     with pytest.raises(ConfigError, match=r"^sensors.cam.mocap: sensor 'cam' has no mocap: mapping"):
         MocapSensors(None, [SimpleNamespace(name="cam", params=Params("markers"))], clock=lambda: 0.0)
 

@@ -594,9 +594,10 @@ class LiveTwistHeight:
 
 # ---------------------------------------------------------------- readings
 def _mappings(sensors) -> list[MocapMapping]:
-    """The mappings of ``sensors``: MocapMapping items as they are; a sensor (``name``,
-    ``params``) whose ``params.mocap`` is one, or the arm file's plain ``mocap:`` node
-    (parsed here, its errors at the arm file's line)."""
+    """The mappings of ``sensors``: MocapMapping items as they are; a ``markers`` sensor
+    (``name``, ``params``) whose ``params.mocap`` is one, or the arm file's plain
+    ``mocap:`` node (parsed here, its errors at the arm file's line).  Sensors of other
+    types are not motion capture's: they are left out."""
     from ..locations import where as where_of
     out = []
     for s in sensors:
@@ -605,6 +606,8 @@ def _mappings(sensors) -> list[MocapMapping]:
             continue
         name = getattr(s, "name", str(s))
         params = getattr(s, "params", None)
+        if getattr(params, "type", "markers") != "markers":
+            continue
         m = getattr(params, "mocap", None)
         if isinstance(m, dict):
             file, line = where_of(params, "mocap")
@@ -629,7 +632,9 @@ class MocapSensors:
     Parameters
     ----------
     source : MocapSource
-    sensors : sequence of MocapMapping (or sensors whose ``params.mocap`` is one)
+    sensors : sequence of MocapMapping, or of sensors
+        The ``markers`` sensors among them (their ``params.mocap``: a MocapMapping or
+        the arm file's plain ``mocap:`` entry); sensors of other types are left out.
     clock : callable
         The run's clock (s): a reading's ``t_s`` and ``received_s`` are the frame's
         arrival (``frame.received_s`` on the source's clock, carried over to this one;
