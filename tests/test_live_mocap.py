@@ -584,3 +584,9 @@ def test_no_answer_from_motive_is_one_line_naming_the_address():
             NatNetSource("127.0.0.1", multicast=False, command_port=port, timeout_s=0.3).open()
     finally:
         s.close()
+
+
+def test_a_client_address_this_machine_does_not_have_is_one_line():
+    with pytest.raises(ConfigError, match=r"^--mocap: cannot reach Motive at 127.0.0.1:1510 \(.+; "
+                                          r"unicast from 192.0.2.77\)$"):
+        NatNetSource("127.0.0.1", client_address="192.0.2.77", multicast=False, timeout_s=0.3).open()

@@ -214,9 +214,13 @@ class NatNetSource:
                               f"Streaming, Enable), and the transmission type "
                               f"{'multicast' if self.multicast else 'unicast'}?",
                               field="--mocap") from None
-        except OSError as err:
-            raise ConfigError(f"cannot reach Motive at {self.server}:{self.command_port} "
-                              f"({err.strerror or err})", field="--mocap") from None
+        except (OSError, natnet.NatNetError) as err:
+            client.shutdown()
+            inner = getattr(err, "inner_error", err)      # NatNetNetworkError wraps the socket's
+            why = getattr(inner, "strerror", None) or str(inner).splitlines()[0]
+            raise ConfigError(f"cannot reach Motive at {self.server}:{self.command_port} ({why}; "
+                              f"{'multicast' if self.multicast else 'unicast'} from "
+                              f"{self.client_address})", field="--mocap") from None
         self._client = client
         client.request_modeldef()
         client.run_async()
