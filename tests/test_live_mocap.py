@@ -490,6 +490,10 @@ def test_a_sensor_with_the_arm_files_plain_mocap_node_is_parsed_at_its_line():
     good = load_text('type: markers\nmocap:\n  top: "lift:"\n  base: "base:"\n', Params, "arm.yaml")
     (m,) = MocapSensors(None, [SimpleNamespace(name="cam", params=good)], clock=lambda: 0.0).mappings
     assert m.sensor == "cam" and m.top.labels[0] == ("A21", "lift:A21")
+    src = ReplaySource("torsion_up_down", realtime=False)
+    with pytest.raises(ConfigError, match=r"^arm.yaml:2: sensors.cam.mocap.top: sensor 'cam': label "
+                                          r"'lift:A21' \(A21\) is not in replay torsion_up_down"):
+        MocapSensors(src, [SimpleNamespace(name="cam", params=good)], clock=lambda: 0.0).open()
     bad = load_text('type: markers\nmodule: lift\nmocap:\n  top: "lift:"\n', Params, "arm.yaml")
     with pytest.raises(ConfigError, match=r"^arm.yaml:3: sensors.cam.mocap: missing 'base'"):
         MocapSensors(None, [SimpleNamespace(name="cam", params=bad)], clock=lambda: 0.0)

@@ -385,6 +385,9 @@ class MocapMapping:
     sensor: str
     top: MocapEnd
     base: MocapEnd
+    #: where the entry was read (the arm file and line), for the errors found later
+    file: str | None = field(default=None, compare=False)
+    line: int | None = field(default=None, compare=False)
 
 
 def mocap_mapping(sensor_name: str, node, where: str = "mocap", *, file: str | None = None,
@@ -421,7 +424,7 @@ def mocap_mapping(sensor_name: str, node, where: str = "mocap", *, file: str | N
             fail("", f"missing '{end}' (where the {'top triangle' if end == 'top' else 'base'} "
                      f"comes from: a label prefix, markers or a rigid_body)")
         ends[end] = _end(end, node[end], lambda p, m, e=end: fail(f"{e}.{p}" if p else e, m))
-    return MocapMapping(sensor_name, ends["top"], ends["base"])
+    return MocapMapping(sensor_name, ends["top"], ends["base"], file, line)
 
 
 def _shown(value) -> str:
@@ -675,14 +678,14 @@ class MocapSensors:
                         raise ConfigError(
                             f"sensor '{m.sensor}': rigid body '{end.rigid_body}' is not in "
                             f"{self.source.name} (its rigid bodies: {_listed(bodies)})",
-                            field=f"sensors.{m.sensor}.mocap.{end.end}.rigid_body")
+                            file=m.file, line=m.line, field=f"sensors.{m.sensor}.mocap.{end.end}.rigid_body")
                     continue
                 for vertex, label in end.labels:
                     if label not in labels:
                         raise ConfigError(
                             f"sensor '{m.sensor}': label '{label}' ({vertex}) is not in "
                             f"{self.source.name} (its markers: {_listed(labels)})",
-                            field=f"sensors.{m.sensor}.mocap.{end.end}")
+                            file=m.file, line=m.line, field=f"sensors.{m.sensor}.mocap.{end.end}")
         self._checked = True
 
     def take(self) -> list[Reading]:
