@@ -594,3 +594,19 @@ def test_a_client_address_this_machine_does_not_have_is_one_line():
     with pytest.raises(ConfigError, match=r"^--mocap: cannot reach Motive at 127.0.0.1:1510 \(.+; "
                                           r"unicast from 192.0.2.77\)$"):
         NatNetSource("127.0.0.1", client_address="192.0.2.77", multicast=False, timeout_s=0.3).open()
+
+
+def test_a_replayed_c3d_gives_the_twist_and_height_of_modarm_mocap(tmp_path):
+    from modarm.experiments.recording import write_c3d
+    path = tmp_path / "take.c3d"
+    write_c3d(read_recording("torsion_up_down"), path, list(VERTEX_NAMES))
+    settings = MocapSettings(reference_frame=0)
+    res = analyse(read_recording(path), settings)
+    src = ReplaySource(path, realtime=False, settings=settings)
+    src.open()
+    tracker = LiveTwistHeight(mocap_mapping("cam", VERTEX_LABELS), settings)
+    th = [tracker.update(fr) for fr in src.poll()]
+    ok = np.flatnonzero(res.markers_seen == 12)
+    assert len(th) == 85 and len(ok) == 80
+    np.testing.assert_allclose([th[f].psi_deg for f in ok], res.psi_deg[ok], atol=1e-9)
+    np.testing.assert_allclose([th[f].height_mm for f in ok], res.height_mm[ok], atol=1e-9)
