@@ -254,7 +254,8 @@ def run_sequence(seq, options=None, *, arm=None, sinks=(), engine=None):
         if control is not None:
             with single_threaded():   # the feedforward tables: many small solves
                 loop = make_control_loop(seq, be, model=opts.model, engine=engine,
-                                         progress=lambda: _progress(opts.progress, "feedforward", "solves"))
+                                         progress=lambda: _progress(opts.progress, "feedforward", "solves"),
+                                         mocap=opts.mocap)
         check_tick(seq, opts.tick_hz, be)
         all_sinks, trace = _run_sinks(seq, opts, sinks)
         log = RunLog(opts.json_path, mode)   # its wall clock starts here: set-up is not run time
@@ -264,6 +265,7 @@ def run_sequence(seq, options=None, *, arm=None, sinks=(), engine=None):
         if seq.task is not None:
             log.describe_task(seq.task.log_key, seq.task.progress_keys)
         all_sinks.insert(0, log)
+        log.add_section("plant", _plant_section(be, opts, loop))
         if loop is not None:
             log.add_section("control", loop.control_section)
             log.add_section("signals", loop.signals_section)
@@ -279,6 +281,9 @@ def run_sequence(seq, options=None, *, arm=None, sinks=(), engine=None):
                           max_lateness_s=seq.max_lateness_s, control=loop).run()
             failed = False
         finally:
+            close = getattr(loop.source, "close", None) if loop is not None else None
+            if close is not None:   # live motion capture: its thread and socket
+                close()
             log.close()  # also on abort; the sequencer has closed it already (idempotent)
             task = getattr(be, "task", None)
             log.outcome = task.outcome() if task is not None else ""
@@ -287,6 +292,25 @@ def run_sequence(seq, options=None, *, arm=None, sinks=(), engine=None):
     finally:
         locks.release()
     return log
+
+
+def _plant_section(be, opts, loop):
+    """The run log's ``plant``: which arm the run drove (in process, or behind a serial
+    port: an emulated plant or real hardware), and what the link saw."""
+    def section() -> dict:
+        if opts.simulated:
+            return {"kind": "simulated", "model": getattr(be.arm, "family", None),
+                    "dynamics": bool(opts.dynamics)}
+        doc = {"kind": "serial", **be.link_report()}
+        if loop is not None:
+            truth = getattr(loop.source, "has_truth", None)
+            if truth is None and hasattr(loop.source, "sources"):
+                truth = getattr(loop.source.sources[0], "has_truth", None)
+            doc["reports_truth"] = bool(truth)
+        if opts.mocap is not None:
+            doc["mocap"] = opts.mocap
+        return doc
+    return section
 
 
 def recover_run_log(journal, json_path=None):
@@ -401,13 +425,16 @@ def make_plant(arm, *, materials=None, sequence=None, model: str | None = None,
                  faults=faults)
 
 
-def make_control_loop(seq, backend, *, model: str | None = None, engine=None, progress=None):
+def make_control_loop(seq, backend, *, model: str | None = None, engine=None, progress=None,
+                      mocap: str | None = None):
     """The closed loop of a sequence with control steps on ``backend``: the controller's
     model (the arm file in ``model``, its sensors bound to it), the estimator started on
     it, the controllers' tables (the inverse statics of ``inverse_pi``) computed, and on
     the simulated backend its sensors (seeded, with the plant's faults) and the plant's
     tip loads installed.  The sequencer drives it (``Sequencer(..., control=loop)``).
-    ``progress``: ``() -> progress(done, total)`` or None, for the tables' bars."""
+    ``progress``: ``() -> progress(done, total)`` or None, for the tables' bars.  On the
+    serial backend the readings come from the controller's inputs (docs/hardware.md) and,
+    with ``mocap`` (a ``--mocap`` spec), the ``markers`` sensors from live motion capture."""
     from .control.loop import ControlLoop
     from .control.model import ControlModel, Quantities
     from .control.sensors import SensorFault, SimulatedSensors
@@ -429,15 +456,26 @@ def make_control_loop(seq, backend, *, model: str | None = None, engine=None, pr
         from .hil.wiring import inputs_of
         wired = inputs_of(plan.sensors)
         for name, cls, _ in plan.sensors:
-            if name not in wired:
+            if name not in wired and mocap is None:
                 _refuse_unsensed(seq, name, f"a {cls.type_name} sensor, which no serial "
-                                 "controller reads (motion capture: docs/live-mocap.md)")
+                                 "controller reads: give live motion capture (--mocap, "
+                                 "docs/live-mocap.md)")
         if plan.estimator_cls.name == "truth":
             _refuse_unsensed(seq, "truth", "which only a simulated plant has: use the energy "
                              "estimator on hardware")
-        sensing = DeviceSensors(backend, plan.sensors)
-        estimator.start(cm, sensing.truth)
-        return ControlLoop(plan, cm, estimator, sensing, sensing.truth, progress)
+        device = DeviceSensors(backend, [s for s in plan.sensors if s[0] in wired])
+        sensing = device
+        if mocap is not None:
+            import time as _time
+            from .experiments.live import open_mocap
+            from .hil.host import MergedReadings
+            markers = [(n, c, p) for n, c, p in plan.sensors if n not in wired]
+            live = open_mocap(mocap, [c(n, p) for n, c, p in markers],
+                              arm_dir=Path(seq.arm.path).parent,
+                              clock=lambda: backend.run_time(_time.monotonic()))
+            sensing = MergedReadings(device, live)
+        estimator.start(cm, device.truth)
+        return ControlLoop(plan, cm, estimator, sensing, device.truth, progress)
     if not hasattr(backend, "sensing"):
         raise ConfigError(f"a closed loop needs a simulated or serial backend, got "
                           f"{type(backend).__name__}")

@@ -220,14 +220,6 @@ def test_plant_faults_name_a_sensor_of_the_arm(tmp_path):
         modarm.load_sequence(p)
 
 
-def test_a_closed_loop_step_on_hardware_is_refused_before_the_first_byte():
-    seq = modarm.load_sequence(HOLD)
-    opts = modarm.RunOptions(backend="serial", port="/nonexistent/ttyACM9", progress=False)
-    with pytest.raises(ConfigError, match=r"hold_twist.yaml:\d+: steps\[0\].control: step 'hold' "
-                                          r"is closed-loop and needs its sensors \(tip_imu, p1, p2\)"):
-        modarm.run_sequence(seq, opts)
-
-
 # --------------------------------------------------------- in motion (--dynamics)
 def _run(path, arm=None, **opts):
     seq = modarm.load_sequence(path, arm)

@@ -48,6 +48,10 @@ def add(subparsers: argparse._SubParsersAction) -> None:
         help="the valve controller's serial protocol (default: the arm file's)"))
     p.add_argument("--baud", type=int, metavar="BAUD",
                    help="serial baud rate (default: the arm file's)")
+    p.add_argument("--mocap", metavar="SOURCE",
+                   help="live motion capture for the arm file's markers sensors (serial backend): "
+                        "natnet://HOST[:PORT], natnet+unicast://HOST[:PORT] or "
+                        "replay:REC[@SPEED][,mapping=MAP.yaml] (docs/live-mocap.md)")
     p.add_argument("--tick-hz", type=float, default=100.0, metavar="HZ",
                    help="state updates per second (default 100)")
     p.add_argument("--dynamics", action="store_true",
@@ -80,7 +84,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                          model=args.model, dynamics=args.dynamics, json_path=args.json,
                          rrd=args.rrd, spawn=args.spawn, connect=args.connect, plots=args.plots,
                          progress=False if args.quiet else None, port=args.port,
-                         protocol=args.protocol, baud=args.baud)
+                         protocol=args.protocol, baud=args.baud, mocap=args.mocap)
     from ..errors import AbortedRun
     try:
         log = run_sequence(seq, options, engine=args.engine)

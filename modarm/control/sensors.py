@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar, Mapping, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
@@ -276,10 +276,18 @@ class _TopSensor(Sensor):
         return np.asarray(arm.model.kinematics.world_vertices(x)[self._k], float)[list(TOP)]
 
 
+@dataclass(frozen=True)
+class MarkerParams(ModuleParams):
+    #: on hardware, which markers (or rigid body) of a live motion-capture stream are this
+    #: module's top triangle and the base (``modarm run --mocap``, docs/live-mocap.md)
+    mocap: Any = None
+
+
 class MarkerSensor(_TopSensor):
     """The three vertices of a module's top triangle, mm, base frame (x, y, z each)."""
 
     type_name = "markers"
+    Params = MarkerParams
     units = ("mm",) * 9
     labels = tuple(f"{c}{i}_mm" for i in range(3) for c in "xyz")
     fitted = tuple(range(9))

@@ -113,4 +113,28 @@ class DeviceSensors:
         return q, tq, f
 
 
-__all__ = ["DeviceSensors"]
+class MergedReadings:
+    """Readings from several sources (a controller's inputs and live motion capture), in
+    one ``take()``; :meth:`close` closes those that close."""
+
+    def __init__(self, *sources) -> None:
+        self.sources = sources
+        first = sources[0]
+        if hasattr(first, "truth_time"):
+            self.truth_time = first.truth_time
+
+    def take(self) -> list[Reading]:
+        out = []
+        for s in self.sources:
+            out += s.take()
+        out.sort(key=lambda r: r.received_s)
+        return out
+
+    def close(self) -> None:
+        for s in self.sources:
+            close = getattr(s, "close", None)
+            if close is not None:
+                close()
+
+
+__all__ = ["DeviceSensors", "MergedReadings"]

@@ -51,6 +51,10 @@ class RunOptions:
     port, protocol, baud
         The serial backend's port, protocol and baud rate (default: the arm file's
         ``hardware:`` section).
+    mocap : str, optional
+        Live motion capture for the arm file's ``markers`` sensors (a closed loop on the
+        serial backend): ``natnet://HOST[:PORT]``, ``natnet+unicast://HOST[:PORT]`` or
+        ``replay:PATH[@SPEED][,mapping=MAP.yaml]`` (docs/live-mocap.md).
     """
 
     backend: str = "sim"
@@ -67,6 +71,7 @@ class RunOptions:
     port: str | None = None
     protocol: str | None = None
     baud: int | None = None
+    mocap: str | None = None
 
     @property
     def run_mode(self) -> str:
@@ -100,6 +105,10 @@ class RunOptions:
                               field="mode")
         if self.backend == "serial" and mode == "fast":
             raise ConfigError("real valves run in real time only", field="--fast")
+        if self.mocap is not None and self.backend != "serial":
+            raise ConfigError("live motion capture feeds a closed loop on the serial backend "
+                              "(--backend serial); the simulated arm's markers are simulated",
+                              field="--mocap")
         if self.backend not in BACKENDS:
             raise ConfigError(f"unknown backend {shorten(repr(self.backend))} (known: sim, serial)",
                               field="--backend")
