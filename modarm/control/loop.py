@@ -110,6 +110,8 @@ class ControlLoop:
         self._same: dict[str, int] = {}
         self._prev: dict[str, tuple] = {}
         self.ages_s: list[float] = []
+        #: the run's real time, s (set by a real-time sequencer; None: the ticks' times)
+        self.clock: Callable[[], float] | None = None
         self._unconverged = 0
         self._t_started = 0.0
         self._outside_since: float | None = None
@@ -168,7 +170,7 @@ class ControlLoop:
         step = self.step
         if step is None:
             return {}, state
-        self._check_sensors(t_s)
+        self._check_sensors(t_s if self.clock is None else max(t_s, self.clock()))
         self._unconverged = 0 if est.converged else self._unconverged + 1
         if self._unconverged >= step.max_unconverged:
             raise ControlFault(f"the {self.estimator.name} estimator has not converged for "
@@ -240,7 +242,9 @@ class ControlLoop:
             if t_s - last >= SILENT_PERIODS * s.period_s - 1e-9:
                 late = ""
                 if s.name in self._late:
-                    late = (f"; {self.dropped[s.name]} readings came too late and were dropped, "
+                    n = self.dropped[s.name]
+                    late = (f"; {n} reading{'s' if n != 1 else ''} came too late and "
+                            f"{'were' if n != 1 else 'was'} dropped, "
                             f"the last {1e3 * self._late[s.name]:.1f} ms after it was measured "
                             f"(accepted: its latency {s.params.latency_ms:g} ms, one "
                             f"{1e3 * s.period_s:g} ms period and {1e3 * self.max_late_s:g} ms)")

@@ -162,6 +162,12 @@ class Sequencer:
         end_s = self.plan[-1].planned_start_s + self.plan[-1].duration_s
         n_ticks = int(math.floor(end_s * self.tick_hz + 1e-6))
         self._t0 = self.clock()
+        if (self.control is not None and self.mode == "realtime"
+                and hasattr(self.backend, "take_readings")):
+            # readings from a device: the loop's safety checks (a silent sensor) on the
+            # real run time, not on the tick's planned time (a stalled link stretches the
+            # ticks); a simulated arm's readings keep the ticks' time
+            self.control.clock = lambda: self.clock() - self._t0
         i = 0
         for k in range(n_ticks + 1):
             tick = k / self.tick_hz
@@ -230,7 +236,14 @@ class Sequencer:
             sink.valves(t_s, commands)
 
     def _advance(self, tick: float) -> None:
-        self._wait_until(tick)
+        started = self._wait_until(tick)
+        if self.control is not None and self.mode == "realtime" and self.control.step is not None:
+            late = started - tick
+            if late > self.max_lateness_s:
+                raise LateStepError(f"control tick at t = {tick:.3f} s started {1e3 * late:.1f} "
+                                    f"ms late; the sequence allows {1e3 * self.max_lateness_s:g} "
+                                    "ms (realtime: max_lateness_ms): the closed loop cannot "
+                                    "keep to its plan")
         self._t = tick
         state = self.backend.advance(tick)
         if self.control is not None:
