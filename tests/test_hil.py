@@ -300,7 +300,8 @@ def test_a_late_link_over_the_pty_drops_the_late_readings_and_aborts(tmp_path):
 @pytest.mark.slow
 def test_corrupted_replies_over_the_pty_abort_vented(tmp_path):
     hil, abort, epoch, vent = _fault_run(tmp_path, "--corrupt", "1", "--faults-from", "2.0")
-    assert "controller did not acknowledge" in abort and "corrupted reply" in abort
+    assert "controller did not acknowledge" in abort and "(last: corrupted reply)" in abort
+    assert abort.endswith("; vent sent (its every answer to it came back garbled)") and vent is not None
     assert vent - (epoch + 2.0) < 0.100
 
 

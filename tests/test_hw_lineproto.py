@@ -39,7 +39,31 @@ WORKED = [
     (b"$2,ACK*CB\n", lp.Frame(2, "ACK")),
     (b"$5,ACK,2,398.7,3,0.0*E5\n", lp.Frame(5, "ACK", ("2", "398.7", "3", "0.0"))),
     (b"$7,NAK,WDT*A1\n", lp.Frame(7, "NAK", ("WDT",))),
+    # version 2
+    (b"$0,HELLO,2,500*81\n", lp.Frame(0, "HELLO", ("2", "500"))),
+    (b"$0,NAK,ARG*46\n", lp.Frame(0, "NAK", ("ARG",))),
+    (b"$1,HELLO,1,500*B3\n", lp.Frame(1, "HELLO", ("1", "500"))),
+    (b"$1,ACK,1,16,PR*57\n", lp.Frame(1, "ACK", ("1", "16", "PR"))),
+    (b"$0,ACK,2,16,PRS,I0,A0,A1,T0*5B\n", lp.Frame(0, "ACK", ("2", "16", "PRS", "I0", "A0", "A1", "T0"))),
+    (b"$9,SENSE*5B\n", lp.Frame(9, "SENSE")),
+    (b"$10,SENSE,I0*27\n", lp.Frame(10, "SENSE", ("I0",))),
 ]
+
+SENSE_REPLY = (b"$9,ACK,4012345,I0,10412,0.86603,0.00000,0.00000,0.50000,0.00,0.00,-3.25,"
+               b"A0,412,430,A1,412,102,T0,412,60.125,-1.482,-250.000,0.000*A5\n")
+
+
+def test_the_sense_example_of_the_doc():
+    frame = lp.parse_frame(SENSE_REPLY)
+    reply = lp.SenseReply.from_args(frame.args)
+    assert reply.t_us == 4012345
+    name, age, (w, x, y, z, *rate) = reply.readings[0]
+    assert (name, age) == ("I0", 10412) and abs(w - 0.86603) < 1e-12 and z == 0.5
+    assert rate == [0.0, 0.0, -3.25]
+    assert [r[:2] for r in reply.readings[1:]] == [("A0", 412), ("A1", 412), ("T0", 412)]
+    assert lp.encode_frame(9, lp.ACK, *reply.args(), max_line=lp.MAX_LINE_V2) == SENSE_REPLY
+    assert SENSE_REPLY.decode().strip() in DOC.read_text()
+    assert len(SENSE_REPLY) <= lp.MAX_LINE_V2 and len(SENSE_REPLY) > lp.MAX_LINE
 
 
 @pytest.mark.parametrize("line, frame", WORKED)

@@ -337,7 +337,12 @@ IoCallback = Callable[[str, bytes, str], None]
 
 
 class NoReplyError(HardwareError):
-    """No valid reply after every retry of the budget."""
+    """No valid reply after every retry of the budget (``why``: the last attempt's
+    ``"timeout"``, ``"corrupted reply"`` ...)."""
+
+    def __init__(self, message: str, why: str = ""):
+        super().__init__(message)
+        self.why = why
 
 
 class RefusedError(HardwareError):
@@ -474,7 +479,7 @@ class LineSession:
     def _retry(self, seq: int, req: _Outstanding, why: str) -> None:
         if req.attempt >= self.retries:
             del self.outstanding[seq]
-            raise NoReplyError(self._no_reply(req.command, seq, why))
+            raise NoReplyError(self._no_reply(req.command, seq, why), why)
         req.attempt += 1
         self.retries_used += 1
         self._write(req.frame, f"{req.command} seq={seq} retry {req.attempt}")
@@ -551,7 +556,7 @@ class LineSession:
             reply, why = self._await(seq, command)
             if reply is not None:
                 return reply
-        raise NoReplyError(self._no_reply(command, seq, why))
+        raise NoReplyError(self._no_reply(command, seq, why), why)
 
     def _await(self, seq: int, command: str) -> tuple[Frame | None, str]:
         """Wait for the reply to ``seq``: (ACK frame, "") or (None, why to retry)."""

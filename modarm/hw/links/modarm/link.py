@@ -39,6 +39,7 @@ class ModarmLink(Link):
     default_baud = 115200
     supports_proportional = True   # the controller's HELLO reply still has to say P
     device = ModarmController
+    vent_doubt = "its every answer to it came back garbled"
 
     def __init__(self, *, reply_timeout_s: float = 0.05, retries: int = 3,
                  watchdog_ms: int = lp.DEFAULT_WATCHDOG_MS, heartbeat_s: float | None = None,
@@ -191,9 +192,17 @@ class ModarmLink(Link):
         self._last_us = t_us
         return (self._wraps * lp.CLOCK_MODULO_US + t_us) * 1e-6
 
-    def vent_all(self) -> None:
+    def vent_all(self) -> bool | None:
+        """Vent; False when every answer came back garbled (the controller read the
+        VENT, most likely, but nothing confirms it)."""
         if self._session is not None:  # None: nothing was ever sent, nothing energised
-            self._session.vent_all()
+            try:
+                self._session.vent_all()
+            except lp.NoReplyError as exc:
+                if exc.why == "corrupted reply":
+                    return False
+                raise
+        return None
 
     def close(self) -> None:
         if self._session is not None:
