@@ -165,12 +165,27 @@ def test_the_host_recovers_the_controllers_clock_offset_and_drift():
 
 
 # ------------------------------------------------------------- runs over the pty
+def _priority() -> None:
+    """Both processes of a hardware-in-the-loop run get the priority an operator gives a
+    real-time run on a shared machine (``chrt -f 10``, docs/hardware.md): the scheduler's
+    delays under load are not what these tests measure.  Needs root or CAP_SYS_NICE;
+    without it, ``nice``, and without that the normal priority."""
+    import os
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (OSError, AttributeError):
+        try:
+            os.nice(-10)
+        except OSError:
+            pass
+
+
 def _emulator(tmp_path, protocol, seq, *extra):
     record = tmp_path / "plant.json"
     p = subprocess.Popen([sys.executable, "-m", "modarm", "emulate", "--protocol", protocol,
                           "--plant", str(SENSED), "--plant-sequence", str(seq), "--record",
                           str(record), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
+                         text=True, preexec_fn=_priority)
     port = p.stdout.readline().strip()
     assert port.startswith("/dev/pts/"), p.stderr.read()
     return p, port, record
@@ -178,25 +193,27 @@ def _emulator(tmp_path, protocol, seq, *extra):
 
 def _stop(p):
     p.terminate()
-    p.wait(10)
+    p.communicate(timeout=20)
 
 
 def _over_pty(tmp_path, protocol, seq_path, *extra, expect_abort=False):
+    """The sequence run by ``modarm run --backend serial`` (a process of its own, as an
+    operator runs it) against ``modarm emulate --plant``."""
     p, port, record = _emulator(tmp_path, protocol, seq_path, *extra)
     out = tmp_path / "hil.json"
     try:
-        seq = modarm.load_sequence(seq_path)
-        opts = modarm.RunOptions(backend="serial", port=port, protocol=protocol,
-                                 json_path=str(out), progress=False)
-        if expect_abort:
-            with pytest.raises(AbortedRun) as info:
-                modarm.run_sequence(seq, opts)
-            abort = str(info.value)
-        else:
-            modarm.run_sequence(seq, opts)
-            abort = None
+        r = subprocess.run([sys.executable, "-m", "modarm", "run", str(seq_path), "--backend",
+                            "serial", "--port", port, "--protocol", protocol, "--quiet",
+                            "--json", str(out)], capture_output=True, text=True, timeout=600,
+                           preexec_fn=_priority)
     finally:
         _stop(p)
+    if expect_abort:
+        assert r.returncode == 1, r.stderr
+        abort = r.stderr
+    else:
+        assert r.returncode == 0, r.stderr
+        abort = None
     return json.loads(out.read_text()), json.loads(record.read_text()), abort
 
 
@@ -301,12 +318,58 @@ def test_a_late_link_over_the_pty_drops_the_late_readings_and_aborts(tmp_path):
 def test_corrupted_replies_over_the_pty_abort_vented(tmp_path):
     hil, abort, epoch, vent = _fault_run(tmp_path, "--corrupt", "1", "--faults-from", "2.0")
     assert "controller did not acknowledge" in abort and "(last: corrupted reply)" in abort
-    assert abort.endswith("; vent sent (its every answer to it came back garbled)") and vent is not None
+    assert abort.rstrip().endswith("; vent sent (its every answer to it came back garbled)")
+    assert vent is not None
     assert vent - (epoch + 2.0) < 0.100
 
 
 @pytest.mark.slow
 def test_a_lost_link_over_the_pty_aborts(tmp_path):
-    hil, abort, epoch, vent = _fault_run(tmp_path, "--disconnect-after-s", "3.0")
-    assert "lost" in abort
-    assert hil["aborted"] is not None and hil["run_s"] < 3.0 + 0.100
+    hil, abort, epoch, vent = _fault_run(tmp_path, "--disconnect-after-s", "2.0")
+    assert "serial link to '/dev/pts/" in abort and "lost during" in abort
+    gone = vent                               # the emulator's DISCONNECT: the cable pulled
+    assert hil["aborted"] is not None and epoch + hil["run_s"] - gone < 0.100
+
+
+# ------------------------------------------------------------- the host's readings
+class _Backend:
+    def __init__(self, readings):
+        self.readings, self._reading_inputs = readings, ("I0", "A0", "T0")
+
+    def sense(self, inputs, optional=()):
+        self.inputs = dict(inputs)
+
+    def take_readings(self):
+        out, self.readings = self.readings, []
+        return out
+
+    def run_time(self, mono):
+        return mono - 100.0
+
+
+def test_the_host_turns_device_readings_into_sensor_readings():
+    from modarm.config.arm_file import load_arm
+    from modarm.hil.host import DeviceSensors
+    from modarm.hil.plant import wire_values
+    from modarm.hw.sensing import DeviceReading
+    loaded = load_arm(str(SENSED))
+    sensors = {n: cls(n, p) for n, cls, p in loaded.sensors}
+    imu, p1 = sensors["tip_imu"], sensors["p1"]
+    # the plant's wire values, and back: a rotation past 180 deg unwraps from the last one
+    q170, q190 = wire_values(imu, (170.0, 5.0)), wire_values(imu, (190.0, 5.0))
+    assert wire_values(p1, (0.4,)) == (round(102.3 + 0.4 * 818.4),)
+    be = _Backend([DeviceReading("I0", q170, 10.0, 100.02, host_s=100.01),
+                   DeviceReading("A0", (430.0,), 10.0, 100.02, host_s=100.01),
+                   DeviceReading("I0", q170, 10.0 + 2e-7, 100.03, host_s=100.01),   # again
+                   DeviceReading("I0", q190, 10.01, 100.04, host_s=100.02),
+                   DeviceReading("T0", (60.0, -1.5, -250.0, 0.0), 10.01, 100.04, host_s=100.02)])
+    ds = DeviceSensors(be, loaded.sensors)
+    assert be.inputs == {"I0": "tip_imu", "A0": "p1", "A1": "p2"}
+    got = ds.take()
+    assert [(r.sensor, r.t_s, r.received_s) for r in got] == [
+        ("tip_imu", 0.01, 0.02), ("p1", 0.01, 0.02), ("tip_imu", 0.02, 0.04)]
+    assert got[0].value == pytest.approx((170.0, 5.0)) and got[2].value == pytest.approx((190.0, 5.0))
+    assert got[1].value == pytest.approx(((430.0 - 102.3) / 818.4,))
+    q, tq, f = ds.truth()
+    assert (q["rotation_deg"], q["height_mm"], tq, f) == (60.0, -1.5, -250.0, 0.0)
+    assert math.isnan(q["lift.twist_deg"]) and ds.truth_time() == pytest.approx(0.02)

@@ -36,7 +36,7 @@ def add(subparsers) -> None:
     emulate.add_argument("--disconnect-after", type=int, default=0, metavar="N",
                          help="close the port after N commands (the device vanishes)")
     emulate.add_argument("--disconnect-after-s", type=float, default=0.0, metavar="S",
-                         help="close the port S seconds after the emulator starts")
+                         help="close the port S seconds after the host's session starts")
     emulate.add_argument("--record", metavar="PATH",
                          help="on exit, write the received-command timeline as JSON (with "
                               "--plant: the plant's true state at every tick too)")

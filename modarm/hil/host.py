@@ -56,8 +56,9 @@ class DeviceSensors:
         run = self.backend.run_time
         for r in self.backend.take_readings():
             if r.device_s is not None:
-                if self._last_device.get(r.input) == r.device_s:
-                    continue            # the same sample, answered again
+                last = self._last_device.get(r.input)
+                if last is not None and abs(r.device_s - last) < 5e-7:
+                    continue            # the same sample (to the microsecond), answered again
                 self._last_device[r.input] = r.device_s
             if r.input == TRUTH_INPUT:
                 self._truth = r

@@ -82,7 +82,7 @@ class Faults:
     disconnect_after : int
         Close the pty right after the N-th command is received (0: never).
     disconnect_after_s : float, s
-        Close the pty this long after start (0: never).
+        Close the pty this long after the host's session started (0: never).
     seed : int
         Seed of the probabilistic faults.
     from_s : float, s
@@ -277,8 +277,8 @@ class DeviceEmulator:
             if event:
                 self._record(now, event, (), b"")
         self._flush_due(now)
-        if (self.faults.disconnect_after_s
-                and now - self.started_at >= self.faults.disconnect_after_s):
+        if (self.faults.disconnect_after_s and self._device.epoch is not None
+                and now - self._device.epoch >= self.faults.disconnect_after_s):
             self._disconnect(f"after {self.faults.disconnect_after_s} s")
 
     def _handle(self, data: bytes, now: float) -> None:

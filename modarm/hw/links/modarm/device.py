@@ -166,7 +166,10 @@ class ModarmController(Device):
         for name in wanted:
             if name in latest:
                 sampled, values = latest[name]
-                age_us = max(0, int(round((now - sampled) * (1.0 + self.clock_drift) * 1e6)))
+                # both on the controller's microsecond clock, so that t_us - age_us is the
+                # same for every answer that repeats this sample
+                sample_us = int(self.clock_s(min(sampled, now)) * 1e6) % lp.CLOCK_MODULO_US
+                age_us = (t_us - sample_us) % lp.CLOCK_MODULO_US
                 readings.append((name, age_us, values))
         return lp.SenseReply(t_us, tuple(readings)).args()
 
