@@ -196,24 +196,45 @@ def _stop(p):
     p.communicate(timeout=20)
 
 
+class _realtime:
+    """This process at an operator's real-time priority for the duration of a run (as
+    :func:`_priority`), then back."""
+
+    def __enter__(self):
+        import os
+        self.before = None
+        try:
+            self.before = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        except (OSError, AttributeError):
+            self.before = None
+
+    def __exit__(self, *exc):
+        import os
+        if self.before is not None:
+            os.sched_setscheduler(0, self.before[0], self.before[1])
+
+
 def _over_pty(tmp_path, protocol, seq_path, *extra, expect_abort=False):
-    """The sequence run by ``modarm run --backend serial`` (a process of its own, as an
-    operator runs it) against ``modarm emulate --plant``."""
+    """The sequence run on the serial backend (in this process: the in-process run's
+    feedforward tables are reused) against ``modarm emulate --plant`` (a process of its
+    own, as an operator runs it)."""
     p, port, record = _emulator(tmp_path, protocol, seq_path, *extra)
     out = tmp_path / "hil.json"
+    abort = None
     try:
-        r = subprocess.run([sys.executable, "-m", "modarm", "run", str(seq_path), "--backend",
-                            "serial", "--port", port, "--protocol", protocol, "--quiet",
-                            "--json", str(out)], capture_output=True, text=True, timeout=600,
-                           preexec_fn=_priority)
+        seq = modarm.load_sequence(seq_path)
+        opts = modarm.RunOptions(backend="serial", port=port, protocol=protocol,
+                                 json_path=str(out), progress=False)
+        with _realtime():
+            if expect_abort:
+                with pytest.raises(AbortedRun) as info:
+                    modarm.run_sequence(seq, opts)
+                abort = str(info.value)
+            else:
+                modarm.run_sequence(seq, opts)
     finally:
         _stop(p)
-    if expect_abort:
-        assert r.returncode == 1, r.stderr
-        abort = r.stderr
-    else:
-        assert r.returncode == 0, r.stderr
-        abort = None
     return json.loads(out.read_text()), json.loads(record.read_text()), abort
 
 
@@ -318,7 +339,7 @@ def test_a_late_link_over_the_pty_drops_the_late_readings_and_aborts(tmp_path):
 def test_corrupted_replies_over_the_pty_abort_vented(tmp_path):
     hil, abort, epoch, vent = _fault_run(tmp_path, "--corrupt", "1", "--faults-from", "2.0")
     assert "controller did not acknowledge" in abort and "(last: corrupted reply)" in abort
-    assert abort.rstrip().endswith("; vent sent (its every answer to it came back garbled)")
+    assert abort.endswith("; vent sent (its every answer to it came back garbled)")
     assert vent is not None
     assert vent - (epoch + 2.0) < 0.100
 

@@ -131,6 +131,10 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             f"{', '.join(plant.inputs())})" if plant is not None else
             f"a {args.protocol} valve bank")
     print(f"emulating {what}; Ctrl-C to stop", file=sys.stderr, flush=True)
+    # the plant's arm and compiled functions are never garbage: a full collection over
+    # them would stall the real-time loop by tens of ms
+    import gc
+    gc.freeze()
     try:
         emulator.run()
     except KeyboardInterrupt:

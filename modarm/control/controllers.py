@@ -336,6 +336,31 @@ def _cell(grid: np.ndarray, v: float) -> tuple[int, float]:
 _TABLES: dict = {}
 
 
+def arm_fingerprint(arm) -> str:
+    """What an arm's statics depend on, as one digest: its model family and mounting, its
+    modules (type, name, parameters, materials), interfaces, base and contact, and its
+    parameter vector.  Two arms built from the same file (and materials) share it, so
+    that a table is computed once per process, not once per run."""
+    import hashlib
+    cached = getattr(arm, "_fingerprint", None)
+    if cached is not None:
+        return cached
+    parts = [type(arm.model).__qualname__, repr(arm.mounting), repr(arm.interfaces),
+             repr(arm.base), repr(arm.payload_kg), repr(arm.contact_mm),
+             repr(arm.contact_stiffness), repr(sorted(arm.limits_mpa.items()))]
+    for m in arm.modules:
+        parts += [type(m).__module__, type(m).__qualname__, m.name, repr(m.params),
+                  repr(m.materials)]
+    h = hashlib.sha256("\x00".join(parts).encode())
+    h.update(np.ascontiguousarray(arm._indices["base"], dtype=float).tobytes())
+    digest = h.hexdigest()
+    try:
+        arm._fingerprint = digest
+    except AttributeError:
+        pass
+    return digest
+
+
 def feedforward_table(model, valves: Sequence[str], fixed: Mapping[str, ValveCommand],
                       targets: Sequence[float], torques: Sequence[float],
                       progress=None) -> FeedforwardTable:
@@ -345,8 +370,8 @@ def feedforward_table(model, valves: Sequence[str], fixed: Mapping[str, ValveCom
     target out of reach gives the nearest pressures found (the valves' limits)."""
     from ..arm.loads import Loads
     from ..inverse.solve import inverse_statics
-    key = (id(model.arm), tuple(valves), tuple(sorted((k, v) for k, v in fixed.items())),
-           tuple(targets), tuple(torques))
+    key = (arm_fingerprint(model.arm), tuple(model.valves), model.supply_mpa, tuple(valves),
+           tuple(sorted((k, v) for k, v in fixed.items())), tuple(targets), tuple(torques))
     if key in _TABLES:
         return _TABLES[key]
     E = np.zeros((len(targets), len(torques)))

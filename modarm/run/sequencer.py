@@ -17,6 +17,7 @@ backend fault every valve is vented, the backend closed, the sinks told and clos
 """
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import threading
@@ -125,13 +126,21 @@ class Sequencer:
         previous = self._install_sigterm()
         failure: BaseException | None = None
         opened = False
+        frozen = False
         try:
             self.backend.open(self.valves, self.supply_mpa, _Fanout(self.sinks, self))
             opened = True
+            if self.mode == "realtime":
+                # what exists now (the arm, its compiled functions, the modules) is never
+                # garbage: a full collection over it stalls a tick by tens of ms
+                gc.freeze()
+                frozen = True
             self._run_plan()
         except BaseException as exc:  # noqa: BLE001 - every way out vents the valves
             failure = exc
         finally:
+            if frozen:
+                gc.unfreeze()
             # no signal may cut the vent short: Ctrl-C and SIGTERM wait until it is done
             self._shutting_down = True
             previous_int = self._hold_sigint()
