@@ -394,3 +394,25 @@ def test_the_host_turns_device_readings_into_sensor_readings():
     q, tq, f = ds.truth()
     assert (q["rotation_deg"], q["height_mm"], tq, f) == (60.0, -1.5, -250.0, 0.0)
     assert math.isnan(q["lift.twist_deg"]) and ds.truth_time() == pytest.approx(0.02)
+
+
+def test_live_motion_capture_is_for_a_run_on_the_serial_backend():
+    seq = modarm.load_sequence(HOLD)
+    with pytest.raises(ConfigError, match=r"^--mocap: live motion capture feeds a closed loop on "
+                                          r"the serial backend \(--backend serial\)"):
+        modarm.run_sequence(seq, modarm.RunOptions(mocap="replay:torsion_up_down"))
+    # a markers sensor on the serial backend without a source is refused at the step's line
+    arm = ROOT / "arms" / "cap_opener_sensed.yaml"
+    text = arm.read_text().replace(
+        "  p2: {type: pressure", "  top: {type: markers, module: hand}\n  p2: {type: pressure")
+    from modarm.api import make_control_loop, make_serial_backend
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "arm.yaml"
+        p.write_text(text)
+        seq = modarm.load_sequence(HOLD, p)
+        with pytest.raises(ConfigError, match=r"hold_twist.yaml:\d+: steps\[0\].control: step "
+                                              r"'hold' is closed-loop and needs sensor 'top', a "
+                                              r"markers sensor, which no serial controller reads: "
+                                              r"give live motion capture \(--mocap"):
+            make_control_loop(seq, make_serial_backend(seq, "/dev/null"))
