@@ -23,6 +23,7 @@ the rerun recording and ``--plots``.
 """
 from __future__ import annotations
 
+import collections
 import math
 import time
 from typing import Callable, Mapping
@@ -50,6 +51,8 @@ SILENT_PERIODS = 3
 #: a reading older on arrival than its sensor's latency and one of its periods by more
 #: than this is dropped (s), unless the estimator says otherwise (``max_late_ms``)
 MAX_LATE_S = 0.010
+#: readings whose ages a step keeps for its quantiles (the newest)
+KEEP_AGES = 20000
 
 
 class ControlLoop:
@@ -109,7 +112,10 @@ class ControlLoop:
         self._late: dict[str, float] = {}
         self._same: dict[str, int] = {}
         self._prev: dict[str, tuple] = {}
-        self.ages_s: list[float] = []
+        #: the ages of the readings used in this step (the newest ``KEEP_AGES``), their
+        #: count and the oldest: bounded, a step may last hours
+        self.ages_s: collections.deque = collections.deque(maxlen=KEEP_AGES)
+        self._n_ages, self._oldest = 0, 0.0
         #: the run's real time, s (set by a real-time sequencer; None: the ticks' times)
         self.clock: Callable[[], float] | None = None
         self._unconverged = 0
@@ -133,7 +139,8 @@ class ControlLoop:
         self.law = self.controllers[index]
         self.law.start(t_s, self.drive.current_effort(), self.drive.effort_range)
         self._rows0 = len(self.columns["t_s"])
-        self._ages0, self._dropped0 = len(self.ages_s), dict(self.dropped)
+        self.ages_s.clear()
+        self._n_ages, self._oldest, self._dropped0 = 0, 0.0, dict(self.dropped)
         self._saturated = 0
         self._last_t = t_s
 
@@ -150,6 +157,8 @@ class ControlLoop:
                 self._late[r.sensor] = age
                 continue
             self.ages_s.append(age)
+            self._n_ages += 1
+            self._oldest = max(self._oldest, age)
             self.latest[r.sensor] = r
             self.received[r.sensor] = r.received_s
             if not all(math.isfinite(v) for v in r.value):
@@ -303,7 +312,8 @@ class ControlLoop:
         entry = step_entry(step, self.columns, rows, self.drive, t_s - self._t_started,
                            self._saturated)
         entry["readings"] = {
-            "age": age_quantiles(self.ages_s[self._ages0:]),
+            "age": {**age_quantiles(self.ages_s), "n": self._n_ages,
+                    "max_ms": 1e3 * self._oldest if self._n_ages else None},
             "dropped_late": {n: c - self._dropped0.get(n, 0) for n, c in self.dropped.items()}}
         self.entries.append(entry)
 

@@ -16,6 +16,7 @@ same run times as in process.  :meth:`Plant.record` is the true state at every t
 """
 from __future__ import annotations
 
+import array
 import collections
 import dataclasses
 import math
@@ -109,7 +110,9 @@ class Plant:
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[float, tuple[float, ...]]] = {}
         self._queued: dict[str, collections.deque] = {}
-        self._records: list[list[float]] = []
+        # the truth, tick by tick, as packed doubles (a run of hours stays tens of MB)
+        self._records = array.array("d")
+        self._width = 6 + len(self.valves)
         self._sessions = 0
 
     # ---------------------------------------------------------------- DevicePlant
@@ -189,7 +192,7 @@ class Plant:
                 lat = self._latency_s[i]
                 while queue and queue[0][0] + lat <= self.epoch + t + 1e-9:
                     self._latest[i] = queue.popleft()
-            self._records.append([self._sessions, t, rot, height, tq, f, *pressures])
+            self._records.extend((self._sessions, t, rot, height, tq, f, *pressures))
 
     def command(self, now: float, setpoints_kpa: Mapping[int, float]) -> None:
         """The device's valves changed at host time ``now``: they act from then on (not
@@ -237,7 +240,9 @@ class Plant:
         plant time s, tip rotation deg, tip height mm, tip torque N·mm, tip force N, each
         valve's pressure MPa)."""
         with self._lock:
-            rows = [list(r) for r in self._records]
+            flat = self._records.tolist()
+        w = self._width
+        rows = [flat[k:k + w] for k in range(0, len(flat), w)]
         cols = ["session", "t_s", "rotation_deg", "height_mm", "torque_nmm", "force_n",
                 *(f"{v.valve}_mpa" for v in self.valves)]
         return {"columns": cols, "rows": rows}

@@ -22,6 +22,7 @@ written and every reply read goes to ``log.io`` with the run time.
 """
 from __future__ import annotations
 
+import collections
 import math
 import time
 from typing import Callable, Mapping
@@ -38,6 +39,7 @@ from modarm.run.backend import RunSink
 from modarm.telemetry import Telemetry
 
 _POLL_S = 0.005       # read timeout of the port = polling slice of every wait
+_KEEP_TRIPS = 20000   # round trips kept for the run log's quantiles (the newest)
 _WRITE_TIMEOUT_S = 0.5
 
 
@@ -138,8 +140,11 @@ class SerialBackend:
         self._optional: set[str] = set()
         self.clock = ClockSync()
         self._readings: list[DeviceReading] = []
-        #: the link's round trips of the sensor exchanges, s
-        self.round_trips_s: list[float] = []
+        self._reading_inputs: list[str] = []
+        #: the link's round trips of the sensor exchanges, s (the newest ``_KEEP_TRIPS``;
+        #: a run of hours must not grow without bound), their count and the longest
+        self.round_trips_s: collections.deque = collections.deque(maxlen=_KEEP_TRIPS)
+        self._trips, self._longest_trip = 0, 0.0
 
     # -- what the run layer checks before it starts (no I/O)
     @property
@@ -238,7 +243,8 @@ class SerialBackend:
                             "offset_ms": (1e3 * self.clock.offset_s()
                                           if self.clock.h_ref is not None else None),
                             "drift_ppm": self.clock.drift_ppm}
-            doc["round_trip"] = quantiles_ms(self.round_trips_s)
+            doc["round_trip"] = {**quantiles_ms(self.round_trips_s), "n": self._trips,
+                                 "max_ms": 1e3 * self._longest_trip}
         return doc
 
     def _start_sensing(self) -> None:
@@ -270,7 +276,10 @@ class SerialBackend:
             seen.add(key)
             self.clock.add(r.sent_s, r.reply_s, r.received_s)
             if r.sent_s is not None:
-                self.round_trips_s.append(r.received_s - r.sent_s)
+                trip = r.received_s - r.sent_s
+                self.round_trips_s.append(trip)
+                self._trips += 1
+                self._longest_trip = max(self._longest_trip, trip)
         for r in readings:
             host = (min(self.clock.to_host(r.device_s), r.received_s)
                     if r.device_s is not None and self.clock.h_ref is not None else r.received_s)
