@@ -91,6 +91,12 @@ class Device:
         """Modelled pressure per channel, kPa; empty when the device does not model it."""
         return {}
 
+    def pushed(self) -> list[bytes]:
+        """What the device sends unasked since the last call (after :meth:`tick`), in
+        order: a Firmata board's analog reports.  Fault injection applies to each, as to
+        a reply.  Default: nothing."""
+        return []
+
 
 class DevicePlant(Protocol):
     """What a device drives and senses when a simulated arm is behind it

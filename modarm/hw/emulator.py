@@ -276,6 +276,8 @@ class DeviceEmulator:
             event = self._device.tick(now)
             if event:
                 self._record(now, event, (), b"")
+            for data in self._device.pushed():   # unasked: a Firmata board's reports
+                self._queue_reply(data, now)
         self._flush_due(now)
         if (self.faults.disconnect_after_s
                 and now - self.started_at >= self.faults.disconnect_after_s):
