@@ -376,8 +376,8 @@ def encode_modarm(kind: bytes, text: str = "") -> bytes:
     """``F0 0D <kind> <text> F7`` (text 7-bit ASCII, no control bytes)."""
     if kind not in (MODARM_QUERY, MODARM_INPUTS, MODARM_START, MODARM_READING):
         raise ValueError(f"not a modarm sysex kind: {kind!r}")
-    data = text.encode("ascii")
-    if any(not 0x20 <= b < 0x7F for b in data):
+    data = text.encode("ascii", "replace")
+    if not text.isascii() or any(not 0x20 <= b < 0x7F for b in data):
         raise ValueError(f"modarm sysex text must be printable ASCII, got {text!r}")
     return bytes([START_SYSEX, MODARM_SYSEX]) + kind + data + bytes([END_SYSEX])
 

@@ -37,6 +37,11 @@ DEFAULT_SAMPLING_MS = 19
 MIN_SAMPLING_MS = 1
 #: an energised on/off pin's set-point without a plant to say its supply, kPa
 _ON_KPA = 400.0
+#: without a command since the last tick, the next tick is computed this many ticks before
+#: the plant would on its own (half a tick before its time): its report must reach a host
+#: ticking on the same grid before that tick, past the emulator loop's wake-up and the
+#: tick's own computing
+_LEAD_TICKS = 0.2
 
 
 class FirmataBoard(Device):
@@ -67,6 +72,8 @@ class FirmataBoard(Device):
         self._next_sample: float | None = None       # without a plant: own clock
         self._sampled: float | None = None           # plant time of the last report
         self._reported: dict[str, float] = {}        # input -> measured time last pushed
+        self._moved = False                          # a valve was energised this session
+        self._commanded = False                      # the host wrote since the last tick
 
     # ------------------------------------------------------------------ state
     def outputs(self) -> dict[int, int]:
@@ -184,6 +191,7 @@ class FirmataBoard(Device):
                 name, args = type(msg).__name__.upper(), ()
             if driven and self.plant is not None:
                 self.plant.command(now, self.setpoints_kpa())
+                self._commanded = True
             yield DeviceEvent(name, args, fm.encode(msg), replies)
 
     def _capabilities(self) -> list:
@@ -214,7 +222,19 @@ class FirmataBoard(Device):
             return None
         if self.epoch is None:
             return None
-        self.plant.step(now, self.setpoints_kpa(), asked=reporting)
+        setpoints = self.setpoints_kpa()
+        # The arm rests until the host first energises a valve: no ticks before, so the
+        # board is idle when that command comes and the plant's clock starts on time.
+        self._moved = self._moved or any(sp > 0 for sp in setpoints.values())
+        if not self._moved:
+            return None
+        # A tick's state depends on the valve commands until it: once the host's command
+        # (at its last tick) has come, compute the next tick at once; without one, a
+        # little before the half tick the plant's own ask would wait for.
+        period = 1.0 / getattr(self.plant, "tick_hz", 100.0)
+        lead = (0.5 - 1e-6) * period if self._commanded else _LEAD_TICKS * period
+        self._commanded = False
+        self.plant.step(now + (lead if reporting else 0.0), setpoints, asked=reporting)
         if reporting:
             self._report(now)
         return None
@@ -227,7 +247,9 @@ class FirmataBoard(Device):
         if self._sampled is not None and newest < self._sampled + self.sampling_s - 1e-6:
             return
         self._sampled = newest
-        t_us = self.clock_us(now)
+        # stamped with the sample's time (the plant's tick), which may be a few ms ahead:
+        # the tick was computed once the commands it depends on had come
+        t_us = self.clock_us(newest)
         for ch in sorted(self.reporting):
             name = f"A{ch}"
             reading = latest.get(name)
@@ -244,7 +266,7 @@ class FirmataBoard(Device):
             if reading is None or reading[0] == self._reported.get(name):
                 continue
             self._reported[name] = reading[0]
-            age_us = max(0, int(round((now - reading[0]) * 1e6)))
+            age_us = max(0, int(round((newest - reading[0]) * 1e6)))
             self._pushed.append(fm.encode_modarm(fm.MODARM_READING,
                                                  fm.reading_text(t_us, name, age_us, reading[1])))
 
@@ -254,7 +276,7 @@ class FirmataBoard(Device):
 
     def start_session(self, now: float) -> None:
         super().start_session(now)
-        self._sampled, self._reported = None, {}
+        self._sampled, self._reported, self._moved = None, {}, False
 
 
 __all__ = ["FirmataBoard", "FIRMATA_VERSION", "FIRMATA_FIRMWARE"]

@@ -1,0 +1,356 @@
+"""Firmata with sensors and proportional valves: pressure transducers on analog pins
+(REPORT_ANALOG, SAMPLING_INTERVAL, ANALOG_MESSAGE), modarm's sysex for an IMU and the
+truth, PWM pins as proportional valves, the emulated board with a plant behind it, and
+the closed loop over ``modarm emulate --protocol firmata --plant`` against the
+in-process run.  Also the reference sketch of the modarm protocol's controller side
+(docs/examples/modarm_controller), checked against lineproto (no Arduino compiler here).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modarm.errors import ConfigError, HardwareError
+from modarm.hw.emulator import DeviceEmulator
+from modarm.hw.links.firmata import codec as fm
+from modarm.hw.links.firmata.device import FirmataBoard
+from modarm.hw.links.firmata.link import FirmataLink
+from modarm.hw.links.modarm import lineproto as lp
+from modarm.hw.sensing import DeviceReading
+from modarm.hw.serial_backend import SerialBackend
+from modarm.run.backend import ValveCommand, ValveSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+SUPPLY = 0.4
+QUERIES = bytes.fromhex("f0 6b f7  f0 69 f7  f0 0d 51 f7  f0 79 f7")
+
+
+class ListSink:
+    def __init__(self):
+        self.io_events, self.messages = [], []
+
+    def step(self, *a): pass
+    def valves(self, *a): pass
+    def state(self, *a): pass
+    def close(self): pass
+
+    def io(self, t_s, direction, data, note=""):
+        self.io_events.append((t_s, direction, bytes(data), note))
+
+    def message(self, t_s, text):
+        self.messages.append((t_s, text))
+
+    def bytes(self, direction):
+        return b"".join(d for _, k, d, _ in self.io_events if k == direction)
+
+
+def settle(emu, sink):
+    assert emu.wait_until(lambda: len(emu.received) >= len(sink.bytes("tx")), 2.0)
+
+
+# --------------------------------------------------------------------------- exact bytes
+def test_exact_bytes_of_the_sensor_and_pwm_messages():
+    assert fm.encode_report_analog(0, True) == b"\xC0\x01"
+    assert fm.encode_report_analog(5, False) == b"\xC5\x00"
+    assert fm.encode_sampling_interval(10) == b"\xF0\x7A\x0A\x00\xF7"
+    assert fm.encode_sampling_interval(1000) == b"\xF0\x7A\x68\x07\xF7"     # 1000 = 7*128 + 104
+    # a board's report of A1 at 1023 counts: 1023 = 7*128 + 127
+    assert fm.encode_analog_message(1, 1023) == b"\xE1\x7F\x07"
+    assert fm.decode(b"\xE1\x7F\x07", from_host=False) == [fm.AnalogMessage(1, 1023)]
+    # a PWM valve: pin mode 3, then its duty in an analog message (128 = 1*128 + 0)
+    assert fm.encode_set_pin_mode(9, fm.MODE_PWM) == b"\xF4\x09\x03"
+    assert fm.encode_pwm(9, 128) == b"\xE9\x00\x01"
+    assert fm.encode_pwm(10, 255) == b"\xEA\x7F\x01"
+    # above pin 15 the analog message has no room: extended analog
+    assert fm.encode_pwm(44, 255) == b"\xF0\x6F\x2C\x7F\x01\xF7"
+    assert fm.decode(b"\xF0\x6F\x2C\x7F\x01\xF7", from_host=True) == [fm.ExtendedAnalog(44, 255)]
+    assert fm.encode_capability_query() == b"\xF0\x6B\xF7"
+    assert fm.encode_analog_mapping_query() == b"\xF0\x69\xF7"
+    with pytest.raises(ValueError, match="PWM duty 256 out of range 0..255"):
+        fm.encode_pwm(9, 256)
+    with pytest.raises(ValueError, match="sampling interval 0 ms out of range 1..16383"):
+        fm.encode_sampling_interval(0)
+
+
+def test_capability_and_mapping_responses_decode():
+    # pin 0: INPUT, OUTPUT; pin 1: + PWM 8 bit; pin 2: ANALOG 10 bit (channel 0)
+    caps = bytes.fromhex("f0 6c 00 01 01 01 7f 00 01 01 01 03 08 7f 02 0a 7f f7")
+    assert fm.encode_capability_response([((0, 1), (1, 1)), ((0, 1), (1, 1), (3, 8)),
+                                          ((2, 10),)]) == caps
+    [msg] = fm.decode(caps, from_host=False)
+    assert msg.pins_with(fm.MODE_PWM) == (1,) and msg.pins_with(fm.MODE_ANALOG) == (2,)
+    mapping = bytes.fromhex("f0 6a 7f 7f 00 f7")
+    assert fm.encode_analog_mapping_response([None, None, 0]) == mapping
+    assert fm.decode(mapping, from_host=False)[0].analog_pins() == {0: 2}
+
+
+def test_modarm_sysex_both_ways():
+    """0x0D, then an ASCII kind letter and ASCII text: 7-bit safe without any packing."""
+    assert fm.encode_modarm(fm.MODARM_QUERY) == b"\xF0\x0D\x51\xF7"                  # "Q"
+    assert fm.encode_modarm(fm.MODARM_INPUTS, "I0,T0") == b"\xF0\x0D\x49I0,T0\xF7"   # "I"
+    assert fm.encode_modarm(fm.MODARM_START, "I0,T0") == b"\xF0\x0D\x53I0,T0\xF7"    # "S"
+    values = (0.86603, 0.0, 0.0, 0.5, 1.25, -0.5, 12.5)
+    text = fm.reading_text(4294967295, "I0", 10000, values)
+    # the same numbers and formats as the line protocol's SENSE reply
+    assert text == ",".join(lp.SenseReply(4294967295, (("I0", 10000, values),)).args())
+    assert text == "4294967295,I0,10000,0.86603,0.00000,0.00000,0.50000,1.25,-0.50,12.50"
+    raw = fm.encode_modarm(fm.MODARM_READING, text)
+    assert raw == b"\xF0\x0D\x52" + text.encode() + b"\xF7" and all(b < 0x80 for b in raw[1:-1])
+    for direction in (True, False):
+        assert fm.decode(raw, from_host=direction) == [fm.ModarmSysex(b"R", text)]
+    assert fm.parse_reading(text) == (4294967295, "I0", 10000, values)
+    assert fm.parse_reading(fm.reading_text(7, "T0", 0, (60.0, -115.8, -250.0, 0.0))) == (
+        7, "T0", 0, (60.0, -115.8, -250.0, 0.0))
+    with pytest.raises(ValueError, match="needs its age and 7 values"):
+        fm.parse_reading("5,I0,0,1.0")
+    with pytest.raises(ValueError, match="printable ASCII"):
+        fm.encode_modarm(fm.MODARM_READING, "caf\u00e9")
+    # split anywhere, the stream still decodes
+    parser = fm.FirmataParser(from_host=False)
+    got = [m for b in raw + b"\xE0\x05\x01" for m in parser.feed(bytes([b]))]
+    assert got == [fm.ModarmSysex(b"R", text), fm.AnalogMessage(0, 133)]
+
+
+# --------------------------------------------------------------------------- the board
+class FakePlant:
+    """A duck-typed DevicePlant with fixed readings (the emulated board's side, exact)."""
+
+    supply_mpa, tick_hz = 0.4, 100.0
+
+    def __init__(self):
+        self.epoch = None
+        self.commands: list[tuple[float, dict]] = []
+        self.steps: list[tuple[float, bool]] = []
+        self.t = 0.0
+
+    def inputs(self):
+        return ("I0", "A0", "A1", "T0")
+
+    def start(self, now):
+        self.epoch = now
+
+    def step(self, now, setpoints, asked=False):
+        self.steps.append((now, asked))
+        self.t = now
+
+    def command(self, now, setpoints):
+        self.commands.append((now, dict(setpoints)))
+
+    def latest(self, now):
+        t = round(self.t, 2)      # a tick every 10 ms
+        return {"I0": (t - 0.01, (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.5)), "A0": (t, (512.0,)),
+                "T0": (t, (60.0, -115.8, 0.0, 0.0))}
+
+    def pressures_kpa(self):
+        return {}
+
+
+def _board_with(plant):
+    board = FirmataBoard()
+    board.plant = plant
+    board.created = 0.0          # its micros() count from host time 0
+    return board
+
+
+def _replies(board, data, now):
+    return [r for e in board.receive(data, now) for r in e.replies]
+
+
+def test_board_with_a_plant_answers_modarm_and_reports_from_it():
+    plant = FakePlant()
+    board = _board_with(plant)
+    assert _replies(board, b"\xF9", 1.0) == [b"\xF9\x02\x05"] and plant.epoch == 1.0
+    assert _replies(board, fm.encode_modarm(fm.MODARM_QUERY), 1.0) == [b"\xF0\x0D\x49I0,T0\xF7"]
+    _replies(board, fm.encode_set_pin_mode(4) + fm.encode_set_pin_mode(9, fm.MODE_PWM)
+             + fm.encode_sampling_interval(10) + fm.encode_report_analog(0, True)
+             + fm.encode_modarm(fm.MODARM_START, "I0,T0"), 1.0)
+    # nothing energised yet: the arm rests, no tick, no report
+    assert board.tick(1.001) is None and plant.steps == [] and board.pushed() == []
+    # pin 4 HIGH is its valve at the supply; PWM pin 9 at duty 51 is 51/255 of it: 80 kPa
+    _replies(board, fm.encode_digital_port(0, 1 << 4) + fm.encode_pwm(9, 51), 1.002)
+    assert plant.commands[-1] == (1.002, {4: 400.0, 9: pytest.approx(80.0)})
+    assert board.outputs() == {4: 1, 9: 1}
+    board.tick(1.003)
+    # the host's command came: the next tick is computed at once (asked, half a tick ahead)
+    assert plant.steps == [(pytest.approx(1.003 + 0.005, abs=1e-6), True)]
+    pushed = board.pushed()
+    # stamped with the sample's time (the plant's tick at 1.01 s: micros() 1010000), the
+    # IMU's reading measured a tick before it
+    assert pushed == [b"\xE0\x00\x04",          # A0 = 512 counts
+                      fm.encode_modarm(fm.MODARM_READING, "1010000,I0,10000,1.00000,0.00000,"
+                                       "0.00000,0.00000,0.00,0.00,2.50"),
+                      fm.encode_modarm(fm.MODARM_READING, "1010000,T0,0,60.000,-115.800,"
+                                       "0.000,0.000")]
+    # the same sample is not reported twice; the next tick is
+    board.tick(1.004)
+    assert board.pushed() == []
+    board.tick(1.016)     # no command since: 2 ms ahead of the plant's own half tick
+    assert plant.steps[-1] == (pytest.approx(1.018), True)
+    assert [p[:3] for p in board.pushed()] == [b"\xE0\x00\x04", b"\xF0\x0D\x52", b"\xF0\x0D\x52"]
+    # a vent: duty 0 and LOW reach the plant
+    _replies(board, fm.encode_digital_port(0, 0) + fm.encode_pwm(9, 0), 1.02)
+    assert plant.commands[-1][1] == {4: 0.0, 9: 0.0} and board.outputs() == {4: 0, 9: 0}
+
+
+def test_plain_board_ignores_modarm_sysex_and_reports_zero_counts():
+    board = FirmataBoard()
+    assert _replies(board, fm.encode_modarm(fm.MODARM_QUERY), 0.0) == []   # StandardFirmata
+    _replies(board, fm.encode_sampling_interval(20) + fm.encode_report_analog(2, True), 0.0)
+    board.tick(0.0)
+    assert board.pushed() == [b"\xE2\x00\x00"]
+    board.tick(0.01)
+    assert board.pushed() == []                         # 20 ms interval
+    board.tick(0.0201)
+    assert board.pushed() == [b"\xE2\x00\x00"]
+    # a PWM mode on a pin without PWM is ignored, as StandardFirmata does
+    _replies(board, fm.encode_set_pin_mode(2, fm.MODE_PWM), 0.0)
+    assert 2 not in board.modes
+
+
+# --------------------------------------------------------------------------- the link
+def test_plain_standard_firmata_has_analog_inputs_only():
+    with DeviceEmulator("firmata") as emu:
+        sink = ListSink()
+        backend = SerialBackend(emu.path, protocol="firmata")
+        backend.open((ValveSpec("V3", ("lift.contract",), 4, 0.4),), SUPPLY, sink)
+        link = backend.link
+        assert link.inputs() == ("A0", "A1", "A2", "A3", "A4", "A5")
+        assert sink.bytes("tx").endswith(QUERIES)
+        assert link.describe() == {
+            "firmata_version": "2.5", "firmware": "StandardFirmata.ino 2.5",
+            "analog_pins": {f"A{i}": 14 + i for i in range(6)},
+            "pwm_pins": [3, 5, 6, 9, 10, 11], "modarm_inputs": [], "modarm_sysex": False}
+        before = len(sink.bytes("tx"))
+        link.start_sensing(("A0", "A2"))
+        assert sink.bytes("tx")[before:] == bytes.fromhex("f0 7a 0a 00 f7 c0 01 c2 01")
+        deadline, got = time.monotonic() + 2.0, []
+        while len(got) < 3 and time.monotonic() < deadline:
+            got += link.readings()
+            time.sleep(0.005)
+        assert {r.input for r in got} == {"A0", "A2"}
+        assert all(r.values == (0.0,) and r.device_s is None and r.reply_s is None for r in got)
+        backend.close()
+        settle(emu, sink)
+        assert emu.received.endswith(bytes.fromhex("90 00 00 f9 c0 00 c2 00"))  # reports off
+        assert emu.device.reporting == set()
+
+
+def test_a_run_needing_the_imu_is_refused_before_any_valve_on_standard_firmata():
+    valves = (ValveSpec("V3", ("lift.contract",), 4, 0.4),)
+    with DeviceEmulator("firmata") as emu:
+        backend = SerialBackend(emu.path, protocol="firmata")
+        backend.sense({"I0": "tip_imu", "A0": "p1"})
+        with pytest.raises(ConfigError) as err:
+            backend.open(valves, SUPPLY, ListSink())
+        assert str(err.value) == (
+            f"sensor 'tip_imu' needs input I0, which the controller on {emu.path} does not "
+            "have (the controller reports A0, A1, A2, A3, A4, A5)")
+        time.sleep(0.05)
+        assert not any(any(e.outputs.values()) for e in emu.timeline)   # never energised
+        assert emu.device.reporting == set()
+
+
+PWM_VALVES = (ValveSpec("V1", ("torsion_1.twist+",), 9, 0.4, proportional=True),
+              ValveSpec("V3", ("lift.contract",), 4, 0.4))
+
+
+def test_a_proportional_valve_is_a_pwm_pin():
+    with DeviceEmulator("firmata") as emu:
+        sink = ListSink()
+        backend = SerialBackend(emu.path, protocol="firmata", readback_s=None)
+        backend.open(PWM_VALVES, SUPPLY, sink)
+        backend.apply(0.0, {"V1": ValveCommand(True, 0.2), "V3": ValveCommand(True, SUPPLY)})
+        settle(emu, sink)
+        assert emu.device.duties[9] == 128 and emu.outputs() == {4: 1, 9: 1}
+        with pytest.raises(ConfigError, match=r"V1: set-point 0.45 MPa exceeds its limit 0.4"):
+            backend.apply(0.1, {"V1": ValveCommand(True, 0.45)})
+        backend.apply(0.2, {"V1": ValveCommand(True, 0.4)})
+        backend.close()
+        settle(emu, sink)
+        assert emu.received == (
+            b"\xF9" + QUERIES
+            + bytes.fromhex("f4 04 01  f4 09 03  90 00 00  e9 00 00")   # OUTPUT, PWM, vent
+            + bytes.fromhex("e9 00 01  90 10 00")     # V1 0.2 MPa: duty 128; V3 on (pin 4)
+            + bytes.fromhex("e9 7f 01")               # V1 0.4 MPa: duty 255
+            + bytes.fromhex("90 00 00  e9 00 00  f9"))  # vent, confirmed
+        assert emu.vented() and emu.device.duties[9] == 0
+    assert "V1 0.2 MPa (duty 128)" in [n for _, k, _, n in sink.io_events if k == "tx"]
+
+
+def test_full_scale_option_sets_the_duty():
+    link = FirmataLink(pwm_full_scale_mpa=0.5)
+    link._full_scale = 0.5
+    assert [link.duty(p) for p in (0.0, 0.1, 0.25, 0.4)] == [0, 51, 128, 204]
+
+
+@pytest.mark.parametrize("valves, options, message, field", [
+    ((ValveSpec("V1", (), 2, 0.4, True),), {},
+     "valve V1 is proportional but pin 2 has no PWM output on an Uno or a Nano (PWM pins: 3, 5, "
+     "6, 9, 10, 11); on its other pins Firmata drives on/off valves only", "valves.V1.channel"),
+    ((ValveSpec("V1", (), 14, 0.4, True),), {"pins": 70},
+     "valve V1 is proportional but pin 14 has no PWM output on a Mega 2560 (PWM pins: 2, 3, 4, "
+     "5, 6, 7, 8, 9, 10, 11, 12, 13, 44, 45, 46); on its other pins Firmata drives on/off "
+     "valves only", "valves.V1.channel"),
+    ((ValveSpec("V1", (), 9, 0.4, True),), {"pwm_full_scale_mpa": 0.3},
+     "valve V1: its limit 0.4 MPa is above the PWM full scale 0.3 MPa (pwm_full_scale_mpa, "
+     "default the supply): a set-point above it cannot be sent", "valves.V1.limit_mpa"),
+])
+def test_valves_firmata_cannot_drive_are_refused_before_the_port(valves, options, message,
+                                                                  field):
+    backend = SerialBackend("/dev/nonexistent-modarm", protocol="firmata", **options)
+    with pytest.raises(ConfigError) as err:   # not the HardwareError of opening the port
+        backend.open(valves, SUPPLY, ListSink())
+    assert err.value.detail == message and err.value.field == field
+
+
+def test_a_board_without_pwm_on_the_pin_is_refused_at_open():
+    """A board modarm does not know by its size: its capability response decides."""
+    with DeviceEmulator("firmata", channels=30) as emu:
+        sink = ListSink()
+        backend = SerialBackend(emu.path, protocol="firmata", pins=30)
+        with pytest.raises(ConfigError) as err:
+            backend.open((ValveSpec("V1", (), 9, 0.4, True),), SUPPLY, sink)
+        assert err.value.detail == ("valve V1 is proportional but pin 9 has no PWM output on "
+                                    "this board (it reports PWM on no pin); on its other pins "
+                                    "Firmata drives on/off valves only")
+        assert not any(any(e.outputs.values()) for e in emu.timeline)
+
+
+def test_modarm_readings_carry_the_board_clock_unwrapped():
+    link = FirmataLink()
+    link._modarm_on = ("I0",)
+
+    class Port:
+        port, baudrate = "test", 57600
+
+        def __init__(self, data):
+            self.data = data
+
+        @property
+        def in_waiting(self):
+            return len(self.data)
+
+        def read(self, n=1):
+            out, self.data = self.data[:n], self.data[n:]
+            return out
+
+    q = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    data = b"".join(fm.encode_modarm(fm.MODARM_READING, fm.reading_text(t, "I0", 10000, q))
+                    for t in (4294960000, 3000))     # micros() wrapped in between
+    link._port, link._io = Port(data), lambda *a: None
+    a, b = link.readings()
+    assert a.input == b.input == "I0" and a.values == q
+    assert a.reply_s == pytest.approx(4294.960000) and a.device_s == pytest.approx(4294.95)
+    assert b.reply_s == pytest.approx(4294.967296 + 0.003) and b.sent_s is None
+    link._port = Port(fm.encode_modarm(fm.MODARM_READING, "12,I0,5,1.0"))
+    with pytest.raises(HardwareError, match="board sent a malformed modarm reading "
+                                            "'12,I0,5,1.0': input I0 needs its age and 7 values"):
+        link.readings()
