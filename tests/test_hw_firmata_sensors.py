@@ -96,7 +96,7 @@ def test_modarm_sysex_both_ways():
     """0x0D, then an ASCII kind letter and ASCII text: 7-bit safe without any packing."""
     assert fm.encode_modarm(fm.MODARM_QUERY) == b"\xF0\x0D\x51\xF7"                  # "Q"
     assert fm.encode_modarm(fm.MODARM_INPUTS, "I0,T0") == b"\xF0\x0D\x49I0,T0\xF7"   # "I"
-    assert fm.encode_modarm(fm.MODARM_START, "I0,T0") == b"\xF0\x0D\x53I0,T0\xF7"    # "S"
+    assert fm.encode_modarm(fm.MODARM_GET, "I0,T0") == b"\xF0\x0D\x47I0,T0\xF7"      # "G"
     values = (0.86603, 0.0, 0.0, 0.5, 1.25, -0.5, 12.5)
     text = fm.reading_text(4294967295, "I0", 10000, values)
     # the same numbers and formats as the line protocol's SENSE reply
@@ -170,8 +170,7 @@ def test_board_with_a_plant_answers_modarm_and_reports_from_it():
     assert _replies(board, b"\xF9", 1.0) == [b"\xF9\x02\x05"] and plant.epoch == 1.0
     assert _replies(board, fm.encode_modarm(fm.MODARM_QUERY), 1.0) == [b"\xF0\x0D\x49I0,T0\xF7"]
     _replies(board, fm.encode_set_pin_mode(4) + fm.encode_set_pin_mode(9, fm.MODE_PWM)
-             + fm.encode_sampling_interval(10) + fm.encode_report_analog(0, True)
-             + fm.encode_modarm(fm.MODARM_START, "I0,T0"), 1.0)
+             + fm.encode_sampling_interval(10) + fm.encode_report_analog(0, True), 1.0)
     # nothing energised yet: the arm rests, no tick, no report
     assert board.tick(1.001) is None and plant.steps == [] and board.pushed() == []
     # pin 4 HIGH is its valve at the supply; PWM pin 9 at duty 51 is 51/255 of it: 80 kPa
@@ -181,22 +180,22 @@ def test_board_with_a_plant_answers_modarm_and_reports_from_it():
     board.tick(1.003)
     # the host's command came: the next tick is computed at once (asked, half a tick ahead)
     assert plant.steps == [(pytest.approx(1.003 + 0.005, abs=1e-6), True)]
-    pushed = board.pushed()
-    # stamped with the sample's time (the plant's tick at 1.01 s: micros() 1010000), the
-    # IMU's reading measured a tick before it
-    assert pushed == [b"\xE0\x00\x04",          # A0 = 512 counts
-                      fm.encode_modarm(fm.MODARM_READING, "1010000,I0,10000,1.00000,0.00000,"
-                                       "0.00000,0.00000,0.00,0.00,2.50"),
-                      fm.encode_modarm(fm.MODARM_READING, "1010000,T0,0,60.000,-115.800,"
-                                       "0.000,0.000")]
-    # the same sample is not reported twice; the next tick is
+    assert board.pushed() == [b"\xE0\x00\x04"]          # A0 = 512 counts
     board.tick(1.004)
-    assert board.pushed() == []
+    assert board.pushed() == []                          # the same sample: not again
     board.tick(1.016)     # no command since: 2 ms ahead of the plant's own half tick
     assert plant.steps[-1] == (pytest.approx(1.018), True)
-    assert [p[:3] for p in board.pushed()] == [b"\xE0\x00\x04", b"\xF0\x0D\x52", b"\xF0\x0D\x52"]
+    assert board.pushed() == [b"\xE0\x00\x04"]
+    # G: the newest IMU and truth, at once, stamped with the board's micros() now; the
+    # IMU measured 10 ms before the tick at 1.02 s, the truth at it
+    replies = _replies(board, fm.encode_modarm(fm.MODARM_GET, "I0,T0,L0"), 1.0215)
+    assert plant.steps[-1] == (1.0215, True)          # the tick that is due, first
+    assert replies == [
+        fm.encode_modarm(fm.MODARM_READING,
+                         "1021500,I0,11500,1.00000,0.00000,0.00000,0.00000,0.00,0.00,2.50"),
+        fm.encode_modarm(fm.MODARM_READING, "1021500,T0,1500,60.000,-115.800,0.000,0.000")]
     # a vent: duty 0 and LOW reach the plant
-    _replies(board, fm.encode_digital_port(0, 0) + fm.encode_pwm(9, 0), 1.02)
+    _replies(board, fm.encode_digital_port(0, 0) + fm.encode_pwm(9, 0), 1.03)
     assert plant.commands[-1][1] == {4: 0.0, 9: 0.0} and board.outputs() == {4: 0, 9: 0}
 
 
@@ -327,6 +326,7 @@ def test_a_board_without_pwm_on_the_pin_is_refused_at_open():
 def test_modarm_readings_carry_the_board_clock_unwrapped():
     link = FirmataLink()
     link._modarm_on = ("I0",)
+    link._get_sent = 12.5
 
     class Port:
         port, baudrate = "test", 57600
@@ -349,8 +349,132 @@ def test_modarm_readings_carry_the_board_clock_unwrapped():
     a, b = link.readings()
     assert a.input == b.input == "I0" and a.values == q
     assert a.reply_s == pytest.approx(4294.960000) and a.device_s == pytest.approx(4294.95)
-    assert b.reply_s == pytest.approx(4294.967296 + 0.003) and b.sent_s is None
+    assert b.reply_s == pytest.approx(4294.967296 + 0.003) and b.sent_s == 12.5
     link._port = Port(fm.encode_modarm(fm.MODARM_READING, "12,I0,5,1.0"))
     with pytest.raises(HardwareError, match="board sent a malformed modarm reading "
                                             "'12,I0,5,1.0': input I0 needs its age and 7 values"):
         link.readings()
+
+
+# --------------------------------------------------------------------------- closed loop
+MODARM = [sys.executable, "-m", "modarm"]
+
+
+def _priority() -> None:
+    """A real-time run and its emulated plant on a machine shared with other work get the
+    priority an operator would give them (``chrt -f 10``, docs/hardware.md); without the
+    right to, ``nice``, and without that the normal priority."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (OSError, AttributeError):
+        try:
+            os.nice(-10)
+        except OSError:
+            pass
+
+
+def firmata_arm(folder: Path) -> Path:
+    """arms/cap_opener_sensed.yaml on a StandardFirmata board: the proportional V1 and V2
+    on PWM pins 9 and 10 (an Uno's pins 2 and 3 have no PWM)."""
+    text = (ROOT / "arms" / "cap_opener_sensed.yaml").read_text()
+    for old, new in (("channel: 2, limit_mpa: 0.4, proportional", "channel: 9, limit_mpa: 0.4, "
+                      "proportional"),
+                     ("channel: 3, limit_mpa: 0.4, proportional", "channel: 10, limit_mpa: 0.4, "
+                      "proportional"),
+                     ("protocol: modarm", "protocol: firmata"), ("baud: 115200", "baud: 57600")):
+        assert old in text
+        text = text.replace(old, new)
+    path = folder / "cap_opener_sensed_firmata.yaml"
+    path.write_text(text)
+    return path
+
+
+class HilRun:
+    """``modarm emulate --protocol firmata --plant ARM`` and ``modarm run ARM SEQ`` on its
+    pty, each a process of its own (as an operator runs them)."""
+
+    def __init__(self, folder: Path, arm: Path, seq: Path):
+        self.log = folder / f"{seq.stem}.json"
+        self.emu = subprocess.Popen([*MODARM, "emulate", "--protocol", "firmata", "--plant",
+                                     str(arm), "--plant-sequence", str(seq)],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    preexec_fn=_priority)
+        self.arm, self.seq, self.run = arm, seq, None
+
+    def start(self) -> None:
+        port = self.emu.stdout.readline().strip()     # printed once the plant is built
+        assert port.startswith("/dev/"), self.emu.stderr.read()
+        self.run = subprocess.Popen([*MODARM, "run", str(self.arm), str(self.seq), "--backend",
+                                     "serial", "--port", port, "--json", str(self.log),
+                                     "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True, env=dict(os.environ, CI="true"),
+                                    preexec_fn=_priority)
+
+    def finish(self) -> dict:
+        try:
+            out, err = self.run.communicate(timeout=120)
+            assert self.run.returncode == 0, err
+        finally:
+            self.emu.terminate()
+            self.emu.communicate(timeout=20)
+        return json.loads(self.log.read_text())
+
+
+_REFERENCE = """
+import sys, modarm
+arm = sys.argv[1]
+for seq, out in zip(sys.argv[2::2], sys.argv[3::2]):
+    modarm.run_sequence(modarm.load_sequence(seq, arm=arm), modarm.RunOptions(json_path=out))
+"""
+
+
+def in_process(arm: Path, seqs: list[Path], folder: Path) -> tuple[subprocess.Popen, list[Path]]:
+    """The in-process (simulated, fast) runs of ``seqs``, in a process at the lowest
+    priority: it takes what the real-time runs leave of the machine."""
+    outs = [folder / f"{seq.stem}.inproc.json" for seq in seqs]
+    args = [str(a) for pair in zip(seqs, outs) for a in pair]
+    proc = subprocess.Popen([sys.executable, "-c", _REFERENCE, str(arm), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: os.nice(19))
+    return proc, outs
+
+
+def test_hold_and_track_twist_over_firmata_match_the_in_process_run(tmp_path):
+    """The must-show: both closed-loop sequences over the emulator's pty, the plant behind
+    a StandardFirmata board with modarm's sysex (IMU, truth) and pressure transducers on
+    A0 and A1: tip rotation within 2 deg of the in-process run at every control sample
+    after the first second, compared at the plant's time (the truth's own time, a zero-order
+    hold of the in-process samples), and the same error bounds."""
+    arm = firmata_arm(tmp_path)
+    seqs = [ROOT / "sequences" / "hold_twist.yaml", ROOT / "sequences" / "track_twist.yaml"]
+    reference, ref_paths = in_process(arm, seqs, tmp_path)
+    hils = []
+    for seq in seqs:      # one at a time: two real-time runs would compete for the cores
+        run = HilRun(tmp_path, arm, seq)
+        run.start()
+        hils.append(run.finish())
+    _, err = reference.communicate(timeout=300)
+    assert reference.returncode == 0, err
+    for seq, hil, ref_path in zip(seqs, hils, ref_paths):
+        ref = json.loads(ref_path.read_text())
+        s = hil["signals"]
+        t, truth_t = np.array(s["t_s"]), np.array(s["truth_t_s"])
+        rot = np.array(s["truth"])
+        for name in ("truth", "sensed", "estimate"):     # the log holds all three
+            assert np.isfinite(np.array(s[name])[t >= 1.0]).all(), name
+        ta, ya = np.array(ref["signals"]["t_s"]), np.array(ref["signals"]["truth"])
+        after = t >= 1.0
+        assert after.sum() > 0.95 * 100 * (t[-1] - 1.0)      # every control sample
+        held = np.searchsorted(ta, truth_t[after] + 1e-9, side="right") - 1
+        diff = np.abs(rot[after] - ya[held])
+        assert diff.max() < 2.0, (seq.name, diff.max(), t[after][np.argmax(diff)])
+        for a, b in zip(hil["control"], ref["control"]):
+            assert a["step"] == b["step"] and a["error_of"] == b["error_of"] == "truth"
+            assert a["rms_error"] == pytest.approx(b["rms_error"], rel=0.1, abs=0.2), seq.name
+            assert a["max_error"] == pytest.approx(b["max_error"], rel=0.1, abs=0.5), seq.name
+            # the IMU and both transducers came over Firmata, none dropped as late
+            assert a["readings"]["dropped_late"] == {"tip_imu": 0, "p1": 0, "p2": 0}
+        io = bytes.fromhex("".join(e["hex"] for e in hil["io"] if e["dir"] == "tx"))
+        assert bytes.fromhex("f4 09 03 f4 0a 03") in io          # V1, V2: PWM pins
+        assert bytes.fromhex("f0 7a 0a 00 f7 c0 01 c1 01") in io  # 10 ms, A0 and A1 on
+        assert b"\xF0\x0D\x47I0,T0\xF7" in io                     # the IMU and the truth

@@ -29,12 +29,16 @@ inputs StandardFirmata has no message for (an IMU, a length, an emulated plant's
 
     inputs query         F0 0D 51 F7              ("Q") host -> board
     inputs report        F0 0D 49 <"I0,T0"> F7    ("I") board -> host: its extra inputs
-    start reporting      F0 0D 53 <"I0,T0"> F7    ("S") host -> board: push these (none: stop)
-    reading              F0 0D 52 <"t_us,input,age_us,values..."> F7   ("R") board -> host
+    get readings         F0 0D 47 <"I0,T0"> F7    ("G") host -> board: the newest of these
+    reading              F0 0D 52 <"t_us,input,age_us,values..."> F7   ("R") board -> host,
+                                                  one per input asked, at once
 
 The text of a reading is one input of the modarm line protocol's ``SENSE`` reply
-(``lineproto.SenseReply``: the board's ``micros()`` when it sent it, the input, how long
-before that it was measured, its values with the same decimals).
+(``lineproto.SenseReply``: the board's ``micros()`` when it answered, the input, how long
+before that it was measured, its values with the same decimals).  The readings are
+asked for, not pushed, so that each answer times the board's clock from both sides (the
+request's and the reply's host times, as ``SENSE`` does); the analog channels are pushed
+(``REPORT_ANALOG``), StandardFirmata's way, and carry no time.
 """
 from __future__ import annotations
 
@@ -67,7 +71,7 @@ MODE_PWM = 0x03
 #: it; 0x0D is otherwise an arbitrary pick in that range.
 MODARM_SYSEX = 0x0D
 #: its kinds (the first payload byte, an ASCII letter)
-MODARM_QUERY, MODARM_INPUTS, MODARM_START, MODARM_READING = b"Q", b"I", b"S", b"R"
+MODARM_QUERY, MODARM_INPUTS, MODARM_GET, MODARM_READING = b"Q", b"I", b"G", b"R"
 
 #: a pin's entry in the analog mapping response when it is not an analog input
 NOT_ANALOG = 0x7F
@@ -374,7 +378,7 @@ def encode_analog_mapping_response(channels) -> bytes:
 
 def encode_modarm(kind: bytes, text: str = "") -> bytes:
     """``F0 0D <kind> <text> F7`` (text 7-bit ASCII, no control bytes)."""
-    if kind not in (MODARM_QUERY, MODARM_INPUTS, MODARM_START, MODARM_READING):
+    if kind not in (MODARM_QUERY, MODARM_INPUTS, MODARM_GET, MODARM_READING):
         raise ValueError(f"not a modarm sysex kind: {kind!r}")
     data = text.encode("ascii", "replace")
     if not text.isascii() or any(not 0x20 <= b < 0x7F for b in data):
@@ -579,7 +583,7 @@ class FirmataParser:
             value = sum(b << (7 * k) for k, b in enumerate(payload[1:]))
             return ExtendedAnalog(payload[0], value)
         if command == MODARM_SYSEX and payload[:1] in (MODARM_QUERY, MODARM_INPUTS,
-                                                       MODARM_START, MODARM_READING):
+                                                       MODARM_GET, MODARM_READING):
             return ModarmSysex(bytes(payload[:1]), payload[1:].decode("ascii", "replace"))
         return Sysex(command, payload)
 

@@ -17,11 +17,13 @@ IMU, a length, the truth ``T0``), pushed as readings with its ``micros()``.  Wit
 plant it is a plain StandardFirmata: its analog channels read 0 and it ignores modarm's
 sysex, as StandardFirmata ignores every sysex it does not know.
 
-The board samples on the plant's ticks: a tick's readings are pushed as soon as the tick
-is computed (half a tick before its time, after the valve commands sent until then), at
-most once per sampling interval, so that a host ticking on the same grid has them at its
-tick as an in-process run has its sensors'.  A reading that the plant did not renew since
-the last report (a silent sensor) is not pushed again.
+The board samples its analog channels on the plant's ticks: a tick's counts are pushed as
+soon as the tick is computed (once the host's valve commands for it have come, or a little
+before half a tick ahead of its time), at most once per sampling interval, so that a host
+ticking on the same grid has them at its tick as an in-process run has its sensors'.  A
+reading that the plant did not renew since the last report (a silent sensor) is not
+pushed again.  Its modarm inputs answer the host's ``G`` at once, as the modarm
+controller answers ``SENSE`` (the tick that is due is computed first).
 """
 from __future__ import annotations
 
@@ -66,13 +68,13 @@ class FirmataBoard(Device):
         self.analog_pins = analog                    # channel -> pin
         self.reporting: set[int] = set()             # analog channels pushed
         self.sampling_s = DEFAULT_SAMPLING_MS / 1000
-        self.modarm_reporting: tuple[str, ...] = ()  # modarm inputs pushed
         self._parser = fm.FirmataParser(from_host=True)
         self._pushed: list[bytes] = []
         self._next_sample: float | None = None       # without a plant: own clock
         self._sampled: float | None = None           # plant time of the last report
         self._reported: dict[str, float] = {}        # input -> measured time last pushed
         self._moved = False                          # a valve was energised this session
+        self._asked = False                          # the host asked for modarm readings
         self._commanded = False                      # the host wrote since the last tick
 
     # ------------------------------------------------------------------ state
@@ -181,10 +183,10 @@ class FirmataBoard(Device):
                     name, args = "MODARM_QUERY", ()
                     replies.append(fm.encode_modarm(fm.MODARM_INPUTS,
                                                     ",".join(self.modarm_inputs())))
-                elif msg.kind == fm.MODARM_START:
+                elif msg.kind == fm.MODARM_GET:
                     wanted = tuple(t for t in msg.text.split(",") if t)
-                    name, args = "MODARM_START", wanted
-                    self.modarm_reporting = tuple(t for t in wanted if t in self.modarm_inputs())
+                    name, args = "MODARM_GET", wanted
+                    replies += self._get(wanted, now)
                 else:
                     name, args = "MODARM_" + msg.kind.decode(), (msg.text,)
             else:   # StandardFirmata ignores a sysex it does not know (modarm's too)
@@ -210,7 +212,7 @@ class FirmataBoard(Device):
     def tick(self, now: float) -> str | None:
         """Step the plant; queue the reports that are due (:meth:`pushed`).  No
         watchdog: a silent host leaves the pins as they are."""
-        reporting = bool(self.reporting or self.modarm_reporting)
+        reporting = bool(self.reporting) or self._asked
         if self.plant is None:
             if not self.reporting:
                 self._next_sample = None
@@ -247,9 +249,6 @@ class FirmataBoard(Device):
         if self._sampled is not None and newest < self._sampled + self.sampling_s - 1e-6:
             return
         self._sampled = newest
-        # stamped with the sample's time (the plant's tick), which may be a few ms ahead:
-        # the tick was computed once the commands it depends on had come
-        t_us = self.clock_us(newest)
         for ch in sorted(self.reporting):
             name = f"A{ch}"
             reading = latest.get(name)
@@ -261,14 +260,26 @@ class FirmataBoard(Device):
             self._reported[name] = reading[0]
             self._pushed.append(fm.encode_analog_message(ch, int(min(max(round(counts), 0),
                                                                      fm.MAX_14BIT))))
-        for name in self.modarm_reporting:
-            reading = latest.get(name)
-            if reading is None or reading[0] == self._reported.get(name):
-                continue
-            self._reported[name] = reading[0]
-            age_us = max(0, int(round((newest - reading[0]) * 1e6)))
-            self._pushed.append(fm.encode_modarm(fm.MODARM_READING,
-                                                 fm.reading_text(t_us, name, age_us, reading[1])))
+
+    def _get(self, wanted: tuple[str, ...], now: float) -> list[bytes]:
+        """The answer to ``G``: the newest reading of each input asked that the board has
+        (a silent sensor's reading ages), stamped with the board's clock now."""
+        self._asked = True
+        if self.epoch is None:
+            return []
+        if self._moved:     # the tick that is due first (the arm rests before)
+            self.plant.step(now, self.setpoints_kpa(), asked=True)
+        latest = self.plant.latest(now)
+        t_us = self.clock_us(now)
+        out = []
+        have = self.modarm_inputs()
+        for name in wanted:
+            reading = latest.get(name) if name in have else None
+            if reading is not None:
+                age_us = max(0, int(round((now - reading[0]) * 1e6)))
+                out.append(fm.encode_modarm(fm.MODARM_READING,
+                                            fm.reading_text(t_us, name, age_us, reading[1])))
+        return out
 
     def pushed(self) -> list[bytes]:
         out, self._pushed = self._pushed, []
@@ -276,7 +287,7 @@ class FirmataBoard(Device):
 
     def start_session(self, now: float) -> None:
         super().start_session(now)
-        self._sampled, self._reported, self._moved = None, {}, False
+        self._sampled, self._reported, self._moved, self._asked = None, {}, False, False
 
 
 __all__ = ["FirmataBoard", "FIRMATA_VERSION", "FIRMATA_FIRMWARE"]

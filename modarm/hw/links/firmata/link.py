@@ -8,7 +8,7 @@ Sensors: the board's analog channels (``A0`` ... from its capability and analog-
 responses) are pressure transducers, pushed as counts once ``REPORT_ANALOG`` is on (the
 arm file's calibration turns them into MPa on the host); a board that answers modarm's
 sysex (:data:`~modarm.hw.links.firmata.codec.MODARM_SYSEX`) adds its other inputs (an
-IMU, a length), pushed with its ``micros()``.  StandardFirmata itself has only the
+IMU, a length), asked for every tick and answered with its ``micros()``.  StandardFirmata itself has only the
 analog channels.
 """
 from __future__ import annotations
@@ -27,6 +27,10 @@ from modarm.plan import EPS_MPA, ValveSpec
 
 #: a query sent while the bootloader runs is lost: ask again this often, s
 _REASK_S = 0.5
+#: how long a tick waits for the answer to its ``G`` (a later answer is taken at the next
+#: tick, its readings then older), s; an answer missing this long is asked again
+_GET_WAIT_S = 0.004
+_GET_AGAIN_S = 0.1
 
 
 class FirmataLink(Link):
@@ -111,7 +115,9 @@ class FirmataLink(Link):
         self._board: dict | None = None         # the answers to _query_board
         self._version: tuple[int, int] | None = None
         self._analog_on: set[int] = set()       # analog channels reported
-        self._modarm_on: tuple[str, ...] = ()   # modarm inputs reported
+        self._modarm_on: tuple[str, ...] = ()   # modarm inputs read
+        self._awaiting: set[str] = set()        # ... not yet in the answer to the last G
+        self._get_sent = 0.0
         self._readings: list[DeviceReading] = []
         self._wraps, self._last_us = 0, None
 
@@ -215,9 +221,17 @@ class FirmataLink(Link):
             self._write_ports(sorted(changed), note)
 
     def poll(self, read_pressures: bool) -> None:
-        # Only reports come unasked (once sensing is on); anything else is logged, not
-        # acted on.  No pressure readback: the transducers are sensors (readings()).
+        """Take in what arrived (the analog reports; anything else is logged, not acted
+        on) and, with modarm inputs to read, ask for their newest readings (``G``) unless
+        the last ask is still unanswered.  No pressure readback: the transducers are
+        sensors (:meth:`readings`)."""
         self._take_in()
+        if self._modarm_on and (not self._awaiting
+                                or time.monotonic() - self._get_sent > _GET_AGAIN_S):
+            self._get_sent = time.monotonic()
+            self._awaiting = set(self._modarm_on)
+            self._write(fm.encode_modarm(fm.MODARM_GET, ",".join(self._modarm_on)),
+                        "get readings")
         return None
 
     def _take_in(self) -> None:
@@ -242,7 +256,8 @@ class FirmataLink(Link):
                 if name in self._modarm_on:
                     reply_s = self._unwrap(t_us)
                     self._readings.append(DeviceReading(name, values, reply_s - age_us * 1e-6,
-                                                        received, None, reply_s))
+                                                        received, self._get_sent, reply_s))
+                    self._awaiting.discard(name)
 
     def _unwrap(self, t_us: int) -> float:
         """The board's ``micros()`` (which wraps at 2**32), unwrapped, s."""
@@ -278,8 +293,8 @@ class FirmataLink(Link):
     def start_sensing(self, inputs, rate_hz: float | None = None) -> None:
         """Turn on the board's reports of ``inputs`` (each in :meth:`inputs`):
         ``SAMPLING_INTERVAL`` (from ``rate_hz``, the fastest sensor's rate, when given;
-        else ``sampling_interval_ms``), ``REPORT_ANALOG`` per analog channel, and modarm's
-        start sysex for the others.
+        else ``sampling_interval_ms``) and ``REPORT_ANALOG`` per analog channel; the
+        others are asked for every tick (modarm's ``G``, :meth:`poll`).
 
         Raises
         ------
@@ -299,16 +314,19 @@ class FirmataLink(Link):
                              if rate_hz else self.sampling_interval_ms)
         data = fm.encode_sampling_interval(self._interval_ms)
         data += b"".join(fm.encode_report_analog(ch, True) for ch in analog)
-        if others:
-            data += fm.encode_modarm(fm.MODARM_START, ",".join(others))
-        self._analog_on, self._modarm_on = set(analog), others
+        self._analog_on, self._modarm_on, self._awaiting = set(analog), others, set()
         self._write(data, f"report {', '.join(inputs)} every {self._interval_ms} ms")
 
     def readings(self) -> list:
-        """The reports that arrived since the last call (:class:`~modarm.hw.sensing.
-        DeviceReading`), without waiting: an analog channel's counts with no board time
-        (Firmata's analog messages carry none), a modarm reading with the board's."""
+        """The readings that arrived since the last call (:class:`~modarm.hw.sensing.
+        DeviceReading`): an analog channel's counts with no board time (Firmata's analog
+        messages carry none), a modarm reading with the board's and its request's host
+        time; waits up to a few ms for this tick's answer to ``G``."""
         self._take_in()
+        deadline = self._get_sent + _GET_WAIT_S
+        while self._awaiting and time.monotonic() < deadline:
+            time.sleep(0.0002)
+            self._take_in()
         out, self._readings = self._readings, []
         return out
 
@@ -384,15 +402,13 @@ class FirmataLink(Link):
 
     def close(self) -> None:
         """Stop the board's reports (best effort) and forget the port."""
-        if self._port is not None and (self._analog_on or self._modarm_on):
+        if self._port is not None and self._analog_on:
             try:
                 data = b"".join(fm.encode_report_analog(ch, False) for ch in sorted(self._analog_on))
-                if self._modarm_on:
-                    data += fm.encode_modarm(fm.MODARM_START, "")
                 self._write(data, "stop reporting")
             except Exception:  # noqa: BLE001 - close must not raise
                 pass
-        self._analog_on, self._modarm_on = set(), ()
+        self._analog_on, self._modarm_on, self._awaiting = set(), (), set()
         self._port = None
 
     # -- bytes
