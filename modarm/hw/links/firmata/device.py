@@ -27,6 +27,7 @@ controller answers ``SENSE`` (the tick that is due is computed first).
 """
 from __future__ import annotations
 
+import gc
 from typing import Iterator
 
 from modarm.hw.device import Device, DeviceEvent
@@ -286,6 +287,12 @@ class FirmataBoard(Device):
         return out
 
     def start_session(self, now: float) -> None:
+        if self.plant is not None:
+            # The plant's model is a few hundred thousand objects that live as long as
+            # the process: out of the cyclic collector's full passes, which otherwise
+            # stall the board for tens of ms in the middle of a real-time run.
+            gc.collect()
+            gc.freeze()
         super().start_session(now)
         self._sampled, self._reported, self._moved, self._asked = None, {}, False, False
 
