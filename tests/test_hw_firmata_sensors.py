@@ -478,3 +478,192 @@ def test_hold_and_track_twist_over_firmata_match_the_in_process_run(tmp_path):
         assert bytes.fromhex("f4 09 03 f4 0a 03") in io          # V1, V2: PWM pins
         assert bytes.fromhex("f0 7a 0a 00 f7 c0 01 c1 01") in io  # 10 ms, A0 and A1 on
         assert b"\xF0\x0D\x47I0,T0\xF7" in io                     # the IMU and the truth
+
+
+# --------------------------------------------------------------------------- the sketch
+SKETCH = ROOT / "docs" / "examples" / "modarm_controller" / "modarm_controller.ino"
+ARDUINO_H = r'''// A PC stand-in for the Arduino core: what modarm_controller.ino uses, nothing more.
+#pragma once
+#include <cctype>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <string>
+using std::isfinite;
+#define HIGH 1
+#define LOW 0
+#define OUTPUT 1
+enum { A0 = 14, A1, A2, A3, A4, A5 };
+unsigned long millis();
+unsigned long micros();
+void pinMode(uint8_t pin, uint8_t mode);
+void digitalWrite(uint8_t pin, uint8_t level);
+void analogWrite(uint8_t pin, int duty);
+int analogRead(uint8_t pin);
+struct SerialPort {
+  std::string in;
+  void begin(long) {}
+  int available() { return (int)in.size(); }
+  int read() { if (in.empty()) return -1; int c = (unsigned char)in[0]; in.erase(0, 1); return c; }
+  size_t write(uint8_t c) { std::fputc(c, stdout); return 1; }
+  size_t write(const uint8_t *p, size_t n) { std::fwrite(p, 1, n, stdout); return n; }
+};
+extern SerialPort Serial;
+#define MODARM_HOST_TEST 1
+extern const bool HAS_IMU;
+bool readImu(float q[4], float rate_dps[3], unsigned long *measured_us);
+'''
+DRIVER = r'''// Drives the sketch from stdin: "t <us>" sets the clock, "s <frame>" sends a line,
+// "a <pin> <counts>" sets an analog pin, "q w x y z rx ry rz <us>" is the IMU's next
+// sample, "l" runs loop() once, "p" prints the valve pins.
+#include "Arduino.h"
+#include <iostream>
+#include <map>
+#include <sstream>
+void setup();
+void loop();
+SerialPort Serial;
+static unsigned long now_us = 0;
+static std::map<int, int> levels, duties, analog, modes;
+static float imu[7] = {1, 0, 0, 0, 0, 0, 0};
+static unsigned long imu_at = 0;
+static bool imu_new = false;
+const bool HAS_IMU = true;
+unsigned long millis() { return now_us / 1000; }
+unsigned long micros() { return now_us; }
+void pinMode(uint8_t pin, uint8_t mode) { modes[pin] = mode; }
+void digitalWrite(uint8_t pin, uint8_t level) { levels[pin] = level; }
+void analogWrite(uint8_t pin, int duty) { duties[pin] = duty; }
+int analogRead(uint8_t pin) { return analog[pin]; }
+bool readImu(float q[4], float rate[3], unsigned long *at) {
+  if (!imu_new) return false;
+  for (int i = 0; i < 4; i++) q[i] = imu[i];
+  for (int i = 0; i < 3; i++) rate[i] = imu[4 + i];
+  *at = imu_at;
+  imu_new = false;
+  return true;
+}
+int main() {
+  setup();
+  std::string cmd;
+  while (std::getline(std::cin, cmd)) {
+    std::istringstream in(cmd.substr(cmd.size() > 1 ? 2 : 1));
+    switch (cmd[0]) {
+      case 't': in >> now_us; break;
+      case 'a': { int pin, v; in >> pin >> v; analog[pin] = v; break; }
+      case 'q': for (int i = 0; i < 7; i++) in >> imu[i]; in >> imu_at; imu_new = true; break;
+      case 's': Serial.in += cmd.substr(2) + "\n"; while (Serial.available()) loop(); break;
+      case 'l': loop(); break;
+      case 'p':
+        std::printf("PINS");
+        for (auto &kv : levels) std::printf(" d%d=%d", kv.first, kv.second);
+        for (auto &kv : duties) std::printf(" pwm%d=%d", kv.first, kv.second);
+        std::printf("\n");
+        break;
+    }
+    std::fflush(stdout);
+  }
+}
+'''
+
+
+def test_the_sketch_has_the_line_protocols_tables():
+    """What the sketch hard-codes is what lineproto says (no Arduino compiler here)."""
+    text = SKETCH.read_text()
+    table = re.search(r"COMMANDS\[\] = \{([^}]*)\}", text).group(1)
+    assert tuple(re.findall(r'"([A-Z]+)"', table)) == lp.COMMANDS
+    reasons = dict(re.findall(r"NAK_([A-Z]+) = \"([A-Z]+)\"", text))
+    assert reasons == {r: r for r in (lp.NAK_CRC, lp.NAK_SYNTAX, lp.NAK_CMD, lp.NAK_ARG,
+                                      lp.NAK_CHAN, lp.NAK_NOHELLO, lp.NAK_WDT)}
+    assert f"MAX_LINE = {lp.MAX_LINE_V2};" in text
+    assert f"MAX_VERSION = {max(lp.VERSIONS)};" in text
+    assert (f"MIN_WATCHDOG_MS = {lp.MIN_WATCHDOG_MS}, MAX_WATCHDOG_MS = {lp.MAX_WATCHDOG_MS};"
+            in text)
+    decimals = re.search(r"IMU_DECIMALS\[7\] = \{([^}]*)\}", text).group(1)
+    assert tuple(int(d) for d in decimals.split(",")) == lp._DECIMALS["I"]
+    assert f"ANALOG_DECIMALS = {lp._DECIMALS['A'][0]};" in text
+    assert "(uint8_t)((crc << 1) ^ 0x07)" in text          # CRC-8/SMBUS
+
+
+@pytest.fixture(scope="module")
+def controller(tmp_path_factory):
+    """The sketch compiled for this PC (g++, a stand-in Arduino core and a driver that
+    feeds it lines and sets its clock, analog pins and IMU)."""
+    folder = tmp_path_factory.mktemp("sketch")
+    (folder / "Arduino.h").write_text(ARDUINO_H)
+    (folder / "driver.cpp").write_text(DRIVER)
+    exe = folder / "controller"
+    build = subprocess.run(["g++", "-std=c++17", "-Wall", "-Wextra", "-Werror", f"-I{folder}",
+                            "-x", "c++", str(SKETCH), "-x", "none", str(folder / "driver.cpp"),
+                            "-o", str(exe)], capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+
+    def run(script: list[str]) -> list[bytes]:
+        out = subprocess.run([str(exe)], input=("\n".join(script) + "\n").encode(),
+                             capture_output=True, timeout=30)
+        return out.stdout.splitlines(keepends=True)
+    return run
+
+
+def _frame(seq, *fields):
+    return "s " + lp.encode_frame(seq, *fields, max_line=lp.MAX_LINE_V2).decode().strip()
+
+
+def test_the_sketch_answers_as_lineproto_says(controller):
+    q60 = (np.cos(np.radians(30)), 0, 0, np.sin(np.radians(30)))     # 60 deg about z
+    q90 = (np.cos(np.radians(45)), 0, 0, np.sin(np.radians(45)))
+    out = controller([
+        "t 1000000", _frame(0, "HELLO", 1, 500), _frame(1, "SENSE"),
+        f"q {' '.join(map(str, q60))} 0 0 0 900000",                  # the pose at HELLO
+        _frame(2, "HELLO", 2, 500),
+        "a 14 512", "a 15 100", f"q {' '.join(map(str, q90))} 1.5 -2.25 40 1990000",
+        "t 2000000", _frame(3, "SENSE"), _frame(4, "SENSE", "A1"), _frame(5, "SENSE", "L0"),
+        _frame(6, "SET", 2, 1), _frame(7, "PSET", 1, 200), "p",
+        _frame(8, "READ", 1, 3), "t 2700000", "l", "p", _frame(9, "HB"),
+        "s " + "$10,HB*" + "%02x" % lp.crc8(b"10,HB"),            # lower-case hex
+        "s $11,HB*00", "s $" + "1" * 200 + "*00"])                  # bad CRC, too long
+    frames = [lp.parse_frame(line) for line in out if line.startswith(b"$")]
+    pins = [line.decode().split()[1:] for line in out if line.startswith(b"PINS")]
+    assert out[0] == lp.encode_frame(0, "ACK", 1, 8, "PR")
+    assert frames[1] == lp.Frame(1, "NAK", ("CMD",))              # version 1: no SENSE
+    hello = lp.HelloReply.from_args(frames[2].args)
+    assert hello == lp.HelloReply(2, 8, True, True, ("I0", "A0", "A1"))
+    sense = lp.SenseReply.from_args(frames[3].args)
+    q30 = (np.cos(np.radians(15)), 0.0, 0.0, np.sin(np.radians(15)))  # relative to HELLO's
+    assert sense.t_us == 2000000
+    assert [(n, age) for n, age, _ in sense.readings] == [("I0", 10000), ("A0", 0), ("A1", 0)]
+    assert frames[3].args[3:10] == tuple(lp.format_value("I0", v, i) for i, v in
+                                         enumerate((*q30, 1.5, -2.25, 40.0)))
+    assert sense.readings[1][2] == (512.0,) and sense.readings[2][2] == (100.0,)
+    assert lp.SenseReply.from_args(frames[4].args).readings == (("A1", 0, (100.0,)),)
+    assert frames[5] == lp.Frame(5, "NAK", ("ARG",))              # no L0 on this controller
+    assert frames[6:8] == [lp.Frame(6, "ACK"), lp.Frame(7, "ACK")]
+    assert "d4=1" in pins[0] and "pwm3=128" in pins[0]           # channel 2 on; 200/400 kPa
+    kpa = lp.pressures_of(frames[8])
+    assert kpa == {1: pytest.approx(1000 * (512 - 102.3) / 818.4, abs=0.05),
+                   3: pytest.approx(1000 * (100 - 102.3) / 818.4, abs=0.05)}
+    # 700 ms without a valid frame: the watchdog vents everything and refuses HB
+    assert "d4=0" in pins[1] and "pwm3=0" in pins[1]
+    assert frames[9] == lp.Frame(9, "NAK", ("WDT",))
+    assert frames[10:12] == [lp.Frame(10, "NAK", ("SYNTAX",)), lp.Frame(11, "NAK", ("CRC",))]
+    assert len(frames) == 12                                      # the long line: dropped
+
+
+def test_the_sketch_refuses_as_the_emulated_controller_does(controller):
+    """The same frames to the sketch and to modarm's emulated controller (8 channels, PSET
+    and READ): the same replies, byte for byte (SENSE and READ aside, whose values differ)."""
+    from modarm.hw.links.modarm.device import ModarmController
+    frames = [("SET", 2, 1), ("HELLO", 1, 49), ("HELLO", 3, 500), ("HELLO", "+1", 500),
+              ("SET", 2, 1), ("SET", 2, 2), ("SET", 9, 1), ("SET", 2, 2, 9, 1), ("SET", 2),
+              ("SET",), ("PSET", 1, -5), ("PSET", 1, "nan"), ("PSET", 1, 150, 3, 9000),
+              ("SET", "-1", 1), ("SET", "x", 1), ("VENT",), ("HB",), ("FOO",), ("READ", 9),
+              ("READ", "a")]
+    lines = [lp.encode_frame(k, *f) for k, f in enumerate(frames)]
+    lines += [b"$77,SET,2,1*00\n", b"$78,SET,,1*" + b"%02X" % lp.crc8(b"78,SET,,1") + b"\n",
+              b"garbage\n"]
+    device = ModarmController(8)
+    expected = [r for line in lines for e in device.receive(line, 1.0) for r in e.replies]
+    got = controller(["t 1000000", *("s " + line.decode().strip() for line in lines)])
+    assert got == expected
