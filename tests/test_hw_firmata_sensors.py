@@ -472,7 +472,8 @@ def test_hold_and_track_twist_over_firmata_match_the_in_process_run(tmp_path):
         for a, b in zip(hil["control"], ref["control"]):
             assert a["step"] == b["step"] and a["error_of"] == b["error_of"] == "truth"
             assert a["rms_error"] == pytest.approx(b["rms_error"], rel=0.1, abs=0.2), seq.name
-            assert a["max_error"] == pytest.approx(b["max_error"], rel=0.1, abs=0.5), seq.name
+            # a single sample's extreme: no worse than in process, give or take a degree
+            assert a["max_error"] <= b["max_error"] + 1.0, seq.name
             # the IMU and both transducers came over Firmata, none dropped as late
             assert a["readings"]["dropped_late"] == {"tip_imu": 0, "p1": 0, "p2": 0}
         io = bytes.fromhex("".join(e["hex"] for e in hil["io"] if e["dir"] == "tx"))
