@@ -177,15 +177,21 @@ def test_board_with_a_plant_answers_modarm_and_reports_from_it():
     _replies(board, fm.encode_digital_port(0, 1 << 4) + fm.encode_pwm(9, 51), 1.002)
     assert plant.commands[-1] == (1.002, {4: 400.0, 9: pytest.approx(80.0)})
     assert board.outputs() == {4: 1, 9: 1}
-    board.tick(1.003)
-    # the host's command came: the next tick is computed at once (asked, half a tick ahead)
-    assert plant.steps == [(pytest.approx(1.003 + 0.005, abs=1e-6), True)]
-    assert board.pushed() == [b"\xE0\x00\x04"]          # A0 = 512 counts
     board.tick(1.004)
+    # the host's command came, the plant's next tick (a tick after its newest, at 0 s) is
+    # overdue: asked at once, 2 ms ahead
+    assert plant.steps == [(pytest.approx(1.004 + 0.002, abs=1e-6), True)]
+    assert board.pushed() == [b"\xE0\x00\x04"]          # A0 = 512 counts
+    board.tick(1.0045)
     assert board.pushed() == []                          # the same sample: not again
     board.tick(1.016)     # no command since: 2 ms ahead of the plant's own half tick
     assert plant.steps[-1] == (pytest.approx(1.018), True)
-    assert board.pushed() == [b"\xE0\x00\x04"]
+    # a command at 1.0165, the newest tick at 1.02: the next (1.03) is computed at once,
+    # asked just inside its half tick
+    _replies(board, fm.encode_pwm(9, 52), 1.0165)
+    board.tick(1.0166)
+    assert plant.steps[-1] == (pytest.approx(1.025 + 1e-6), True)
+    assert board.pushed() == [b"\xE0\x00\x04"] * 2        # the samples at 1.02 and 1.03
     # G: the newest IMU and truth, at once, stamped with the board's micros() now; the
     # IMU measured 10 ms before the tick at 1.02 s, the truth at it
     replies = _replies(board, fm.encode_modarm(fm.MODARM_GET, "I0,T0,L0"), 1.0215)

@@ -232,12 +232,19 @@ class FirmataBoard(Device):
         if not self._moved:
             return None
         # A tick's state depends on the valve commands until it: once the host's command
-        # (at its last tick) has come, compute the next tick at once; without one, a
-        # little before the half tick the plant's own ask would wait for.
+        # (at its last tick) has come, compute the plant's next tick at once, whatever the
+        # phase of the host's ticks to the plant's; without one, a little before the half
+        # tick the plant's own ask would wait for.
         period = 1.0 / getattr(self.plant, "tick_hz", 100.0)
-        lead = (0.5 - 1e-6) * period if self._commanded else _LEAD_TICKS * period
+        at = now + _LEAD_TICKS * period
+        if self._commanded:
+            latest = self.plant.latest(now)
+            if latest:      # the next tick's time: a tick after the newest computed
+                due = max(t for t, _ in latest.values()) + period
+                if due - now <= 1.5 * period:
+                    at = max(at, due - 0.5 * period + 1e-6)
         self._commanded = False
-        self.plant.step(now + (lead if reporting else 0.0), setpoints, asked=reporting)
+        self.plant.step(at if reporting else now, setpoints, asked=reporting)
         if reporting:
             self._report(now)
         return None
