@@ -253,9 +253,9 @@ def _line(text, anchor):
     ("channel: 5", "channel: 40", "V4:",
      "valves.V4.channel: valve V4: pin 40 is not on the board: it has 20 digital pins (2..19 for "
      "valves); for a bigger board set hardware.options.pins (a Mega: 70)"),
-    ("channel: 5, limit_mpa: 0.4}", "channel: 5, limit_mpa: 0.4, proportional: true}", "V4:",
-     "valves.V4.proportional: valve V4 is proportional but Firmata drives on/off valves only "
-     "(use protocol: modarm)"),
+    ("channel: 4, limit_mpa: 0.4}", "channel: 4, limit_mpa: 0.4, proportional: true}", "V3:",
+     "valves.V3.channel: valve V3 is proportional but pin 4 has no PWM output on an Uno or a "
+     "Nano (PWM pins: 3, 5, 6, 9, 10, 11); on its other pins Firmata drives on/off valves only"),
     ("baud: 57600", "baud: 57600\n  options: {pins: many}", "options:",
      "hardware.options.pins: expected a whole number, got 'many'"),
     ("baud: 57600", "baud: 57600\n  options: {pins: 200}", "options:",

@@ -416,3 +416,17 @@ def test_live_motion_capture_is_for_a_run_on_the_serial_backend():
                                               r"markers sensor, which no serial controller reads: "
                                               r"give live motion capture \(--mocap"):
             make_control_loop(seq, make_serial_backend(seq, "/dev/null"))
+
+
+def test_sense_on_a_controller_with_no_sensors_answers_its_clock_only():
+    with DeviceEmulator("modarm") as emu:
+        import serial
+        port = serial.serial_for_url(emu.path, baudrate=115200, timeout=0.005)
+        s = lp.LineSession(port)
+        hello = s.hello()
+        assert hello == lp.HelloReply(2, 16, True, True, ())     # no S, no inputs
+        reply = lp.SenseReply.from_args(s.request(lp.SENSE).args)
+        assert reply.readings == ()
+        with pytest.raises(lp.RefusedError, match="NAK ARG"):
+            s.request(lp.SENSE, "I0")
+        port.close()

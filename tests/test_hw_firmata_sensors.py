@@ -380,17 +380,13 @@ def _priority() -> None:
 
 
 def firmata_arm(folder: Path) -> Path:
-    """arms/cap_opener_sensed.yaml on a Firmata board: the proportional V1 and V2 on PWM
-    pins 9 and 10 (an Uno's pin 2 has no PWM), at 115200 Bd (an IMU reading at 100 Hz
-    is about 80 bytes every 10 ms: more than 57600 Bd carries)."""
+    """arms/cap_opener_sensed.yaml on a Firmata board: the proportional V1 and V2 on its
+    PWM pins 9 and 10, at 115200 Bd (an IMU reading at 100 Hz is about 80 bytes every
+    10 ms: more than 57600 Bd carries)."""
     text = (ROOT / "arms" / "cap_opener_sensed.yaml").read_text()
-    for old, new in (("channel: 2, limit_mpa: 0.4, proportional", "channel: 9, limit_mpa: 0.4, "
-                      "proportional"),
-                     ("channel: 3, limit_mpa: 0.4, proportional", "channel: 10, limit_mpa: 0.4, "
-                      "proportional"),
-                     ("protocol: modarm", "protocol: firmata")):   # 115200 Bd: the IMU at 100 Hz
-        assert old in text
-        text = text.replace(old, new)
+    # the shipped file, its hardware section on Firmata (V1 and V2 are on PWM pins already)
+    assert "channel: 9, limit_mpa: 0.4, proportional" in text
+    text = text.replace("protocol: modarm", "protocol: firmata")   # 115200 Bd: the IMU at 100 Hz
     path = folder / "cap_opener_sensed_firmata.yaml"
     path.write_text(text)
     return path

@@ -270,7 +270,8 @@ def test_options_a_link_does_not_take_are_config_errors(acme):
         SerialBackend("loop://", protocol="acme", watchdog_ms=200)
     with pytest.raises(ConfigError, match=exactly(
             "serial protocol 'firmata' (modarm.hw.links.firmata:FirmataLink) takes no option "
-            "'heartbeat_s' (its options: handshake_timeout_s, write_mode, pins, confirm_timeout_s)")):
+            "'heartbeat_s' (its options: handshake_timeout_s, write_mode, pins, confirm_timeout_s, "
+            "pwm_full_scale_mpa, sampling_interval_ms)")):
         SerialBackend("loop://", protocol="firmata", heartbeat_s=0.1)
     # readback_s belongs to the backend: every protocol accepts it
     assert SerialBackend("loop://", protocol="acme", readback_s=None).readback_s is None

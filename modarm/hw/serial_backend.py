@@ -96,8 +96,9 @@ class SerialBackend:
     **link_options
         Passed to the link class; each protocol takes its own and refuses the rest
         with a ConfigError.  firmata: ``handshake_timeout_s``, ``write_mode``, ``pins``,
-        ``confirm_timeout_s``;
-        modarm: ``reply_timeout_s``, ``retries``, ``watchdog_ms``, ``heartbeat_s``
+        ``confirm_timeout_s``, ``pwm_full_scale_mpa``, ``sampling_interval_ms``;
+        modarm: ``reply_timeout_s``, ``retries``, ``watchdog_ms``, ``heartbeat_s``,
+        ``protocol_version``, ``sense_wait_s``
         (see :class:`~modarm.hw.links.firmata.FirmataLink`,
         :class:`~modarm.hw.links.modarm.ModarmLink`).  They are the link's: read them
         there (``backend.link.heartbeat_s``).

@@ -27,7 +27,6 @@ controller answers ``SENSE`` (the tick that is due is computed first).
 """
 from __future__ import annotations
 
-import gc
 from typing import Iterator
 
 from modarm.hw.device import Device, DeviceEvent
@@ -294,12 +293,8 @@ class FirmataBoard(Device):
         return out
 
     def start_session(self, now: float) -> None:
-        if self.plant is not None:
-            # The plant's model is a few hundred thousand objects that live as long as
-            # the process: out of the cyclic collector's full passes, which otherwise
-            # stall the board for tens of ms in the middle of a real-time run.
-            gc.collect()
-            gc.freeze()
+        # (``modarm emulate`` freezes the plant's objects out of the collector's full
+        # passes before it serves: they would stall the board mid-run)
         super().start_session(now)
         self._sampled, self._reported, self._moved, self._asked = None, {}, False, False
 

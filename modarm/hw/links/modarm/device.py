@@ -119,7 +119,8 @@ class ModarmController(Device):
                 return lp.NAK, lp.NAK_ARG
             # a tick that is due happens before the answer (a real arm moves on its own
             # time, not at the emulator loop's next wake-up)
-            self.plant.step(now, dict(self.setpoints), asked=True)
+            if self.plant is not None:
+                self.plant.step(now, dict(self.setpoints), asked=True)
             return (lp.ACK, *self._sense(wanted, now))
         if cmd == lp.VENT:
             self.vent()
@@ -161,7 +162,7 @@ class ModarmController(Device):
     def _sense(self, wanted: list[str], now: float) -> tuple[str, ...]:
         t = self.clock_s(now)
         t_us = int(t * 1e6) % lp.CLOCK_MODULO_US
-        latest = self.plant.latest(now)
+        latest = self.plant.latest(now) if self.plant is not None else {}
         readings = []
         for name in wanted:
             if name in latest:
