@@ -406,12 +406,22 @@ def test_a_first_run_uses_the_interpreter_while_the_worker_compiles(tmp_path):
     np.testing.assert_allclose(second["psi"], first["psi"], rtol=1e-9)
 
 
+@pytest.fixture(scope="module")
+def built_cache(tmp_path_factory):
+    """One cache compiled from empty (the four kinds of damage below each start from a
+    copy of it: compiling it is most of their cost) and the run's numbers."""
+    folder = tmp_path_factory.mktemp("built")
+    return folder, _first_run(folder, "wait")
+
+
 @pytest.mark.parametrize("damage", ["truncated", "garbled", "bit-flipped", "emptied"])
-def test_a_damaged_shared_object_is_rebuilt_never_loaded(tmp_path, damage):
+def test_a_damaged_shared_object_is_rebuilt_never_loaded(tmp_path, damage, built_cache):
     """A cached shared object that is not what was built (its size and SHA-256 are
     recorded) is never handed to the dynamic loader (which would crash the process): it
     is rebuilt with one line saying so, and the run succeeds with the same numbers."""
-    ok = _first_run(tmp_path, "wait")
+    import shutil
+    folder, ok = built_cache
+    shutil.copytree(folder / "cache", tmp_path / "cache", symlinks=True)
     jit = tmp_path / "cache" / "jit"
     victims = [p for p in jit.glob("c3_torsion_fgh_*.so")] + list(jit.glob("modarm_native_*.so"))
     assert len(victims) == 2

@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+import modarm
 import pytest
 
 from modarm.errors import ConfigError, HardwareError
@@ -393,8 +395,9 @@ def firmata_arm(folder: Path) -> Path:
 
 
 class HilRun:
-    """``modarm emulate --protocol firmata --plant ARM`` and ``modarm run ARM SEQ`` on its
-    pty, each a process of its own (as an operator runs them)."""
+    """``modarm emulate --protocol firmata --plant ARM`` in a process of its own (as an
+    operator runs it) and the run on its pty in this one, at an operator's real-time
+    priority (the in-process runs' feedforward tables are reused)."""
 
     def __init__(self, folder: Path, arm: Path, seq: Path):
         self.log = folder / f"{seq.stem}.json"
@@ -402,44 +405,30 @@ class HilRun:
                                      str(arm), "--plant-sequence", str(seq)],
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     preexec_fn=_priority)
-        self.arm, self.seq, self.run = arm, seq, None
+        self.arm, self.seq = arm, seq
 
-    def start(self) -> None:
-        port = self.emu.stdout.readline().strip()     # printed once the plant is built
-        assert port.startswith("/dev/"), self.emu.stderr.read()
-        self.run = subprocess.Popen([*MODARM, "run", str(self.arm), str(self.seq), "--backend",
-                                     "serial", "--port", port, "--json", str(self.log),
-                                     "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True, env=dict(os.environ, CI="true"),
-                                    preexec_fn=_priority)
-
-    def finish(self) -> dict:
+    def run(self) -> dict:
+        from test_hil import _realtime
         try:
-            out, err = self.run.communicate(timeout=120)
-            assert self.run.returncode == 0, err
+            port = self.emu.stdout.readline().strip()     # printed once the plant is built
+            assert port.startswith("/dev/"), self.emu.stderr.read()
+            seq = modarm.load_sequence(self.seq, arm=self.arm)
+            with _realtime():
+                modarm.run_sequence(seq, modarm.RunOptions(backend="serial", port=port,
+                                                           json_path=str(self.log),
+                                                           progress=False))
         finally:
             self.emu.terminate()
             self.emu.communicate(timeout=20)
         return json.loads(self.log.read_text())
 
 
-_REFERENCE = """
-import sys, modarm
-arm = sys.argv[1]
-for seq, out in zip(sys.argv[2::2], sys.argv[3::2]):
-    modarm.run_sequence(modarm.load_sequence(seq, arm=arm), modarm.RunOptions(json_path=out))
-"""
-
-
-def in_process(arm: Path, seqs: list[Path], folder: Path) -> tuple[subprocess.Popen, list[Path]]:
-    """The in-process (simulated, fast) runs of ``seqs``, in a process at the lowest
-    priority: it takes what the real-time runs leave of the machine."""
-    outs = [folder / f"{seq.stem}.inproc.json" for seq in seqs]
-    args = [str(a) for pair in zip(seqs, outs) for a in pair]
-    proc = subprocess.Popen([sys.executable, "-c", _REFERENCE, str(arm), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: os.nice(19))
-    return proc, outs
+def in_process(arm: Path, seq: Path, folder: Path) -> dict:
+    """The in-process (simulated, fast) run of ``seq``."""
+    out = folder / f"{seq.stem}.inproc.json"
+    modarm.run_sequence(modarm.load_sequence(seq, arm=arm),
+                        modarm.RunOptions(json_path=str(out), progress=False))
+    return json.loads(out.read_text())
 
 
 def test_hold_and_track_twist_over_firmata_match_the_in_process_run(tmp_path):
@@ -450,16 +439,10 @@ def test_hold_and_track_twist_over_firmata_match_the_in_process_run(tmp_path):
     hold of the in-process samples), and the same error bounds."""
     arm = firmata_arm(tmp_path)
     seqs = [ROOT / "sequences" / "hold_twist.yaml", ROOT / "sequences" / "track_twist.yaml"]
-    reference, ref_paths = in_process(arm, seqs, tmp_path)
-    hils = []
-    for seq in seqs:      # one at a time: two real-time runs would compete for the cores
-        run = HilRun(tmp_path, arm, seq)
-        run.start()
-        hils.append(run.finish())
-    _, err = reference.communicate(timeout=300)
-    assert reference.returncode == 0, err
-    for seq, hil, ref_path in zip(seqs, hils, ref_paths):
-        ref = json.loads(ref_path.read_text())
+    refs = [in_process(arm, seq, tmp_path) for seq in seqs]
+    # one at a time: two real-time runs would compete for the cores
+    hils = [HilRun(tmp_path, arm, seq).run() for seq in seqs]
+    for seq, hil, ref in zip(seqs, hils, refs):
         s = hil["signals"]
         t, truth_t = np.array(s["t_s"]), np.array(s["truth_t_s"])
         rot = np.array(s["truth"])

@@ -180,15 +180,15 @@ class FirmataBoard(Device):
                 self.sampling_s = max(msg.ms, MIN_SAMPLING_MS) / 1000
             elif isinstance(msg, fm.ModarmSysex) and self.plant is not None:
                 if msg.kind == fm.MODARM_QUERY:
-                    name, args = "MODARM_QUERY", ()
+                    name, args = "SYSEX_0D_QUERY", ()
                     replies.append(fm.encode_modarm(fm.MODARM_INPUTS,
                                                     ",".join(self.modarm_inputs())))
                 elif msg.kind == fm.MODARM_GET:
                     wanted = tuple(t for t in msg.text.split(",") if t)
-                    name, args = "MODARM_GET", wanted
+                    name, args = "SYSEX_0D_GET", wanted
                     replies += self._get(wanted, now)
                 else:
-                    name, args = "MODARM_" + msg.kind.decode(), (msg.text,)
+                    name, args = "SYSEX_0D_" + msg.kind.decode(), (msg.text,)
             else:   # StandardFirmata ignores a sysex it does not know (modarm's too)
                 name, args = type(msg).__name__.upper(), ()
             if driven and self.plant is not None:
