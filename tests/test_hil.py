@@ -327,12 +327,45 @@ def test_a_silent_sensor_over_the_pty_aborts_vented_within_100_ms(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_late_link_over_the_pty_drops_the_late_readings_and_aborts(tmp_path):
+def test_replies_30_ms_late_over_the_pty_abort_vented_within_100_ms(tmp_path):
     hil, abort, epoch, vent = _fault_run(tmp_path, "--delay-ms", "30", "--faults-from", "2.0")
-    assert "came too late and w" in abort and "dropped, the last" in abort
-    dropped = hil["control"][0]["readings"]["dropped_late"]
-    assert dropped["tip_imu"] >= 1
+    # the readings stop coming in time: the sensor is silent 3 periods after its last
+    # reading in time (and a late reply that came before that is named and counted)
+    assert "ControlFault: sensor 'tip_imu' silent since t = " in abort
     assert vent - (epoch + 2.0 + 0.030) < 0.100
+
+
+def test_late_but_valid_readings_are_dropped_and_counted_never_used(tmp_path):
+    """The loop's own rule, on readings whose ages are set: a valid reading older on arrival
+    than its sensor's latency, one period and max_late_ms is counted, never used."""
+    from modarm.api import make_control_loop, make_sim_backend
+    from modarm.control.sensors import Reading
+    seq_path = tmp_path / "pid_hold.yaml"
+    seq_path.write_text(PID_HOLD.format(arm=SENSED))
+    seq = modarm.load_sequence(seq_path)
+    loop = make_control_loop(seq, make_sim_backend(seq))
+
+    class Source:
+        items: list = []
+
+        def take(self):
+            out, self.items = self.items, []
+            return out
+
+    loop.source, loop.truth = (src := Source()), None   # no plant: the readings alone
+    step = seq.control.steps[0]
+    loop.begin(0.5, step.index, {})
+    # tip_imu: latency 10 ms, 10 ms period, max_late_ms 10: 30 ms old on arrival is the most
+    good = [Reading("tip_imu", 0.475, 0.505, (39.0, 0.0)), Reading("p1", 0.505, 0.505, (0.1,)),
+            Reading("p2", 0.505, 0.505, (0.0,))]
+    src.items = good + [Reading("tip_imu", 0.470, 0.5051, (-99.0, 0.0))]     # 35.1 ms old
+    loop.tick(0.51, None)
+    assert loop.dropped == {"tip_imu": 1, "p1": 0, "p2": 0}
+    assert loop.latest["tip_imu"].value == (39.0, 0.0)          # the late one is not used
+    loop.close()
+    entry = loop.control_section()[0]
+    assert entry["readings"]["dropped_late"] == {"tip_imu": 1, "p1": 0, "p2": 0}
+    assert entry["readings"]["age"]["n"] == 3 and entry["readings"]["age"]["max_ms"] == pytest.approx(30.0)
 
 
 @pytest.mark.slow
