@@ -390,10 +390,11 @@ def make_plant(arm, *, materials=None, sequence=None, model: str | None = None,
         The plant's arm file (its valve map's channels, its ``sensors:`` with their
         noise, bias and latency; each sensor wired to an input, docs/hardware.md).
     materials : path or name, optional
-        The plant's materials instead of the arm file's.
+        The plant's materials instead of the arm file's (default: the sequence's
+        ``plant: materials``, if any).
     sequence : path or name, optional
         A sequence whose ``plant:`` section the plant plays on its own clock (tip
-        loads, sensor faults, the sensors' seed).
+        loads, sensor faults, the sensors' seed, its materials).
     model, dynamics, tick_hz, engine
         As for :func:`make_sim_backend`.
     faults : sequence of :class:`~modarm.control.sensors.SensorFault`
@@ -409,11 +410,16 @@ def make_plant(arm, *, materials=None, sequence=None, model: str | None = None,
     from .hil.plant import Plant
     from .shipped import resolve
     path = resolve("arms", arm)
-    loaded = _load_arm(path, materials=None if materials is None else str(materials))
     spec = None
     if sequence is not None:
         seq = load_sequence(sequence, arm=path, engine=engine)
         spec = seq.control.plant if getattr(seq, "control", None) is not None else None
+        if materials is None and spec is not None and spec.materials:
+            # the sequence's plant on other materials (as in process): relative to it
+            p = Path(spec.materials)
+            rel = Path(seq.path).parent / p
+            materials = str(p if p.is_absolute() or not rel.is_file() else rel)
+    loaded = _load_arm(path, materials=None if materials is None else str(materials))
     names = {n for n, _, _ in loaded.sensors}
     for f in faults:
         if f.sensor not in names:
