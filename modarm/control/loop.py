@@ -28,8 +28,6 @@ import math
 import time
 from typing import Callable, Mapping
 
-import numpy as np
-
 from ..errors import ModarmError
 from ..plan import ValveCommand
 from ..telemetry import Scalar, Telemetry
