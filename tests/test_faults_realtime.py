@@ -22,24 +22,10 @@ from modarm.errors import AbortedRun, ConfigError
 from modarm.plan import PlanStep
 from modarm.run.runlog import RunLog
 from modarm.run.sequencer import Sequencer
+from realtime import priority
 
 ROOT = Path(__file__).resolve().parents[1]
 MODARM = [sys.executable, "-m", "modarm"]
-
-
-def _priority() -> None:
-    """A real-time run and its controller on a machine shared with other work get the
-    priority an operator would give them (``chrt -f 10``, docs/hardware.md): the
-    scheduler's delays under load (tens of ms with a few busy processes per core) are
-    not what these tests measure.  Needs root or CAP_SYS_NICE; without it, ``nice``,
-    and without that the normal priority."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-    except (OSError, AttributeError):
-        try:
-            os.nice(-10)
-        except OSError:
-            pass
 
 
 def sequence(folder: Path, extra: str = "") -> Path:
@@ -60,7 +46,7 @@ class Emulator:
         self.record = folder / "timeline.json"
         self.proc = subprocess.Popen([*MODARM, "emulate", *args, "--record", str(self.record)],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     preexec_fn=_priority)
+                                     preexec_fn=priority)
         self.port = self.proc.stdout.readline().strip()
         assert self.port.startswith("/dev/"), self.proc.stderr.read()
 
@@ -78,7 +64,7 @@ def run_against(tmp_path: Path, delay_ms: int):
         run = subprocess.run([*MODARM, "run", str(sequence(tmp_path)), "--backend", "serial",
                               "--protocol", "modarm", "--port", emu.port, "--json", str(log_path),
                               "--quiet"], capture_output=True, text=True, timeout=120,
-                             env=dict(os.environ, CI="true"), preexec_fn=_priority)
+                             env=dict(os.environ, CI="true"), preexec_fn=priority)
         exited = time.monotonic()
     finally:
         events = emu.stop()

@@ -19,6 +19,7 @@ from modarm.hw.emulator import DeviceEmulator
 from modarm.hw.links.modarm import lineproto as lp
 from modarm.hw.serial_backend import SerialBackend
 from modarm.plan import ValveCommand, ValveSpec
+from realtime import priority, realtime
 
 ROOT = Path(__file__).resolve().parents[1]
 SENSED = ROOT / "arms" / "cap_opener_sensed.yaml"
@@ -165,27 +166,12 @@ def test_the_host_recovers_the_controllers_clock_offset_and_drift():
 
 
 # ------------------------------------------------------------- runs over the pty
-def _priority() -> None:
-    """Both processes of a hardware-in-the-loop run get the priority an operator gives a
-    real-time run on a shared machine (``chrt -f 10``, docs/hardware.md): the scheduler's
-    delays under load are not what these tests measure.  Needs root or CAP_SYS_NICE;
-    without it, ``nice``, and without that the normal priority."""
-    import os
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-    except (OSError, AttributeError):
-        try:
-            os.nice(-10)
-        except OSError:
-            pass
-
-
 def _emulator(tmp_path, protocol, seq, *extra):
     record = tmp_path / "plant.json"
     p = subprocess.Popen([sys.executable, "-m", "modarm", "emulate", "--protocol", protocol,
                           "--plant", str(SENSED), "--plant-sequence", str(seq), "--record",
                           str(record), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, preexec_fn=_priority)
+                         text=True, preexec_fn=priority)
     port = p.stdout.readline().strip()
     assert port.startswith("/dev/pts/"), p.stderr.read()
     return p, port, record
@@ -194,25 +180,6 @@ def _emulator(tmp_path, protocol, seq, *extra):
 def _stop(p):
     p.terminate()
     p.communicate(timeout=20)
-
-
-class _realtime:
-    """This process at an operator's real-time priority for the duration of a run (as
-    :func:`_priority`), then back."""
-
-    def __enter__(self):
-        import os
-        self.before = None
-        try:
-            self.before = (os.sched_getscheduler(0), os.sched_getparam(0))
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-        except (OSError, AttributeError):
-            self.before = None
-
-    def __exit__(self, *exc):
-        import os
-        if self.before is not None:
-            os.sched_setscheduler(0, self.before[0], self.before[1])
 
 
 def _over_pty(tmp_path, protocol, seq_path, *extra, expect_abort=False):
@@ -226,7 +193,7 @@ def _over_pty(tmp_path, protocol, seq_path, *extra, expect_abort=False):
         seq = modarm.load_sequence(seq_path)
         opts = modarm.RunOptions(backend="serial", port=port, protocol=protocol,
                                  json_path=str(out), progress=False)
-        with _realtime():
+        with realtime():
             if expect_abort:
                 with pytest.raises(AbortedRun) as info:
                     modarm.run_sequence(seq, opts)

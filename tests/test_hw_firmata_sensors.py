@@ -8,7 +8,6 @@ in-process run.  Also the reference sketch of the modarm protocol's controller s
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
 import sys
@@ -16,10 +15,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-import modarm
 import pytest
 
+import modarm
 from modarm.errors import ConfigError, HardwareError
 from modarm.hw.emulator import DeviceEmulator
 from modarm.hw.links.firmata import codec as fm
@@ -29,29 +27,12 @@ from modarm.hw.links.modarm import lineproto as lp
 from modarm.hw.sensing import DeviceReading
 from modarm.hw.serial_backend import SerialBackend
 from modarm.run.backend import ValveCommand, ValveSpec
+from realtime import priority, realtime
+from test_hw_serial import ListSink
 
 ROOT = Path(__file__).resolve().parents[1]
 SUPPLY = 0.4
 QUERIES = bytes.fromhex("f0 6b f7  f0 69 f7  f0 0d 51 f7  f0 79 f7")
-
-
-class ListSink:
-    def __init__(self):
-        self.io_events, self.messages = [], []
-
-    def step(self, *a): pass
-    def valves(self, *a): pass
-    def state(self, *a): pass
-    def close(self): pass
-
-    def io(self, t_s, direction, data, note=""):
-        self.io_events.append((t_s, direction, bytes(data), note))
-
-    def message(self, t_s, text):
-        self.messages.append((t_s, text))
-
-    def bytes(self, direction):
-        return b"".join(d for _, k, d, _ in self.io_events if k == direction)
 
 
 def settle(emu, sink):
@@ -368,19 +349,6 @@ def test_modarm_readings_carry_the_board_clock_unwrapped():
 MODARM = [sys.executable, "-m", "modarm"]
 
 
-def _priority() -> None:
-    """A real-time run and its emulated plant on a machine shared with other work get the
-    priority an operator would give them (``chrt -f 10``, docs/hardware.md); without the
-    right to, ``nice``, and without that the normal priority."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-    except (OSError, AttributeError):
-        try:
-            os.nice(-10)
-        except OSError:
-            pass
-
-
 def firmata_arm(folder: Path) -> Path:
     """arms/cap_opener_sensed.yaml on a Firmata board: the proportional V1 and V2 on its
     PWM pins 9 and 10, at 115200 Bd (an IMU reading at 100 Hz is about 80 bytes every
@@ -404,16 +372,15 @@ class HilRun:
         self.emu = subprocess.Popen([*MODARM, "emulate", "--protocol", "firmata", "--plant",
                                      str(arm), "--plant-sequence", str(seq)],
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    preexec_fn=_priority)
+                                    preexec_fn=priority)
         self.arm, self.seq = arm, seq
 
     def run(self) -> dict:
-        from test_hil import _realtime
         try:
             port = self.emu.stdout.readline().strip()     # printed once the plant is built
             assert port.startswith("/dev/"), self.emu.stderr.read()
             seq = modarm.load_sequence(self.seq, arm=self.arm)
-            with _realtime():
+            with realtime():
                 modarm.run_sequence(seq, modarm.RunOptions(backend="serial", port=port,
                                                            json_path=str(self.log),
                                                            progress=False))
