@@ -186,6 +186,38 @@ def test_an_indefinite_matrix_is_indefinite_to_every_factorization(long_arm):
         assert gs @ d < 0
 
 
+def test_the_eigen_shifted_direction_by_the_band_is_the_dense_ones(long_arm):
+    """Where H is indefinite Newton goes along (H + σI)⁻¹ g: on the envelope by the band's
+    eigenvalues (``dsbev``) and Cholesky factor, the same vector as the dense
+    eigendecomposition's Σ vᵢ (vᵢ·g)/(λᵢ + σ), to the conditioning the 1e-6 shift leaves
+    (~1e6 × rounding), and downhill; ``direction`` takes it there, and the dense path
+    elsewhere (no profile: a short arm) is the eigendecomposition as before."""
+    from modarm.physics.engine.python import SHIFT, direction
+    env = long_arm.model.assembly.structure
+    n = long_arm.model.n
+    Hs, gs = _scaled_hessians(long_arm)[2]
+    w = np.linalg.eigvalsh(Hs)
+    for depth in (0.5, 5.0):                  # the lowest eigenvalue pushed below zero
+        bad = Hs - (w[0] + depth * (w[1] - w[0] + 1.0)) * np.eye(n)
+        lam, v = np.linalg.eigh(bad)
+        assert lam[0] < 0
+        _close(np.sort(env.eigenvalues(bad, env.choose(bad))), lam, 1e-12)
+        shift = -lam[0] + SHIFT * max(1.0, np.abs(lam).max())
+        exact = v @ ((v.T @ gs) / (lam + shift))
+        got = env.shifted_solve(bad, gs, env.choose(bad), SHIFT)
+        _close(got, exact, 1e-7)
+        # along the negative eigenvector the LU step goes uphill: direction shifts
+        up = v[:, 0] * np.abs(gs).max()
+        assert up @ -np.linalg.solve(bad, up) > 0
+        exact_up = v @ ((v.T @ up) / (lam + shift))
+        dz = direction(bad, up, np.inf, 64, env)
+        _close(-dz, exact_up, 1e-7)
+        assert up @ dz < 0
+    # the step limit applies to it as to every direction
+    limit = 0.5 * np.abs(exact_up).max()
+    _close(direction(bad, up, limit, 64, env), -exact_up * 0.5, 1e-7)
+
+
 def test_the_hold_spring_takes_the_wide_profile_or_the_dense_one(tmp_path_factory):
     """With the tip's hold spring on (a cap gripped), the C3 chain couples every ψ: the
     narrow profile does not hold the matrix, and the factorization that does agrees with

@@ -51,6 +51,8 @@ WIDE_SPAN = 0.5
 _PBTRF = lapack("dpbtrf", 6)
 #: UPLO, N, KD, NRHS, AB, LDAB, B, LDB, INFO
 _PBTRS = lapack("dpbtrs", 9)
+#: JOBZ, UPLO, N, KD, AB, LDAB, W, Z, LDZ, WORK, INFO
+_SBEV = lapack("dsbev", 11)
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,6 +244,51 @@ class Envelope:
         """A⁻¹ b by the envelope's Cholesky factorization (by ``profile``, or the first
         that holds A), or None (A not positive definite in it, or no profile holds A)."""
         f = self.factor(A, 0.0, profile)
+        if f is None or _PBTRS is None:
+            return None
+        k, kd, AB = f
+        perm = self.profiles[k].perm
+        x = np.array(b, float)[perm]
+        fn, int_t = _PBTRS
+        nn, kk, one, ld, info = int_t(self.n), int_t(kd), int_t(1), int_t(kd + 1), int_t(0)
+        fn(b"L", ctypes.byref(nn), ctypes.byref(kk), ctypes.byref(one), AB.ctypes.data, ctypes.byref(ld),
+           x.ctypes.data, ctypes.byref(nn), ctypes.byref(info), 1)
+        if info.value != 0:
+            return None
+        out = np.empty_like(x)
+        out[perm] = x
+        return out
+
+    def eigenvalues(self, A: np.ndarray, profile: Profile) -> np.ndarray | None:
+        """The eigenvalues of ``A`` (ascending) from its band in ``profile`` (LAPACK's
+        ``dsbev``, values only: n·b² work against the dense n³), or None (no LAPACK)."""
+        if _SBEV is None:
+            return None
+        k = self.profiles.index(profile)
+        kd, src, dst, _ = self._band_of(k)
+        n = self.n
+        AB = np.zeros((kd + 1) * n)
+        AB[dst] = A.reshape(-1)[src]
+        w, z, work = np.zeros(n), np.zeros(1), np.zeros(max(1, 3 * n - 2))
+        fn, int_t = _SBEV
+        nn, kk, ld, one, info = int_t(n), int_t(kd), int_t(kd + 1), int_t(1), int_t(0)
+        fn(b"N", b"L", ctypes.byref(nn), ctypes.byref(kk), AB.ctypes.data, ctypes.byref(ld),
+           w.ctypes.data, z.ctypes.data, ctypes.byref(one), work.ctypes.data, ctypes.byref(info),
+           1, 1)
+        return w if info.value == 0 else None
+
+    def shifted_solve(self, A: np.ndarray, b: np.ndarray, profile: Profile,
+                      relative: float) -> np.ndarray | None:
+        """(A + σ·I)⁻¹ b with σ = max(0, −λ_min) + ``relative``·max(1, max|λ|), the shift
+        that makes an indefinite A positive definite (Newton's downhill direction), by the
+        envelope's eigenvalues and Cholesky factor; the same vector as the dense
+        eigendecomposition's Σ vᵢ (vᵢ·b) / (λᵢ + σ), in n·b² work instead of n³.  None
+        where a factorization fails (the caller goes dense)."""
+        w = self.eigenvalues(A, profile)
+        if w is None or not np.isfinite(w).all():
+            return None
+        shift = max(0.0, -float(w[0])) + relative * max(1.0, float(np.abs(w).max()))
+        f = self.factor(A, -shift, profile)
         if f is None or _PBTRS is None:
             return None
         k, kd, AB = f

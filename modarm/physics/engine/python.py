@@ -99,6 +99,11 @@ def shorter(t: float, U: float, Ut: float, slope: float) -> float:
     return min(0.5 * t, max(0.1 * t, -0.5 * slope * t * t / curv))
 
 
+#: where H is indefinite, Newton's direction is that of H + σ·I, σ this share of H's
+#: largest |eigenvalue| beyond its most negative one
+SHIFT = 1e-6
+
+
 def direction(Hs: np.ndarray, gs: np.ndarray, step_limit: float, cholesky_min: int,
               structure=None) -> np.ndarray:
     """Newton direction in scaled coordinates, shifted downhill where H is indefinite
@@ -121,9 +126,15 @@ def direction(Hs: np.ndarray, gs: np.ndarray, step_limit: float, cholesky_min: i
         except np.linalg.LinAlgError:
             dz = gs * 0.0
     if not gs @ dz < 0:   # False for NaN too (a singular H)
-        w, v = np.linalg.eigh(Hs)
-        shift = max(0.0, -w[0]) + 1e-6 * max(1.0, abs(w).max())
-        dz = -(v @ ((v.T @ gs) / (w + shift)))
+        # shifted until positive definite: on a long arm's envelope by its band (the dense
+        # eigendecomposition was a static solve's one n³ cost), else densely
+        shifted = None if profile is None else structure.shifted_solve(Hs, gs, profile, SHIFT)
+        if shifted is not None:
+            dz = -shifted
+        else:
+            w, v = np.linalg.eigh(Hs)
+            shift = max(0.0, -w[0]) + SHIFT * max(1.0, abs(w).max())
+            dz = -(v @ ((v.T @ gs) / (w + shift)))
     big = np.abs(dz).max()
     if big > step_limit:
         dz *= step_limit / big
