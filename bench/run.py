@@ -141,7 +141,7 @@ class Script:
 
 SCRIPTS: tuple[Script, ...] = (
     Script("scaling_bench.py", "Long arms: 8, 16 and 32 modules (tick and static solve)",
-           args=("--rounds", "3"), quick_args=("--rounds", "1", "--repeat", "2")),
+           args=("--rounds", "3"), quick_args=("--rounds", "1", "--ticks", "20", "--statics", "2")),
 )
 
 #: the scripts ``--legacy`` runs, each against the commits it names itself
@@ -191,11 +191,18 @@ def build_venv(tree: Path) -> Path:
     if not py.exists():
         subprocess.run([base_python, "-m", "venv", str(venv)], check=True)
     subprocess.run([str(py), "-m", "pip", "install", "--quiet", "-e", str(tree)], check=True)
-    subprocess.run([str(py), "-m", "compileall", "-q", *(str(tree / d) for d in
-                    ("modarm", "modules", "tasks") if (tree / d).is_dir())],
-                   check=False, stdout=subprocess.DEVNULL)
+    bytecode(tree, py)
     stamp.touch()
     return py
+
+
+def bytecode(tree: Path, python: Path) -> None:
+    """The tree's sources compiled to bytecode, as an installed package has them: where
+    ``PYTHONDONTWRITEBYTECODE`` is set, a tree edited since its last compile would
+    otherwise compile its changed modules in every measured process (tens of ms)."""
+    subprocess.run([str(python), "-m", "compileall", "-q", *(str(tree / d) for d in
+                    ("modarm", "modules", "tasks") if (tree / d).is_dir())],
+                   check=False, stdout=subprocess.DEVNULL)
 
 
 def base_tree(rev: str | None, tree: str | None) -> Tree:
@@ -497,6 +504,8 @@ def main(argv: list[str] | None = None) -> int:
     if not today.modarm.exists():
         raise SystemExit(f"bench: no modarm beside {sys.executable}: run it with the venv's python")
     trees = {"today": today, "base": base_tree(args.base, args.base_tree)}
+    for tree in trees.values():
+        bytecode(tree.path, tree.python)
     print(f"today: {today.commit}\nbase:  {trees['base'].commit} ({trees['base'].path})", flush=True)
     probes = [p for p in PROBES if (p.quick or not args.quick)
               and (not args.only or any(t.lower() in p.name.lower() for t in args.only))]
