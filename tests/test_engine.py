@@ -514,3 +514,32 @@ def test_the_worker_compiles_within_its_memory_budget(tmp_path):
     large.write_text("x" * 100000)
     assert build.compiler_memory(large) - build.compiler_memory(small) == \
         build.COMPILER_BYTES_PER_SOURCE_BYTE * 99000
+
+
+# ------------------------------------------------------------------ set-up cost
+@pytest.mark.parametrize("seed", range(3))
+def test_unique_is_numpys(seed):
+    """The set-up's distinct values are ``np.unique``'s: the same values, order and
+    dtype, for integers, floats with NaNs, 2-D input and nothing."""
+    from modarm.physics.engine.arrays import unique
+    rng = np.random.default_rng(seed)
+    cases = [np.zeros(0, np.int64), np.array([3, 3, 3]), rng.integers(-5, 50, 200),
+             rng.integers(0, 9, (7, 4)), np.array([np.nan, 1.0, np.nan, 0.5, 1.0]),
+             np.full(4, np.nan)]
+    for a in cases:
+        want, got = np.unique(a), unique(a)
+        assert got.dtype == want.dtype and got.shape == want.shape
+        assert np.array_equal(got, want, equal_nan=True)
+
+
+def test_building_and_solving_an_arm_leaves_numpys_masked_arrays_unimported():
+    """``np.unique`` imports ``numpy.ma`` on first use, a share of every command's start
+    that no modarm command needs: an arm built, solved and run in a fresh process never
+    imports it."""
+    code = ("import sys, modarm\n"
+            "from modarm.arm.statics import loaded_state\n"
+            f"arm = modarm.load_arm({str(ROOT / 'arms' / 'cap_opener.yaml')!r})\n"
+            "loaded_state(arm, {'torsion_1.twist+': 0.3})\n"
+            "print('numpy.ma' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "False", out.stdout + out.stderr

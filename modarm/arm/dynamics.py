@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..physics.engine.arrays import unique
 from ..physics.dynamics import (END_MASS_FRACTION, Damping, DynamicState, VariationalIntegrator,
                                 arm_elements, modes, vertex_mass_matrix)
 from ..physics.pneumatics import P_ATM_PA, ValveFlow, muscle_volume_mm3, step_pressure
@@ -85,7 +86,7 @@ class ArmDynamics:
         self._count = np.bincount(self._slot, minlength=len(self._names))
         self._laws = self._law_blocks()
         # one braid angle per law (muscle_volume_mm3 takes it as a scalar), found once
-        self._braids = [(float(b), self._braid == b) for b in np.unique(self._braid)]
+        self._braids = [(float(b), self._braid == b) for b in unique(self._braid)]
         # each muscle's pressure: its group's entry of the parameter vector
         ps = arm.model.layout.slices["pressure"]
         where = {g: ps.start + k for k, g in enumerate(arm.model.group_names)}

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import unique
 from .blas import lapack
 
 #: an envelope profile is used where its factorization's multiply-adds are at most this
@@ -104,7 +105,7 @@ def reverse_cuthill_mckee(n: int, r: np.ndarray, c: np.ndarray) -> np.ndarray:
     off = r != c
     a = np.concatenate([r[off], c[off]])
     b = np.concatenate([c[off], r[off]])
-    keys = np.unique(a * n + b)
+    keys = unique(a * n + b)
     a, b = keys // n, keys % n
     degree = np.bincount(a, minlength=n)
     # each vertex's neighbours by increasing degree (then index)
@@ -169,7 +170,7 @@ class Envelope:
         if n < ENVELOPE_MIN:
             self.profiles: tuple[Profile, ...] = ()
             return
-        blocks = [np.unique(np.asarray(b, np.int64)) for b in blocks if len(b)]
+        blocks = [unique(np.asarray(b, np.int64)) for b in blocks if len(b)]
         wide = [b for b in blocks if b[-1] - b[0] > WIDE_SPAN * n]
         narrow = [b for b in blocks if b[-1] - b[0] <= WIDE_SPAN * n]
         full_r, full_c = _pairs(blocks)
@@ -183,7 +184,7 @@ class Envelope:
             pos[p.perm] = np.arange(n)
             i, j = pos[full_r], pos[full_c]
             out = np.minimum(i, j) < p.first[np.maximum(i, j)]
-            zero = np.unique(full_r[out] * n + full_c[out])
+            zero = unique(full_r[out] * n + full_c[out])
             profiles.append(Profile(p.perm, p.first, zero, p.cost))
         full = _profile(n, full_r, full_c, np.zeros(0, np.int64))
         if not profiles or full.cost < profiles[0].cost:
@@ -318,7 +319,7 @@ def _pairs(blocks) -> tuple[np.ndarray, np.ndarray]:
     if not blocks:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     n_max = int(max(b.max() for b in blocks)) + 1
-    keys = np.unique(np.concatenate([(np.repeat(b, len(b)) * n_max + np.tile(b, len(b))) for b in blocks]))
+    keys = unique(np.concatenate([(np.repeat(b, len(b)) * n_max + np.tile(b, len(b))) for b in blocks]))
     return keys // n_max, keys % n_max
 
 

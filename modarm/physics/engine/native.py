@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .arrays import unique
 from .blas import lapack
 from .build import CFLAGS, compile_lock, compiler, gcc, install, verified
 from .cache import library_of, load_verified
@@ -369,7 +370,7 @@ class NativeAssembly:
         # spaces' H and a first attempt's Hs start as zeros and stay so elsewhere)
         targets = [cat(4, _i64)] + ([np.concatenate([p[4] for p in self._pairs._scatter])]
                                     if self._pairs is not None and self._pairs.k else [])
-        self._hpat = _i64(np.unique(np.concatenate(targets))) if n else np.zeros(0, np.int64)
+        self._hpat = _i64(unique(np.concatenate(targets))) if n else np.zeros(0, np.int64)
         s.n_hpat, s.hpat = len(self._hpat), arr(self._hpat)
         self._ps = ctypes.addressof(s)
         self._px = self.x.ctypes.data
