@@ -217,6 +217,14 @@ class Envelope:
             got = self._bands[k] = (kd, src, dst, diag)
         return got
 
+    def _band(self, A: np.ndarray, k: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """(kd, profile k's band of ``A`` in LAPACK's lower band storage, its diagonal's
+        flat indices)."""
+        kd, src, dst, diag = self._band_of(k)
+        AB = np.zeros((kd + 1) * self.n)
+        AB[dst] = A.reshape(-1)[src]
+        return kd, AB, diag
+
     def factor(self, A: np.ndarray, shift: float = 0.0, profile: Profile | None = None):
         """The Cholesky factor of P (A − shift·I) Pᵀ in LAPACK's band storage, as
         (profile index, kd, AB), or None where it fails (not positive definite, a
@@ -227,10 +235,8 @@ class Envelope:
         if p is None:
             return None
         k = self.profiles.index(p)
-        kd, src, dst, diag = self._band_of(k)
+        kd, AB, diag = self._band(A, k)
         n = self.n
-        AB = np.zeros((kd + 1) * n)
-        AB[dst] = A.reshape(-1)[src]
         if shift:
             AB[diag] -= shift
         fn, int_t = _PBTRF
@@ -244,7 +250,10 @@ class Envelope:
     def solve(self, A: np.ndarray, b: np.ndarray, profile: Profile | None = None) -> np.ndarray | None:
         """A⁻¹ b by the envelope's Cholesky factorization (by ``profile``, or the first
         that holds A), or None (A not positive definite in it, or no profile holds A)."""
-        f = self.factor(A, 0.0, profile)
+        return self._solve_factored(self.factor(A, 0.0, profile), b)
+
+    def _solve_factored(self, f, b: np.ndarray) -> np.ndarray | None:
+        """x with P A Pᵀ (P x) = P b from :meth:`factor`'s answer ``f`` (None: None)."""
         if f is None or _PBTRS is None:
             return None
         k, kd, AB = f
@@ -265,11 +274,8 @@ class Envelope:
         ``dsbev``, values only: n·b² work against the dense n³), or None (no LAPACK)."""
         if _SBEV is None:
             return None
-        k = self.profiles.index(profile)
-        kd, src, dst, _ = self._band_of(k)
+        kd, AB, _ = self._band(A, self.profiles.index(profile))
         n = self.n
-        AB = np.zeros((kd + 1) * n)
-        AB[dst] = A.reshape(-1)[src]
         w, z, work = np.zeros(n), np.zeros(1), np.zeros(max(1, 3 * n - 2))
         fn, int_t = _SBEV
         nn, kk, ld, one, info = int_t(n), int_t(kd), int_t(kd + 1), int_t(1), int_t(0)
@@ -289,21 +295,7 @@ class Envelope:
         if w is None or not np.isfinite(w).all():
             return None
         shift = max(0.0, -float(w[0])) + relative * max(1.0, float(np.abs(w).max()))
-        f = self.factor(A, -shift, profile)
-        if f is None or _PBTRS is None:
-            return None
-        k, kd, AB = f
-        perm = self.profiles[k].perm
-        x = np.array(b, float)[perm]
-        fn, int_t = _PBTRS
-        nn, kk, one, ld, info = int_t(self.n), int_t(kd), int_t(1), int_t(kd + 1), int_t(0)
-        fn(b"L", ctypes.byref(nn), ctypes.byref(kk), ctypes.byref(one), AB.ctypes.data, ctypes.byref(ld),
-           x.ctypes.data, ctypes.byref(nn), ctypes.byref(info), 1)
-        if info.value != 0:
-            return None
-        out = np.empty_like(x)
-        out[perm] = x
-        return out
+        return self._solve_factored(self.factor(A, -shift, profile), b)
 
     def positive_definite(self, Hs: np.ndarray, eps: float) -> bool | None:
         """Whether Hs − eps·I has a Cholesky factor in the envelope; None where no
