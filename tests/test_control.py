@@ -106,6 +106,27 @@ def test_a_proportional_valve_is_never_commanded_above_its_limit():
     assert drive.effort_range == (-0.4, 0.4)
 
 
+def test_the_pressure_loop_commands_beyond_the_demand_within_the_limit():
+    from modarm.control.controllers import PressureLoopParams, PwmParams, ValveDrive
+    _, _, cm = _model()
+    drive = ValveDrive(cm, ["V1", "V2"], PwmParams(), 0.0, {}, PressureLoopParams(kp=2.0))
+    drive.command(0.01, 0.3, {"V1": 0.25, "V2": 0.0})     # 0.3 + 2 (0.3 - 0.25)
+    assert drive.last["V1"] == ValveCommand(True, pytest.approx(0.4))
+    drive.command(0.02, 0.3, {"V1": 0.1, "V2": 0.0})      # 0.7 asked: the 0.4 MPa limit
+    assert drive.last["V1"] == ValveCommand(True, 0.4)
+    drive.command(0.03, 0.3, {"V1": 0.35, "V2": 0.0})     # above the demand: below it
+    assert drive.last["V1"].pressure_mpa == pytest.approx(0.2)
+    drive.command(0.04, 0.1, {"V1": 0.35, "V2": 0.0})     # a demand is never a vent
+    assert drive.last["V1"] == ValveCommand(True, 0.001)
+    drive.command(0.05, 0.0, {"V1": 0.35, "V2": 0.0})     # no demand: vented
+    assert drive.last["V1"] == ValveCommand(False, 0.0)
+    drive.command(0.06, 0.3, {"V2": 0.0})                 # no reading of V1: the demand
+    assert drive.last["V1"] == ValveCommand(True, 0.3)
+    off = ValveDrive(cm, ["V1", "V2"], PwmParams(), 0.0, {})  # kp 0 (default): the demand
+    off.command(0.01, 0.3, {"V1": 0.1})
+    assert off.last["V1"] == ValveCommand(True, 0.3)
+
+
 def test_pwm_keeps_minimum_on_off_times_and_the_switching_rate():
     from modarm.control.controllers import PwmParams, ValveDrive
     from modarm.control.model import ControlModel
@@ -199,7 +220,9 @@ def test_sensor_errors_name_the_line(tmp_path):
      r"steps\[0\].control.kp: must be a finite number >= 0, got -1"),
     ("{controller: pid, target: 60, valves: [V1], gain: 2}",
      r"steps\[0\].control: unknown key 'gain' \(known: controller, target, quantity, valves, source, "
-     r"pwm, abort_error, abort_after_s, max_unconverged, kp, ki, kd, d_filter_s\)"),
+     r"pwm, pressure_loop, abort_error, abort_after_s, max_unconverged, kp, ki, kd, d_filter_s\)"),
+    ("{controller: pid, target: 60, valves: [V1], pressure_loop: {kp: -1}}",
+     r"steps\[0\].control.pressure_loop.kp: must be a number in 0 .. 20, got -1"),
 ])
 def test_control_step_errors_name_the_line(tmp_path, control, message):
     p = _write(tmp_path, "seq.yaml", f"arm: {SENSED}\nsteps:\n  - name: hold\n    duration_s: 1\n"
@@ -235,8 +258,10 @@ def _hold_results(log):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller", ["inverse_pi", "pid", "mpc"])
-def test_hold_twist_rejects_an_unknown_torque(tmp_path, controller):
+@pytest.mark.parametrize("controller, back_within_s", [
+    ("inverse_pi", 0.5), ("pid", 0.5),    # the bound
+    ("mpc", 0.6)])                         # docs/control.md: 0.56 s, no derivative
+def test_hold_twist_rejects_an_unknown_torque(tmp_path, controller, back_within_s):
     text = HOLD.read_text().replace("../arms", str(ROOT / "arms"))
     p = _write(tmp_path, "hold.yaml", text.replace("controller: inverse_pi",
                                                    f"controller: {controller}"))
@@ -247,10 +272,20 @@ def test_hold_twist_rejects_an_unknown_torque(tmp_path, controller):
     assert entry["unit"] == "deg" and entry["error_of"] == "truth"
     assert rms <= 1.0
     assert abs(load - -250.0) <= 25.0
-    # back within ±2° of 60° (docs/control.md gives how long it takes: more than the
-    # 0.5 s asked for, the plant's own 4-5 Hz ringing after the step)
-    assert rec["back_within_s"] is not None and rec["back_within_s"] <= 1.2
+    # back within ±2° of 60° after the step (docs/control.md)
+    assert rec["back_within_s"] is not None and rec["back_within_s"] <= back_within_s
     assert max(max(s["V1"]), max(s["V2"])) <= 0.4
+
+
+@pytest.mark.slow
+def test_without_the_derivative_the_twist_mode_rings_past_half_a_second(tmp_path):
+    # what the default kd is for: the 4-5 Hz ringing after the step, damped from the IMU's
+    # rate (docs/control.md); with kd 0 inverse_pi is back within ±2° only after ~0.7 s
+    text = HOLD.read_text().replace("../arms", str(ROOT / "arms"))
+    p = _write(tmp_path, "hold.yaml", text.replace("valves: [V1, V2]", "valves: [V1, V2]\n      kd: 0"))
+    rec, rms, _, _ = _hold_results(_run(p))
+    assert rec["back_within_s"] is not None and rec["back_within_s"] > 0.6
+    assert rms <= 1.0
 
 
 @pytest.mark.slow

@@ -127,7 +127,7 @@ def parse_control_step(spec, here: str, node: Deferred, arm, index: int, name: s
     fixed = {v: c for v, c in {**in_force, **step_valves}.items() if v not in values.valves}
     return ControlStep(index, name, where_, cls, params, quantity, unit_of(quantity), target,
                        list(values.valves), values.source, values.pwm, values.abort_error,
-                       values.abort_after_s, values.max_unconverged, fixed)
+                       values.abort_after_s, values.max_unconverged, fixed, values.pressure_loop)
 
 
 def control_plan(spec, steps: list[ControlStep], arm, estimator: Mapping[str, Deferred] | None,

@@ -78,6 +78,28 @@ class _Pwm:
         return self.on
 
 
+@dataclass(frozen=True)
+class PressureLoopParams:
+    """The inner pressure loop of proportional valves with a pressure sensor (a cascade):
+    the law's effort is a pressure *demand* d per valve, and the valve is commanded
+    ``d + kp (d − p_sensed)`` within ``[0, min(limit, supply)]``.  A valve fills
+    through its restriction towards its set-point, slowly near it; commanding beyond the
+    demand while the sensed pressure lags fills it faster (up to the valve's limit,
+    never above), and below it vents faster.  ``kp: 0`` commands the demand itself."""
+
+    #: MPa commanded per MPa of the demand not yet reached (0: off)
+    kp: float = 0.0
+
+    def __validate__(self, ctx):
+        if not (math.isfinite(self.kp) and 0 <= self.kp <= 20):
+            ctx.error("kp", f"must be a number in 0 .. 20, got {self.kp}")
+
+
+#: the least a pressure loop commands a valve whose demand is above zero, MPa (it fills
+#: it from a vent only by the loop's overshoot otherwise)
+PRESSURE_FLOOR_MPA = 0.001
+
+
 class ValveDrive:
     """A step's valves driven from an effort (see the module docstring).
 
@@ -93,8 +115,10 @@ class ValveDrive:
     """
 
     def __init__(self, model, valves: Sequence[str], pwm: PwmParams, t0: float,
-                 current: Mapping[str, ValveCommand]) -> None:
+                 current: Mapping[str, ValveCommand],
+                 pressure_loop: PressureLoopParams | None = None) -> None:
         self.model, self.valves = model, list(valves)
+        self.pressure_kp = pressure_loop.kp if pressure_loop is not None else 0.0
         self.limits = [model.limit(v) for v in self.valves]
         self.proportional = [model.spec[v].proportional for v in self.valves]
         self.supply = model.supply_mpa
@@ -116,8 +140,10 @@ class ValveDrive:
         p = [c.pressure_mpa if c.energised else 0.0 for c in self.last.values()]
         return p[0] - (p[1] if len(p) > 1 else 0.0)
 
-    def command(self, t: float, effort: float) -> dict[str, ValveCommand]:
-        """The valves' commands for ``effort`` (MPa) at ``t``: only those that change."""
+    def command(self, t: float, effort: float,
+                sensed: Mapping[str, float] | None = None) -> dict[str, ValveCommand]:
+        """The valves' commands for ``effort`` (MPa) at ``t``: only those that change.
+        ``sensed``: the valves' sensed pressures (MPa), for the pressure loop."""
         dt = t - self._t
         self._t = t
         for v, c in self.last.items():   # time-weighted over the tick just ended
@@ -126,6 +152,10 @@ class ValveDrive:
         want = [max(effort, 0.0), max(-effort, 0.0)][:len(self.valves)]
         out: dict[str, ValveCommand] = {}
         for v, p, lim, prop in zip(self.valves, want, self.limits, self.proportional):
+            if prop and self.pressure_kp > 0 and p > EPS_MPA and sensed and v in sensed:
+                # the cascade: beyond the demand while the pressure lags it (kept
+                # energised: a demand is never a vent)
+                p = max(p + self.pressure_kp * (p - sensed[v]), min(p, PRESSURE_FLOOR_MPA))
             p = min(max(p, 0.0), lim)          # never above the valve's limit
             if prop:
                 cmd = ValveCommand(True, p) if p > EPS_MPA else ValveCommand(False, 0.0)
@@ -173,29 +203,66 @@ class Controller:
         where a sensor measures it (an IMU's angular rate, unit/s), else NaN."""
         raise NotImplementedError
 
+    def _kd(self) -> float:
+        """The derivative gain in force: set by prepare (default_kd); unprepared, the
+        given one or none."""
+        kd = getattr(self, "kd", None)
+        if kd is None:
+            kd = self.params.kd if self.params.kd is not None else 0.0
+        return kd
+
+
+#: the derivative's default gain with proportional valves, MPa·s per unit: damping of
+#: the cap opener's 4–5 Hz twist mode from the tip IMU's rate (docs/control.md: twice
+#: this, or a 20 ms low-pass on the rate, and the valves' and the IMU's lag turn the
+#: damping into ringing).  On/off valves get none: their PWM period is a lag longer
+#: than the mode's quarter period, and a derivative through it excites the mode.
+KD_DEFAULT = 1.0e-4
+
+
+def default_kd(kd: float | None, model, step) -> float:
+    """``kd`` as given, or (None) :data:`KD_DEFAULT` where a sensor measures the
+    quantity's rate (the tip IMU's, for ``rotation_deg``) and every driven valve is
+    proportional, else 0 (a difference of noisy values is no rate to damp by)."""
+    if kd is not None:
+        return kd
+    sensed = step.quantity == "rotation_deg" and any(
+        s.type_name == "imu" and getattr(s.params, "at", None) == "tip" for s in model.sensors)
+    return KD_DEFAULT if sensed and all(model.spec[v].proportional for v in step.valves) else 0.0
+
+
+def _check_gains(params, ctx) -> None:
+    for name in ("kp", "ki", "kd", "d_filter_s"):
+        v = getattr(params, name)
+        if name == "kd" and v is None:
+            continue
+        if not (math.isfinite(v) and v >= 0):
+            ctx.error(name, f"must be a finite number >= 0, got {v}")
+
 
 @dataclass(frozen=True)
 class PidParams:
     #: proportional gain, MPa per unit of the quantity (deg, mm)
     kp: float = 0.002
     #: integral gain, MPa per unit·s
-    ki: float = 0.05
-    #: derivative gain, MPa·s per unit (on the measurement, low-passed)
-    kd: float = 0.0
-    #: the derivative's low-pass time constant, s
-    d_filter_s: float = 0.02
+    ki: float = 0.1
+    #: derivative gain, MPa·s per unit (on the measurement: the sensed rate where a
+    #: sensor gives one, the value's difference otherwise; low-passed over d_filter_s);
+    #: None: KD_DEFAULT where the tip IMU measures the rate of rotation_deg and the
+    #: driven valves are proportional, else 0 (default_kd)
+    kd: float | None = None
+    #: the derivative's low-pass time constant, s (0: none)
+    d_filter_s: float = 0.0
 
     def __validate__(self, ctx):
-        for name in ("kp", "ki", "kd", "d_filter_s"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                ctx.error(name, f"must be a finite number >= 0, got {getattr(self, name)}")
+        _check_gains(self, ctx)
 
 
 class _PiCore:
     """PI(D) with conditional integration: the integral does not grow while the output
     is saturated in the direction the error pushes (anti-windup)."""
 
-    def __init__(self, kp: float, ki: float, kd: float = 0.0, d_filter_s: float = 0.02):
+    def __init__(self, kp: float, ki: float, kd: float = 0.0, d_filter_s: float = 0.0):
         self.kp, self.ki, self.kd, self.tf = kp, ki, kd, d_filter_s
         self.integral, self.d, self.prev = 0.0, 0.0, None
         self.lo, self.hi = -math.inf, math.inf
@@ -241,9 +308,12 @@ class PidController(Controller):
     name = "pid"
     Params = PidParams
 
+    def prepare(self, model, step, progress=None) -> None:
+        self.kd = default_kd(self.params.kd, model, step)
+
     def start(self, t_s, effort_mpa, effort_range) -> None:
         p = self.params
-        self.core = _PiCore(p.kp, p.ki, p.kd, p.d_filter_s)
+        self.core = _PiCore(p.kp, p.ki, self._kd(), p.d_filter_s)
         self.core.reset(effort_mpa, 0.0, *effort_range)
 
     def step(self, t_s, dt, target, value, estimate, rate=math.nan):
@@ -262,17 +332,16 @@ class InversePiParams:
     #: integral gain, MPa per unit·s
     ki: float = 0.05
     #: damping: MPa per unit/s of the measured rate (the IMU's), low-passed over d_filter_s
-    kd: float = 0.0
-    d_filter_s: float = 0.02
+    #: (s, 0: none); None: as pid's (default_kd)
+    kd: float | None = None
+    d_filter_s: float = 0.0
     #: the tip torques the feedforward is tabulated at, N·mm (clamped beyond)
     torque_grid_nmm: list[float] = field(default_factory=lambda: list(TORQUE_GRID_NMM))
     #: the targets' spacing, in the quantity's unit, over the step's range and this margin
     target_spacing: float = 10.0
 
     def __validate__(self, ctx):
-        for name in ("kp", "ki", "kd", "d_filter_s"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                ctx.error(name, f"must be a finite number >= 0, got {getattr(self, name)}")
+        _check_gains(self, ctx)
         g = self.torque_grid_nmm
         if len(g) < 2 or any(b <= a for a, b in zip(g, g[1:])):
             ctx.error("torque_grid_nmm", "needs at least two torques, increasing")
@@ -295,11 +364,12 @@ class InversePiController(Controller):
         targets = list(np.arange(a, b + 0.5 * s, s))
         self.table = feedforward_table(model, step.valves, step.fixed, targets,
                                        self.params.torque_grid_nmm, progress)
+        self.kd = default_kd(self.params.kd, model, step)
 
     def start(self, t_s, effort_mpa, effort_range) -> None:
         self.range = effort_range
         p = self.params
-        self.core = _PiCore(p.kp, p.ki, p.kd, p.d_filter_s)
+        self.core = _PiCore(p.kp, p.ki, self._kd(), p.d_filter_s)
         self._first = True
         self._effort0 = effort_mpa
 
@@ -493,7 +563,7 @@ def load_controller(name: str) -> type[Controller]:
     return load(CONTROLLERS, name, Controller)
 
 
-__all__ = ["CONTROLLERS", "PwmParams", "ValveDrive", "Controller", "PidController", "PidParams",
+__all__ = ["CONTROLLERS", "PwmParams", "PressureLoopParams", "ValveDrive", "Controller", "PidController", "PidParams",
            "InversePiController", "InversePiParams", "MpcController", "MpcParams",
-           "FeedforwardTable", "feedforward_table",
+           "FeedforwardTable", "feedforward_table", "KD_DEFAULT", "default_kd",
            "load_controller"]

@@ -103,6 +103,8 @@ class ControlLoop:
         self.compute_cpu_s: list[float] = []
         self.estimate: Estimate | None = None
         self._sensors = {s.name: s for s in model.sensors}
+        self._pressure_of = {s.params.valve: s.name for s in model.sensors
+                             if s.type_name == "pressure"}
         late_ms = getattr(estimator.params, "max_late_ms", None)
         self.max_late_s = MAX_LATE_S if late_ms is None else 1e-3 * late_ms
         #: readings dropped as too late, per sensor (the run); the ages of those used
@@ -133,7 +135,8 @@ class ControlLoop:
         step.cycle = cycle
         self._t_started = t_s
         self._outside_since = None
-        self.drive = ValveDrive(self.model, step.valves, step.pwm, t_s, self.commanded)
+        self.drive = ValveDrive(self.model, step.valves, step.pwm, t_s, self.commanded,
+                                step.pressure_loop)
         self.law = self.controllers[index]
         self.law.start(t_s, self.drive.current_effort(), self.drive.effort_range)
         self._rows0 = len(self.columns["t_s"])
@@ -188,7 +191,7 @@ class ControlLoop:
         effort, saturated = self.law.step(t_s, dt, target, value, est, self._rate(step))
         if not math.isfinite(effort):
             raise ControlFault(f"controller {step.controller_cls.name} gave effort {effort}")
-        commands = self.drive.command(t_s, effort)
+        commands = self.drive.command(t_s, effort, self._sensed_pressures())
         self.compute_s.append(time.perf_counter() - c0)
         self.compute_cpu_s.append(time.thread_time() - u0)
         self.commanded.update(commands)
@@ -225,6 +228,15 @@ class ControlLoop:
             if step.quantity == "height_mm" and s.type_name == "length" and s.params.module == "tip":
                 return r.value[0]
         return math.nan
+
+    def _sensed_pressures(self) -> dict[str, float]:
+        """The valves' latest sensed pressures, MPa (those with a pressure sensor)."""
+        out = {}
+        for v, name in self._pressure_of.items():
+            r = self.latest.get(name)
+            if r is not None:
+                out[v] = r.value[0]
+        return out
 
     def _rate(self, step: ControlStep) -> float:
         """The quantity's rate as a sensor measures it (the tip IMU's angular rate), NaN

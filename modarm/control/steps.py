@@ -32,7 +32,7 @@ from typing import Any, Literal, Mapping
 
 from ..errors import ConfigError
 from ..plan import ValveCommand
-from .controllers import PwmParams
+from .controllers import PressureLoopParams, PwmParams
 
 
 # ------------------------------------------------------------------------ targets
@@ -119,6 +119,8 @@ class ControlCommon:
     #: what the law sees: the estimator's value, a sensor's, or the plant's (simulation)
     source: Literal["estimate", "sensed", "truth"] = "estimate"
     pwm: PwmParams = field(default_factory=PwmParams)
+    #: proportional valves with a pressure sensor: the inner pressure loop (a cascade)
+    pressure_loop: PressureLoopParams = field(default_factory=PressureLoopParams)
     #: abort when |error| stays above this (the quantity's unit) for abort_after_s
     abort_error: float | None = None
     abort_after_s: float = 0.5
@@ -161,6 +163,7 @@ class ControlStep:
     abort_error, abort_after_s, max_unconverged
     fixed : mapping of valve -> ValveCommand
         Every other valve's command in force during the step.
+    pressure_loop : PressureLoopParams
     """
 
     index: int
@@ -178,6 +181,7 @@ class ControlStep:
     abort_after_s: float
     max_unconverged: int
     fixed: Mapping[str, ValveCommand]
+    pressure_loop: PressureLoopParams = field(default_factory=PressureLoopParams)
     cycle: int = 0
 
 
