@@ -109,6 +109,7 @@ def test_a_proportional_valve_is_never_commanded_above_its_limit():
 def test_the_pressure_loop_commands_beyond_the_demand_within_the_limit():
     from modarm.control.controllers import PressureLoopParams, PwmParams, ValveDrive
     _, _, cm = _model()
+    assert PressureLoopParams().kp == 0.0                  # off by default (docs/control.md)
     drive = ValveDrive(cm, ["V1", "V2"], PwmParams(), 0.0, {}, PressureLoopParams(kp=2.0))
     drive.command(0.01, 0.3, {"V1": 0.25, "V2": 0.0})     # 0.3 + 2 (0.3 - 0.25)
     assert drive.last["V1"] == ValveCommand(True, pytest.approx(0.4))
@@ -122,8 +123,8 @@ def test_the_pressure_loop_commands_beyond_the_demand_within_the_limit():
     assert drive.last["V1"] == ValveCommand(False, 0.0)
     drive.command(0.06, 0.3, {"V2": 0.0})                 # no reading of V1: the demand
     assert drive.last["V1"] == ValveCommand(True, 0.3)
-    off = ValveDrive(cm, ["V1", "V2"], PwmParams(), 0.0, {})  # kp 0 (default): the demand
-    off.command(0.01, 0.3, {"V1": 0.1})
+    off = ValveDrive(cm, ["V1", "V2"], PwmParams(), 0.0, {})
+    off.command(0.01, 0.3, {"V1": 0.1})                  # kp 0: the demand itself
     assert off.last["V1"] == ValveCommand(True, 0.3)
 
 

@@ -8,10 +8,12 @@ one).  :class:`ValveDrive` turns the effort into valve commands: a proportional 
 gets the pressure itself, clipped to ``[0, min(limit, supply)]`` (never above its
 limit, whatever the law asks); an on/off valve is driven by PWM (duty = pressure /
 supply, latched per period; minimum on and off times; at most ``max_switch_hz``
-switches per second, by a period of at least 2 / max_switch_hz).
+switches per second, by a period of at least 2 / max_switch_hz).  A proportional valve
+with a pressure sensor may be driven by an inner pressure loop
+(:class:`PressureLoopParams`, off by default).
 
-Built-ins: ``pid`` (PID with conditional-integration anti-windup and a bumpless start)
-and ``inverse_pi`` (the inverse statics of :mod:`modarm.inverse` as feedforward from the
+Built-ins: ``pid`` (PID with conditional-integration anti-windup and a bumpless start;
+by default a derivative on the tip IMU's rate, :data:`KD_DEFAULT`) and ``inverse_pi`` (the inverse statics of :mod:`modarm.inverse` as feedforward from the
 target and the estimated tip torque, tabulated before the run, plus PI).
 """
 from __future__ import annotations
@@ -85,7 +87,10 @@ class PressureLoopParams:
     ``d + kp (d − p_sensed)`` within ``[0, min(limit, supply)]``.  A valve fills
     through its restriction towards its set-point, slowly near it; commanding beyond the
     demand while the sensed pressure lags fills it faster (up to the valve's limit,
-    never above), and below it vents faster.  ``kp: 0`` commands the demand itself."""
+    never above), and below it vents faster.  ``kp: 0`` (the default) commands the
+    demand itself.  On a valve that reaches its set-point within a control tick the
+    loop alternates unless kp < 1; with the derivative on the IMU's rate it chatters on
+    the quasi-static plant (docs/control.md), hence off by default."""
 
     #: MPa commanded per MPa of the demand not yet reached (0: off)
     kp: float = 0.0
@@ -95,8 +100,9 @@ class PressureLoopParams:
             ctx.error("kp", f"must be a number in 0 .. 20, got {self.kp}")
 
 
-#: the least a pressure loop commands a valve whose demand is above zero, MPa (it fills
-#: it from a vent only by the loop's overshoot otherwise)
+#: the least the pressure loop commands a valve whose demand is above zero, MPa: above
+#: its demand the loop vents faster by a low set-point, but keeps the valve energised
+#: (a demand is not a vent, nor a switch of the valve)
 PRESSURE_FLOOR_MPA = 0.001
 
 
@@ -112,13 +118,16 @@ class ValveDrive:
     t0 : float, s
     current : mapping of valve -> ValveCommand
         The commands in force when the step starts.
+    pressure_loop : PressureLoopParams, optional
+        The inner pressure loop of the proportional valves with a sensed pressure (None:
+        its defaults; ``PressureLoopParams(kp=0)``: none, the demand is commanded).
     """
 
     def __init__(self, model, valves: Sequence[str], pwm: PwmParams, t0: float,
                  current: Mapping[str, ValveCommand],
                  pressure_loop: PressureLoopParams | None = None) -> None:
         self.model, self.valves = model, list(valves)
-        self.pressure_kp = pressure_loop.kp if pressure_loop is not None else 0.0
+        self.pressure_kp = (pressure_loop if pressure_loop is not None else PressureLoopParams()).kp
         self.limits = [model.limit(v) for v in self.valves]
         self.proportional = [model.spec[v].proportional for v in self.valves]
         self.supply = model.supply_mpa
