@@ -485,6 +485,7 @@ def make_control_loop(seq, backend, *, model: str | None = None, engine=None, pr
     if not hasattr(backend, "sensing"):
         raise ConfigError(f"a closed loop needs a simulated or serial backend, got "
                           f"{type(backend).__name__}")
+    cm.dynamic_plant = getattr(backend, "dynamics", None) is not None   # in motion, or not
     plant = plan.plant
     placed = [cls(name, params) for name, cls, params in plan.sensors]
     for s in placed:

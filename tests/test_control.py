@@ -5,6 +5,7 @@ track_twist, the plant on other materials, the on/off cap opener by PWM, and an 
 stops."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -128,6 +129,32 @@ def test_the_pressure_loop_commands_beyond_the_demand_within_the_limit():
     assert off.last["V1"] == ValveCommand(True, 0.3)
 
 
+def test_the_derivative_by_default_only_in_motion_on_a_sensed_rate_and_proportional_valves():
+    from modarm.control.controllers import KD_DEFAULT, PidController, default_kd
+    seq, _, cm = _model()
+    step = seq.control.steps[0]                          # rotation_deg, V1 V2 proportional
+    assert cm.dynamic_plant is None and default_kd(None, cm, step) == 0.0   # plant unknown
+    cm.dynamic_plant = False                             # quasi-static: no inertia
+    assert default_kd(None, cm, step) == 0.0
+    cm.dynamic_plant = True                              # in motion
+    assert KD_DEFAULT == 1e-4 and default_kd(None, cm, step) == KD_DEFAULT
+    assert default_kd(3e-4, cm, step) == 3e-4 and default_kd(0.0, cm, step) == 0.0
+    twist = dataclasses.replace(step, quantity="torsion_1.twist_deg")   # no sensor's rate
+    assert default_kd(None, cm, twist) == 0.0
+    from modarm.control.model import ControlModel
+    onoff = modarm.load_sequence(HOLD, ROOT / "arms" / "cap_opener_imu.yaml")   # on/off valves
+    arm = modarm.build_arm_file(onoff.arm)
+    cm2 = ControlModel(arm, onoff.valves, onoff.arm.group_valve, 0.4, cm.sensors,
+                       dynamic_plant=True)
+    assert default_kd(None, cm2, onoff.control.steps[0]) == 0.0
+    law = PidController()
+    law.prepare(cm, step)
+    law.start(0.0, 0.1, (-0.4, 0.4))
+    u0, _ = law.step(0.01, 0.01, 60.0, 60.0, None, rate=0.0)
+    u1, _ = law.step(0.02, 0.01, 60.0, 60.0, None, rate=100.0)   # rising at 100 deg/s
+    assert u0 - u1 == pytest.approx(KD_DEFAULT * 100.0)         # held back, unfiltered
+
+
 def test_pwm_keeps_minimum_on_off_times_and_the_switching_rate():
     from modarm.control.controllers import PwmParams, ValveDrive
     from modarm.control.model import ControlModel
@@ -222,6 +249,8 @@ def test_sensor_errors_name_the_line(tmp_path):
     ("{controller: pid, target: 60, valves: [V1], gain: 2}",
      r"steps\[0\].control: unknown key 'gain' \(known: controller, target, quantity, valves, source, "
      r"pwm, pressure_loop, abort_error, abort_after_s, max_unconverged, kp, ki, kd, d_filter_s\)"),
+    ("{controller: inverse_pi, target: 60, valves: [V1], kd: -0.001}",
+     r"steps\[0\].control.kd: must be a finite number >= 0, got -0.001"),
     ("{controller: pid, target: 60, valves: [V1], pressure_loop: {kp: -1}}",
      r"steps\[0\].control.pressure_loop.kp: must be a number in 0 .. 20, got -1"),
 ])

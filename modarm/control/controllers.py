@@ -13,8 +13,9 @@ with a pressure sensor may be driven by an inner pressure loop
 (:class:`PressureLoopParams`, off by default).
 
 Built-ins: ``pid`` (PID with conditional-integration anti-windup and a bumpless start;
-by default a derivative on the tip IMU's rate, :data:`KD_DEFAULT`) and ``inverse_pi`` (the inverse statics of :mod:`modarm.inverse` as feedforward from the
-target and the estimated tip torque, tabulated before the run, plus PI).
+by default a derivative on the tip IMU's rate, :func:`default_kd`) and ``inverse_pi``
+(the inverse statics of :mod:`modarm.inverse` as feedforward from the target and the
+estimated tip torque, tabulated before the run, plus PI and the same derivative).
 """
 from __future__ import annotations
 
@@ -221,23 +222,29 @@ class Controller:
         return kd
 
 
-#: the derivative's default gain with proportional valves, MPa·s per unit: damping of
-#: the cap opener's 4–5 Hz twist mode from the tip IMU's rate (docs/control.md: twice
-#: this, or a 20 ms low-pass on the rate, and the valves' and the IMU's lag turn the
-#: damping into ringing).  On/off valves get none: their PWM period is a lag longer
-#: than the mode's quarter period, and a derivative through it excites the mode.
+#: the derivative's default gain, MPa·s per unit: damping of the cap opener's 4–5 Hz
+#: twist mode from the tip IMU's rate (docs/control.md: twice this, or a 20 ms low-pass
+#: on the rate, and the valves' and the IMU's lag turn the damping into ringing)
 KD_DEFAULT = 1.0e-4
 
 
 def default_kd(kd: float | None, model, step) -> float:
-    """``kd`` as given, or (None) :data:`KD_DEFAULT` where a sensor measures the
-    quantity's rate (the tip IMU's, for ``rotation_deg``) and every driven valve is
-    proportional, else 0 (a difference of noisy values is no rate to damp by)."""
+    """``kd`` as given, or (None) :data:`KD_DEFAULT` where all of these hold, else 0:
+
+    * the plant has the arm's inertia (``model.dynamic_plant``: simulated in motion) —
+      a quasi-static plant has no mode to damp, its rate is the equilibrium's jump with
+      the pressure, and a derivative through the valve chatters; behind a serial port
+      modarm does not know the plant (give kd for your rig);
+    * a sensor measures the quantity's rate (the tip IMU's, for ``rotation_deg``): a
+      difference of noisy values is no rate to damp by;
+    * every driven valve is proportional: a PWM period is a lag longer than the mode's
+      quarter period, and a derivative through it excites the mode."""
     if kd is not None:
         return kd
     sensed = step.quantity == "rotation_deg" and any(
         s.type_name == "imu" and getattr(s.params, "at", None) == "tip" for s in model.sensors)
-    return KD_DEFAULT if sensed and all(model.spec[v].proportional for v in step.valves) else 0.0
+    proportional = all(model.spec[v].proportional for v in step.valves)
+    return KD_DEFAULT if getattr(model, "dynamic_plant", None) and sensed and proportional else 0.0
 
 
 def _check_gains(params, ctx) -> None:
@@ -257,8 +264,8 @@ class PidParams:
     ki: float = 0.1
     #: derivative gain, MPa·s per unit (on the measurement: the sensed rate where a
     #: sensor gives one, the value's difference otherwise; low-passed over d_filter_s);
-    #: None: KD_DEFAULT where the tip IMU measures the rate of rotation_deg and the
-    #: driven valves are proportional, else 0 (default_kd)
+    #: None: KD_DEFAULT on a plant in motion where the tip IMU measures the rate of
+    #: rotation_deg and the driven valves are proportional, else 0 (default_kd)
     kd: float | None = None
     #: the derivative's low-pass time constant, s (0: none)
     d_filter_s: float = 0.0
@@ -572,7 +579,8 @@ def load_controller(name: str) -> type[Controller]:
     return load(CONTROLLERS, name, Controller)
 
 
-__all__ = ["CONTROLLERS", "PwmParams", "PressureLoopParams", "ValveDrive", "Controller", "PidController", "PidParams",
+__all__ = ["CONTROLLERS", "PwmParams", "PressureLoopParams", "ValveDrive", "Controller",
+           "PidController", "PidParams",
            "InversePiController", "InversePiParams", "MpcController", "MpcParams",
            "FeedforwardTable", "feedforward_table", "KD_DEFAULT", "default_kd",
            "load_controller"]

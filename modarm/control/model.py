@@ -107,6 +107,11 @@ class ControlModel:
     sensors : list of Sensor
     loads : Loads
         Gravity and the module types' run-time parameters (no tip load: that is estimated).
+    dynamic_plant : bool or None
+        Whether the plant the loop drives has the arm's inertia: True simulated in motion
+        (``--dynamics``), False simulated quasi-static, None not known (behind a serial
+        port).  A derivative's default depends on it
+        (:func:`modarm.control.controllers.default_kd`).
     """
 
     arm: object
@@ -115,6 +120,7 @@ class ControlModel:
     supply_mpa: float
     sensors: list
     loads: Loads = NO_LOADS
+    dynamic_plant: bool | None = None
 
     def __post_init__(self) -> None:
         self.quantities = Quantities(self.arm)
