@@ -89,9 +89,10 @@ class PressureLoopParams:
     through its restriction towards its set-point, slowly near it; commanding beyond the
     demand while the sensed pressure lags fills it faster (up to the valve's limit,
     never above), and below it vents faster.  ``kp: 0`` (the default) commands the
-    demand itself.  On a valve that reaches its set-point within a control tick the
-    loop alternates unless kp < 1; with the derivative on the IMU's rate it chatters on
-    the quasi-static plant (docs/control.md), hence off by default."""
+    demand itself, and is the default: whether the loop is stable depends on the valve
+    (one that reaches its set-point within a control tick alternates unless kp < 1),
+    which the defaults do not assume (docs/control.md gives what kp 0.5–3 do on the
+    simulated cap opener)."""
 
     #: MPa commanded per MPa of the demand not yet reached (0: off)
     kp: float = 0.0
