@@ -308,6 +308,30 @@ def test_hold_twist_rejects_an_unknown_torque(tmp_path, controller, back_within_
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("controller, back_within_s", [
+    ("inverse_pi", 0.5),
+    ("pid", 0.6)])       # docs/control.md: 0.53 s, the estimate's bias on other materials
+def test_hold_twist_on_a_plant_of_other_materials(tmp_path, controller, back_within_s):
+    text = HOLD.read_text().replace("../arms", str(ROOT / "arms"))
+    text = text.replace("  seed: 1\n", "  seed: 1\n  materials: paper\n")
+    p = _write(tmp_path, "hold.yaml", text.replace("controller: inverse_pi",
+                                                   f"controller: {controller}"))
+    rec, rms, load, _ = _hold_results(_run(p))
+    assert rec["back_within_s"] is not None and rec["back_within_s"] <= back_within_s
+    assert rms <= 1.0
+    assert abs(load - -250.0) <= 25.0
+    assert load < -260.0    # -273 (-247 on the model's own): the plant's compliance is not the model's
+
+
+@pytest.mark.slow
+def test_track_twist_on_a_plant_of_other_materials(tmp_path):
+    text = TRACK.read_text().replace("../arms", str(ROOT / "arms"))
+    p = _write(tmp_path, "track.yaml", text.replace("  seed: 2\n", "  seed: 2\n  materials: paper\n"))
+    entry = [e for e in _run(p).as_dict()["control"] if e["step"] == "track"][0]
+    assert entry["rms_error"] <= 1.5
+
+
+@pytest.mark.slow
 def test_without_the_derivative_the_twist_mode_rings_past_half_a_second(tmp_path):
     # what the default kd is for: the 4-5 Hz ringing after the step, damped from the IMU's
     # rate (docs/control.md); with kd 0 inverse_pi is back within ±2° only after ~0.7 s
