@@ -5,6 +5,7 @@ track_twist, the plant on other materials, the on/off cap opener by PWM, and an 
 stops."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -106,6 +107,54 @@ def test_a_proportional_valve_is_never_commanded_above_its_limit():
     assert drive.effort_range == (-0.4, 0.4)
 
 
+def test_the_pressure_loop_commands_beyond_the_demand_within_the_limit():
+    from modarm.control.controllers import PressureLoopParams, PwmParams, ValveDrive
+    _, _, cm = _model()
+    assert PressureLoopParams().kp == 0.0                  # off by default (docs/control.md)
+    drive = ValveDrive(cm, ["V1", "V2"], PwmParams(), 0.0, {}, PressureLoopParams(kp=2.0))
+    drive.command(0.01, 0.3, {"V1": 0.25, "V2": 0.0})     # 0.3 + 2 (0.3 - 0.25)
+    assert drive.last["V1"] == ValveCommand(True, pytest.approx(0.4))
+    drive.command(0.02, 0.3, {"V1": 0.1, "V2": 0.0})      # 0.7 asked: the 0.4 MPa limit
+    assert drive.last["V1"] == ValveCommand(True, 0.4)
+    drive.command(0.03, 0.3, {"V1": 0.35, "V2": 0.0})     # above the demand: below it
+    assert drive.last["V1"].pressure_mpa == pytest.approx(0.2)
+    drive.command(0.04, 0.1, {"V1": 0.35, "V2": 0.0})     # a demand is never a vent
+    assert drive.last["V1"] == ValveCommand(True, 0.001)
+    drive.command(0.05, 0.0, {"V1": 0.35, "V2": 0.0})     # no demand: vented
+    assert drive.last["V1"] == ValveCommand(False, 0.0)
+    drive.command(0.06, 0.3, {"V2": 0.0})                 # no reading of V1: the demand
+    assert drive.last["V1"] == ValveCommand(True, 0.3)
+    off = ValveDrive(cm, ["V1", "V2"], PwmParams(), 0.0, {})
+    off.command(0.01, 0.3, {"V1": 0.1})                  # kp 0: the demand itself
+    assert off.last["V1"] == ValveCommand(True, 0.3)
+
+
+def test_the_derivative_by_default_only_in_motion_on_a_sensed_rate_and_proportional_valves():
+    from modarm.control.controllers import KD_DEFAULT, PidController, default_kd
+    seq, _, cm = _model()
+    step = seq.control.steps[0]                          # rotation_deg, V1 V2 proportional
+    assert cm.dynamic_plant is None and default_kd(None, cm, step) == 0.0   # plant unknown
+    cm.dynamic_plant = False                             # quasi-static: no inertia
+    assert default_kd(None, cm, step) == 0.0
+    cm.dynamic_plant = True                              # in motion
+    assert KD_DEFAULT == 1e-4 and default_kd(None, cm, step) == KD_DEFAULT
+    assert default_kd(3e-4, cm, step) == 3e-4 and default_kd(0.0, cm, step) == 0.0
+    twist = dataclasses.replace(step, quantity="torsion_1.twist_deg")   # no sensor's rate
+    assert default_kd(None, cm, twist) == 0.0
+    from modarm.control.model import ControlModel
+    onoff = modarm.load_sequence(HOLD, ROOT / "arms" / "cap_opener_imu.yaml")   # on/off valves
+    arm = modarm.build_arm_file(onoff.arm)
+    cm2 = ControlModel(arm, onoff.valves, onoff.arm.group_valve, 0.4, cm.sensors,
+                       dynamic_plant=True)
+    assert default_kd(None, cm2, onoff.control.steps[0]) == 0.0
+    law = PidController()
+    law.prepare(cm, step)
+    law.start(0.0, 0.1, (-0.4, 0.4))
+    u0, _ = law.step(0.01, 0.01, 60.0, 60.0, None, rate=0.0)
+    u1, _ = law.step(0.02, 0.01, 60.0, 60.0, None, rate=100.0)   # rising at 100 deg/s
+    assert u0 - u1 == pytest.approx(KD_DEFAULT * 100.0)         # held back, unfiltered
+
+
 def test_pwm_keeps_minimum_on_off_times_and_the_switching_rate():
     from modarm.control.controllers import PwmParams, ValveDrive
     from modarm.control.model import ControlModel
@@ -199,7 +248,11 @@ def test_sensor_errors_name_the_line(tmp_path):
      r"steps\[0\].control.kp: must be a finite number >= 0, got -1"),
     ("{controller: pid, target: 60, valves: [V1], gain: 2}",
      r"steps\[0\].control: unknown key 'gain' \(known: controller, target, quantity, valves, source, "
-     r"pwm, abort_error, abort_after_s, max_unconverged, kp, ki, kd, d_filter_s\)"),
+     r"pwm, pressure_loop, abort_error, abort_after_s, max_unconverged, kp, ki, kd, d_filter_s\)"),
+    ("{controller: inverse_pi, target: 60, valves: [V1], kd: -0.001}",
+     r"steps\[0\].control.kd: must be a finite number >= 0, got -0.001"),
+    ("{controller: pid, target: 60, valves: [V1], pressure_loop: {kp: -1}}",
+     r"steps\[0\].control.pressure_loop.kp: must be a number in 0 .. 20, got -1"),
 ])
 def test_control_step_errors_name_the_line(tmp_path, control, message):
     p = _write(tmp_path, "seq.yaml", f"arm: {SENSED}\nsteps:\n  - name: hold\n    duration_s: 1\n"
@@ -235,8 +288,10 @@ def _hold_results(log):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller", ["inverse_pi", "pid", "mpc"])
-def test_hold_twist_rejects_an_unknown_torque(tmp_path, controller):
+@pytest.mark.parametrize("controller, back_within_s", [
+    ("inverse_pi", 0.5), ("pid", 0.5),    # the issue's bound
+    ("mpc", 0.6)])                         # docs/control.md: 0.56 s, no derivative
+def test_hold_twist_rejects_an_unknown_torque(tmp_path, controller, back_within_s):
     text = HOLD.read_text().replace("../arms", str(ROOT / "arms"))
     p = _write(tmp_path, "hold.yaml", text.replace("controller: inverse_pi",
                                                    f"controller: {controller}"))
@@ -247,10 +302,44 @@ def test_hold_twist_rejects_an_unknown_torque(tmp_path, controller):
     assert entry["unit"] == "deg" and entry["error_of"] == "truth"
     assert rms <= 1.0
     assert abs(load - -250.0) <= 25.0
-    # back within ±2° of 60° (docs/control.md gives how long it takes: more than the
-    # 0.5 s asked for, the plant's own 4-5 Hz ringing after the step)
-    assert rec["back_within_s"] is not None and rec["back_within_s"] <= 1.2
+    # back within ±2° of 60° after the step (docs/control.md)
+    assert rec["back_within_s"] is not None and rec["back_within_s"] <= back_within_s
     assert max(max(s["V1"]), max(s["V2"])) <= 0.4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller, back_within_s", [
+    ("inverse_pi", 0.5),
+    ("pid", 0.6)])       # docs/control.md: 0.53 s, the estimate's bias on other materials
+def test_hold_twist_on_a_plant_of_other_materials(tmp_path, controller, back_within_s):
+    text = HOLD.read_text().replace("../arms", str(ROOT / "arms"))
+    text = text.replace("  seed: 1\n", "  seed: 1\n  materials: paper\n")
+    p = _write(tmp_path, "hold.yaml", text.replace("controller: inverse_pi",
+                                                   f"controller: {controller}"))
+    rec, rms, load, _ = _hold_results(_run(p))
+    assert rec["back_within_s"] is not None and rec["back_within_s"] <= back_within_s
+    assert rms <= 1.0
+    assert abs(load - -250.0) <= 25.0
+    assert load < -260.0    # -273 (-247 on the model's own): the plant's compliance is not the model's
+
+
+@pytest.mark.slow
+def test_track_twist_on_a_plant_of_other_materials(tmp_path):
+    text = TRACK.read_text().replace("../arms", str(ROOT / "arms"))
+    p = _write(tmp_path, "track.yaml", text.replace("  seed: 2\n", "  seed: 2\n  materials: paper\n"))
+    entry = [e for e in _run(p).as_dict()["control"] if e["step"] == "track"][0]
+    assert entry["rms_error"] <= 1.5
+
+
+@pytest.mark.slow
+def test_without_the_derivative_the_twist_mode_rings_past_half_a_second(tmp_path):
+    # what the default kd is for: the 4-5 Hz ringing after the step, damped from the IMU's
+    # rate (docs/control.md); with kd 0 inverse_pi is back within ±2° only after ~0.7 s
+    text = HOLD.read_text().replace("../arms", str(ROOT / "arms"))
+    p = _write(tmp_path, "hold.yaml", text.replace("valves: [V1, V2]", "valves: [V1, V2]\n      kd: 0"))
+    rec, rms, _, _ = _hold_results(_run(p))
+    assert rec["back_within_s"] is not None and rec["back_within_s"] > 0.6
+    assert rms <= 1.0
 
 
 @pytest.mark.slow
