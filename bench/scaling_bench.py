@@ -93,6 +93,18 @@ SNIPPET = textwrap.dedent("""
 """)
 
 
+def interpreter_label(python: str) -> str:
+    """``<commit> (its own install)`` for a tree's ``.venv/bin/python`` (a report names
+    no local path), else the interpreter as given."""
+    tree = Path(python).parent.parent.parent          # not resolved: .venv's link
+    if (tree / ".git").exists():
+        out = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short=7", "HEAD"],
+                             capture_output=True, text=True)
+        if out.returncode == 0:
+            return f"{out.stdout.strip()} (its own install)"
+    return python
+
+
 def bare_interpreter(folder: Path) -> str:
     """An interpreter that sees this one's installed packages but not its editable
     modarm (whose import hook would win over ``PYTHONPATH``): a venv without pip whose
@@ -160,7 +172,7 @@ def main() -> None:
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     trees = [] if args.only else [Tree("this tree", sys.executable)]
-    trees += [Tree(py, py) for py in args.python]
+    trees += [Tree(interpreter_label(py), py) for py in args.python]
     folder = Path(tempfile.mkdtemp(prefix="modarm-scaling-"))
     if args.baseline:
         sys.path.insert(0, str(Path(__file__).parent))
