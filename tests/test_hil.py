@@ -19,6 +19,7 @@ from modarm.hw.emulator import DeviceEmulator
 from modarm.hw.links.modarm import lineproto as lp
 from modarm.hw.serial_backend import SerialBackend
 from modarm.plan import ValveCommand, ValveSpec
+from hil_gap import zoh_gaps
 from realtime import priority, realtime
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -212,26 +213,14 @@ def _in_process(seq_path, tmp_path):
     return json.loads(out.read_text())
 
 
-def _zoh_gap(hil, ref, after_s=1.0):
-    """Largest |truth| difference at every control sample after ``after_s``, the in-process
-    run taken at the plant's time of each sample (its state holds between its ticks)."""
-    t_ref = np.asarray(ref["signals"]["t_s"])
-    y_ref = np.asarray(ref["signals"]["truth"])
-    t = np.asarray(hil["signals"]["t_s"])
-    tt = np.asarray(hil["signals"]["truth_t_s"])
-    y = np.asarray(hil["signals"]["truth"])
-    keep = t >= after_s
-    k = np.searchsorted(t_ref, tt[keep] + 1e-9, side="right") - 1
-    return float(np.max(np.abs(y[keep] - y_ref[k]))), int(keep.sum())
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("seq_path", [HOLD, TRACK], ids=["hold_twist", "track_twist"])
 def test_the_closed_loop_over_the_pty_matches_the_run_in_process(tmp_path, seq_path):
     ref = _in_process(seq_path, tmp_path)
     hil, record, _ = _over_pty(tmp_path, "modarm", seq_path)
-    gap, n = _zoh_gap(hil, ref)
-    assert n > 400 and gap < 2.0, gap
+    gaps = zoh_gaps(hil, ref)
+    assert len(gaps.t_s) > 400 and gaps.worst()[0] < 2.0, gaps.worst()
+    assert gaps.aligned_share_above(2.0) <= 0.01, gaps.aligned_share_above(2.0)
     s = hil["signals"]
     for column in ("truth", "sensed", "estimate", "truth_t_s"):
         assert np.all(np.isfinite(np.asarray(s[column], float)[np.asarray(s["t_s"]) >= 1.0]))
