@@ -56,10 +56,21 @@ def long_arm(request, tmp_path_factory):
     return _load(tmp_path_factory, k, model)
 
 
+_HESSIANS: dict[tuple, list] = {}
+
+
 def _scaled_hessians(arm, hold: bool = False, seed: int = 3):
     """(Hs, gs) at solved states of the arm (valves at 0, 0.2 and 0.4 MPa) and at
     states around them: the scaled Hessian the stability test factorizes and the scaled
-    gradient Newton's direction solves for."""
+    gradient Newton's direction solves for.  Solved once per arm (the module's arms
+    live as long as the module's tests), as copies for each caller."""
+    key = (id(arm), hold, seed)
+    if key not in _HESSIANS:
+        _HESSIANS[key] = (arm, _solve_scaled_hessians(arm, hold, seed))
+    return [(Hs.copy(), gs.copy()) for Hs, gs in _HESSIANS[key][1]]
+
+
+def _solve_scaled_hessians(arm, hold: bool, seed: int):
     m = arm.model
     _, ss, ss_l2, _ = m.problem._scaling
     rng = np.random.default_rng(seed)
