@@ -419,3 +419,21 @@ def test_sense_on_a_controller_with_no_sensors_answers_its_clock_only():
         with pytest.raises(lp.RefusedError, match="NAK ARG"):
             s.request(lp.SENSE, "I0")
         port.close()
+
+
+def test_repeated_stops_leave_the_emulators_record_whole(tmp_path):
+    """A host that stops the emulator as the link goes, and an operator's second Ctrl-C:
+    only the first stops it, the rest are ignored while it closes and writes --record,
+    which is complete JSON (written beside and renamed, never half a file)."""
+    import signal
+    p, port, record = _emulator(tmp_path, "modarm", HOLD)
+    time.sleep(0.5)
+    for k in range(40):                  # over the stop and the write: some land there
+        p.send_signal(signal.SIGINT if k % 3 == 2 else signal.SIGTERM)
+        time.sleep(0.003)
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 0, err
+    doc = json.loads(record.read_text())
+    assert doc["schema"] == "modarm.emulator_timeline/1" and "truth" in doc["plant"]
+    assert f"wrote {record}" in err
+    assert not list(tmp_path.glob(".plant.json.*"))       # no temporary file left behind

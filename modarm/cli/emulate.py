@@ -124,7 +124,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     emulator = DeviceEmulator(args.protocol, faults=faults, plant=plant, **options)
     # Ctrl-C and `kill` both end the run cleanly (and write --record); set SIGINT
     # explicitly because a shell's background job inherits it ignored.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, _raise_interrupt)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     print(emulator.path, flush=True)
     what = (f"a {args.protocol} controller with {args.plant} behind its valves (inputs "
@@ -140,16 +140,24 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        # stopped by itself (its disconnect) or by a signal: a Ctrl-C or `kill` now (a
+        # host that stops it on seeing the link go) must not cut its stop and the record
+        # short
+        _ignore_stops()
         emulator.stop()
         if args.record:
-            try:
-                emulator.write_timeline(args.record)
-            except OSError as exc:
-                raise checks.OutputError(f"could not write the timeline to '{args.record}': "
-                                         f"{exc.strerror or exc}") from None
+            emulator.write_timeline(args.record)
             print(f"wrote {args.record}", file=sys.stderr)
     return 0
 
 
 def _raise_interrupt(signum, frame) -> None:
+    """The first Ctrl-C or `kill` stops the emulator; the next ones are ignored, so that
+    they cannot cut short the stop and the record the first one started."""
+    _ignore_stops()
     raise KeyboardInterrupt
+
+
+def _ignore_stops() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Callable
 
 from modarm import plugins
+from modarm.checks import write_atomically
 from modarm.errors import ConfigError
 from modarm.hw.device import Device
 from modarm.hw.link import Link, check_options
@@ -215,14 +216,20 @@ class DeviceEmulator:
 
     def write_timeline(self, path: str | Path) -> None:
         """Write the timeline as JSON (``{"schema", "modarm_version", "protocol", "path",
-        "started_at", "events": [...]}``, docs/schemas.md)."""
+        "started_at", "events": [...]}``, docs/schemas.md).
+
+        Raises
+        ------
+        OutputError
+            It could not be written (the message names the file and why)."""
         from .. import __version__
         doc = {"schema": TIMELINE_SCHEMA, "modarm_version": __version__, "protocol": self.protocol,
                "path": self.path, "started_at": self.started_at,
                "events": [e.as_dict() for e in self.timeline]}
         if self.plant is not None:   # the truth a run can be scored against
             doc["plant"] = {**self.plant.describe(), "truth": self.plant.record()}
-        Path(path).write_text(json.dumps(doc, indent=1) + "\n")
+        # never half a file: a reader (or a kill during the write) sees the old or the new
+        write_atomically(path, json.dumps(doc, indent=1) + "\n", "the timeline")
 
     # -- running
     def start(self) -> "DeviceEmulator":
