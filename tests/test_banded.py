@@ -125,6 +125,27 @@ def test_the_envelope_holds_casadis_own_hessian_sparsity(model, tmp_path_factory
         assert len(env.profiles[0].zero) > 0
 
 
+def test_every_declared_hessian_holds_casadis_own_sparsity(tmp_path_factory):
+    """A piece that declares which of its coordinates its Hessian couples
+    (``Piece.hessian``: the rest is neither scattered nor in the envelope) declares every
+    structural non-zero of its energy's Hessian, as CasADi propagates it; the C3 chain
+    declares its ψ (the hold spring couples them all), not its heights (it is linear in
+    them)."""
+    arm = _load(tmp_path_factory, 8, "c3")
+    declared = [pc for pc in arm.model.assembly.pieces if pc.hessian is not None]
+    assert [pc.name for pc in declared] == ["chain"]
+    for pc in declared:
+        f = pc.energy()
+        q, p = ca.SX.sym("q", f.size1_in(0)), ca.SX.sym("p", f.size1_in(1))
+        sp = ca.jacobian_sparsity(ca.gradient(f(q, p), q), q)
+        rows, cols = sp.get_triplet()
+        allowed = set(pc.hessian)
+        assert set(rows) <= allowed and set(cols) <= allowed, pc.name
+        assert len(allowed) < f.size1_in(0)                 # a declaration that leaves out
+        if pc.name == "chain":
+            assert {(a, b) for a in allowed for b in allowed} == set(zip(rows, cols))
+
+
 def test_short_arms_stay_dense_long_ones_take_the_envelope(tmp_path_factory):
     """The rule: an envelope where it costs at most DENSE_SHARE of the dense
     factorization and the arm has ENVELOPE_MIN coordinates; the cap opener's C3 arm

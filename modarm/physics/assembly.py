@@ -173,6 +173,11 @@ class Piece:
         need not be evaluated: an int names an earlier piece whose Function's 4th output
         (a scalar) is > 0 where this piece is not zero; a Function (q, p) -> scalar of the
         piece's own inputs says the same (a cheap distance test).
+    hessian : tuple of int or None
+        The entries of q the Hessian can couple: outside these rows and columns its
+        ∇²U is zero for every input (a term linear in the other entries), and is neither
+        scattered nor in the arm's envelope.  None: all of q.  tests/test_banded.py
+        holds every declaration to CasADi's own sparsity of the piece's energy.
     """
 
     name: str
@@ -181,6 +186,15 @@ class Piece:
     coords: AffineMap
     params: AffineMap
     gate: "int | ca.Function | None" = None
+    hessian: "tuple[int, ...] | None" = None
+
+    def hessian_entries(self) -> np.ndarray:
+        """Indices into ``coords``' entries (rows, cols, coef) whose q entry the Hessian
+        can couple: all of them without a ``hessian`` declaration."""
+        rows = np.asarray(self.coords.rows)
+        if self.hessian is None:
+            return np.arange(len(rows))
+        return np.flatnonzero(np.isin(rows, np.asarray(self.hessian, int)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -423,8 +437,10 @@ class Assembly:
             self._bufs.append(buf)                    # they hold the memoryviews alive
             m = pc.coords
             r, c, w = m.rows, m.cols, m.coef
-            # Hessian: every pair of entries of the map within this piece
-            ri, rj = np.meshgrid(np.arange(len(r)), np.arange(len(r)), indexing="ij")
+            # Hessian: every pair of entries of the map within this piece (of those its
+            # Hessian can couple)
+            hk = pc.hessian_entries()
+            ri, rj = np.meshgrid(hk, hk, indexing="ij")
             ri, rj = ri.ravel(), rj.ravel()
             # the piece's Hessian is stored column-major; it is symmetric
             scatter = (r + o, c, w, h_base + r[ri] * s + r[rj], c[ri] * n + c[rj], w[ri] * w[rj])
@@ -472,10 +488,11 @@ class Assembly:
     @functools.cached_property
     def structure(self):
         """The Hessian's envelope (:class:`~modarm.physics.engine.banded.Envelope`) from
-        every piece's block: its coordinates, every pair of them (the pieces' Hessians
-        are dense), gated pieces and strut pairs included."""
+        every piece's block: the coordinates its Hessian can couple (``Piece.hessian``),
+        every pair of them (the pieces' Hessians are dense there), gated pieces and strut
+        pairs included."""
         from .engine.banded import Envelope
-        return Envelope(self.n, [pc.coords.cols for pc in self.pieces]
+        return Envelope(self.n, [np.asarray(pc.coords.cols)[pc.hessian_entries()] for pc in self.pieces]
                         + [m.cols for ps in self.pair_sets for m in ps.ps.maps])
 
     #: sets of evaluated gated pieces whose scatter arrays are kept

@@ -348,7 +348,9 @@ def assemble(slots: Sequence[ModuleSlot], interfaces: Sequence[str], *, base: st
                                    (2, P["torque"].start + 2, 1.0), (2, P["axis_torque"].start, 1.0),
                                    (3, P["hold_stiffness"].start, 1.0), (4, P["hold_angle"].start, 1.0)],
                            [0.0] * 5 + [s.mass_kg for s in slots] + [payload_kg])
-    pieces.append(Piece("chain", chain_fgh, lambda: chain_f, cmap, pmap))
+    # linear in the heights (weights, payload, tip force) and in Σψ (tip torque) but for
+    # the hold spring ½k(Σψ − θ)²: its Hessian couples the ψ alone
+    pieces.append(Piece("chain", chain_fgh, lambda: chain_f, cmap, pmap, hessian=tuple(range(k, 2 * k))))
     assembly = Assembly(pieces, n, layout.size, engine=engine)
     extra_defaults = np.array([d for s in slots for d in s.model.extra.defaults], float)
     return ArmModel("c3", tuple(s.name for s in slots), tuple(names), np.array(scale),
