@@ -4,11 +4,19 @@
 
 Each arm alternates torsion and contraction modules (the cap opener's module entries,
 vertex interfaces, hanging from a free base), generated as an arm file in a temporary
-folder.  Measured in fresh processes (one BLAS thread, as the CLI), each the median of
-repeats after a warm-up:
+folder.  Measured in fresh processes (one BLAS thread, as the CLI), after a warm-up:
 
-* the tick: one simulator tick's load change, the twist valves from 0.30 to 0.305 MPa
-  from the state at 0.30 MPa (``move_loads``, the whole way at once);
+* the tick: the simulator's tick, the mean over a fill: the twist valves opened at
+  0.40 MPa from the state at 0.30 MPa, filling by the simulator's first-order law at
+  100 Hz, each tick from the last one's state with its history (``move_loads``: the
+  secant guess from the states before).  On 1c72b79 this gives the 6.3x the issue
+  measured there (a 32-module tick over an 8-module one);
+* the cold tick: the load step 0.30 -> 0.305 MPa from the state at 0.30 MPa without
+  history (``keep_previous=False``: Newton from the last state, no secant guess), as this
+  bench measured "the tick" before; no simulator tick is made so.  A longer arm turns
+  further for the same step and takes one Newton iteration more (4 energy evaluations
+  against 3), which is the physics of the step, not the linear algebra: reported, not
+  judged;
 * the static solve: ``predict`` of every valve group at 0.3 MPa from the resting arm
   (the continuation from rest, as ``modarm arm --pressure`` solves it).
 
@@ -22,8 +30,8 @@ this tree (its ``git archive`` ahead of this interpreter's packages), ``--python
 another interpreter with its own install (``--python /path/to/venv/bin/python``),
 alternating processes; the snippet takes the earlier API (``follow`` for ``move_loads``)
 where today's is not there.  ``--callgrind``: instructions instead of times, under
-``valgrind --tool=callgrind`` (a process with the calls less one without, per call;
-slow, for a noisy machine).
+``valgrind --tool=callgrind`` (a process with the calls, each made once, less one without, per call; slow, for a
+noisy machine; a large copy counts as many instructions as it moves bytes there).
 Never fails: it reports.
 """
 from __future__ import annotations
@@ -63,7 +71,7 @@ def arm_yaml(k: int) -> str:
 
 
 SNIPPET = textwrap.dedent("""
-    import json, statistics, sys, time
+    import json, math, sys, time
     try:
         from modarm.physics.engine import blas
     except ImportError:
@@ -71,24 +79,45 @@ SNIPPET = textwrap.dedent("""
     blas.set_threads(1)
     import modarm
     from modarm.arm import statics
-    path, model, ticks, statics_n = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    from modarm.run.sim import FILL_TAU_S
+    path, model = sys.argv[1], sys.argv[2]
+    ticks, cold_n, statics_n = (int(a) for a in sys.argv[3:6])
+    clocks = [c for c in sys.argv[6].split(",") if c]
     move = getattr(statics, "move_loads", None) or statics.follow     # earlier: follow
     arm = modarm.load_arm(path, model=model)
     plus = [g for g in arm.group_names if g.endswith("twist+")]
     every = {g: 0.3 for g in arm.group_names if not g.endswith("twist-")}
     _, s = statics.predict(arm, {g: 0.30 for g in plus})
+    # the simulator's tick: the twist valves opened at 0.40 MPa from 0.30, filling by the
+    # simulator's first-order law at 100 Hz, each tick from the last one's state (its
+    # history: the secant guess)
+    ramp = [arm.params({g: 0.40 - 0.10 * math.exp(-0.01 * i / FILL_TAU_S) for g in plus})
+            for i in range(1, ticks + 1)]
     target = arm.params({g: 0.305 for g in plus})
     assert move(arm, s, target, keep_previous=False).ok          # warm: everything loaded
     assert statics.predict(arm, every)[1].ok
-    def med(f, k, clock):
-        ts = []
+    def fill():
+        state = s
+        for p in ramp:
+            state = move(arm, state, p)
+        assert state.ok
+    def each(f, k):
         for _ in range(k):
-            t = clock(); f(); ts.append(clock() - t)
-        return statistics.median(ts) if ts else 0.0
+            f()
+    calls = {"tick": (fill, ticks),
+             "cold_tick": (lambda: each(lambda: move(arm, s, target, keep_previous=False), cold_n), cold_n),
+             "static": (lambda: each(lambda: statics.predict(arm, every), statics_n), statics_n)}
     out = {"n": arm.model.n}
     for name, clock in (("cpu", time.thread_time), ("wall", time.perf_counter)):
-        out[f"tick_{name}_s"] = med(lambda: move(arm, s, target, keep_previous=False), ticks, clock)
-        out[f"static_{name}_s"] = med(lambda: statics.predict(arm, every), statics_n, clock)
+        if name not in clocks:
+            continue
+        for what, (f, k) in calls.items():
+            if k:
+                t = clock(); f(); out[f"{what}_{name}_s"] = (clock() - t) / k
+    if not clocks:              # counted from outside (callgrind): each call once
+        for f, k in calls.values():
+            if k:
+                f()
     print(json.dumps(out))
 """)
 
@@ -126,24 +155,27 @@ class Tree:
     def __init__(self, label: str, python: str, tree: Path | None = None):
         self.label, self.python, self.tree = label, python, tree
 
-    def command(self, folder: Path, k: int, model: str, ticks: int, statics: int) -> tuple[list, dict]:
+    def command(self, folder: Path, k: int, model: str, counts: tuple[int, int, int],
+                clocks: str = "cpu,wall") -> tuple[list, dict]:
+        """The measuring process: ``counts`` (ticks of the fill, cold ticks, static
+        solves), each timed by ``clocks`` ("": each done once, untimed)."""
         env = dict(os.environ, CI="1", PYTHONDONTWRITEBYTECODE="1")
         if self.tree is not None:
             env["PYTHONPATH"] = str(self.tree) + os.pathsep + env.get("PYTHONPATH", "")
-        return ([self.python, "-c", SNIPPET, str(folder / f"scaling_{k}.yaml"), model, str(ticks),
-                 str(statics)], env)
+        return ([self.python, "-c", SNIPPET, str(folder / f"scaling_{k}.yaml"), model,
+                 *map(str, counts), clocks], env)
 
-    def run(self, folder: Path, k: int, model: str, ticks: int, statics: int) -> dict:
-        cmd, env = self.command(folder, k, model, ticks, statics)
+    def run(self, folder: Path, k: int, model: str, counts: tuple[int, int, int]) -> dict:
+        cmd, env = self.command(folder, k, model, counts)
         out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=str(folder), timeout=3600)
         if out.returncode != 0:
             raise RuntimeError(f"{self.label} ({k} modules) failed:\n{out.stderr[-2000:]}")
         return json.loads(out.stdout.strip().splitlines()[-1])
 
-    def instructions(self, folder: Path, k: int, model: str, ticks: int, statics: int) -> int:
-        """Instructions of the whole process under callgrind."""
-        cmd, env = self.command(folder, k, model, ticks, statics)
-        out_file = folder / f"callgrind.{k}.{ticks}.{statics}.out"
+    def instructions(self, folder: Path, k: int, model: str, counts: tuple[int, int, int]) -> int:
+        """Instructions of the whole process under callgrind, each call made once."""
+        cmd, env = self.command(folder, k, model, counts, clocks="")
+        out_file = folder / f"callgrind.{k}.{'.'.join(map(str, counts))}.out"
         subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out_file}"] + cmd,
                        env=env, capture_output=True, text=True, cwd=str(folder), timeout=7200)
         for line in out_file.read_text().splitlines():
@@ -155,7 +187,7 @@ class Tree:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of fresh processes")
-    ap.add_argument("--ticks", type=int, default=100, help="ticks timed per process")
+    ap.add_argument("--ticks", type=int, default=100, help="ticks of the fill (and cold ticks) per process")
     ap.add_argument("--statics", type=int, default=5, help="static solves timed per process")
     ap.add_argument("--model", default="c3", choices=("c3", "3d"))
     ap.add_argument("--sizes", default=",".join(map(str, SIZES)))
@@ -179,7 +211,7 @@ def main() -> None:
         from baseline import baseline_tree
         python = bare_interpreter(folder / "venv")
         trees += [Tree(commit, python, baseline_tree(commit)) for commit in args.baseline]
-    whats = ("tick", "static")
+    whats = ("tick", "cold_tick", "static")
     try:
         for k in sizes:
             (folder / f"scaling_{k}.yaml").write_text(arm_yaml(k))
@@ -190,25 +222,25 @@ def main() -> None:
                 sys.exit("scaling_bench: --callgrind needs valgrind on PATH")
             for t in trees:
                 for k in sizes:
-                    t.run(folder, k, args.model, 1, 1)     # compiled first: no gcc under valgrind
-                    none = t.instructions(folder, k, args.model, 0, 0)
-                    tick = t.instructions(folder, k, args.model, args.ticks, 0)
-                    static = t.instructions(folder, k, args.model, 0, args.statics)
-                    results[t.label][k]["tick"].append((tick - none) / args.ticks)
-                    results[t.label][k]["static"].append((static - none) / args.statics)
+                    t.run(folder, k, args.model, (1, 1, 1))     # compiled first: no gcc under valgrind
+                    none = t.instructions(folder, k, args.model, (0, 0, 0))
+                    for i, (w, count) in enumerate(zip(whats, (args.ticks, args.ticks, args.statics))):
+                        counts = tuple(count if j == i else 0 for j in range(3))
+                        calls = t.instructions(folder, k, args.model, counts)
+                        results[t.label][k][w].append((calls - none) / count)
             unit, factor = "instructions", 1.0
         else:
             for _ in range(args.rounds):
                 for k in sizes:
                     for t in trees:        # alternating: a slow phase hits every tree alike
-                        r = t.run(folder, k, args.model, args.ticks, args.statics)
+                        r = t.run(folder, k, args.model, (args.ticks, args.ticks, args.statics))
                         for w in whats:
                             results[t.label][k][w].append(r[f"{w}_{args.clock}_s"])
                         n_of[k] = r["n"]
             unit, factor = "ms", 1e3
         how = ("callgrind instructions per call" if args.callgrind else
                f"{args.clock} time, medians of {args.rounds} alternating processes, each the "
-               f"median of {args.ticks} ticks / {args.statics} static solves")
+               f"mean over a fill of {args.ticks} ticks, {args.ticks} cold ticks, {args.statics} static solves")
         print(f"arms of {', '.join(map(str, sizes))} alternating torsion/contraction modules, "
               f"model {args.model}; {how}")
         med = {t.label: {k: {w: statistics.median(results[t.label][k][w]) for w in whats} for k in sizes}
@@ -222,14 +254,16 @@ def main() -> None:
             lo, hi = sizes[0], sizes[-1]
             for w in whats:
                 ratio = med[t.label][hi][w] / med[t.label][lo][w]
-                print(f"    {w:<6} {hi} / {lo} modules: {ratio:5.2f}x   (target <= {TARGETS[w]:g}x: "
-                      f"{'met' if ratio <= TARGETS[w] else 'MISSED'})")
+                bound = TARGETS.get(w)
+                judged = ("(no target: a load step without history, as no simulator tick is)"
+                          if bound is None else
+                          f"(target <= {bound:g}x: {'met' if ratio <= bound else 'MISSED'})")
+                print(f"    {w:<9} {hi} / {lo} modules: {ratio:5.2f}x   {judged}")
         if len(trees) > 1:
             first = trees[0].label
             for t in trees[1:]:
-                cells = "   ".join(f"{k}: tick {med[t.label][k]['tick'] / med[first][k]['tick']:.2f}x "
-                                   f"static {med[t.label][k]['static'] / med[first][k]['static']:.2f}x"
-                                   for k in sizes)
+                cells = "   ".join(f"{k}: " + " ".join(f"{w} {med[t.label][k][w] / med[first][k][w]:.2f}x"
+                                                   for w in whats) for k in sizes)
                 print(f"  {t.label} / {first}:   {cells}")
     finally:
         shutil.rmtree(folder, ignore_errors=True)
