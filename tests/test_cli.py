@@ -109,3 +109,24 @@ def test_a_controller_that_never_answers_is_reported_without_alarm(capsys):
     assert err.strip().endswith("controller did not acknowledge HELLO (seq 0) after 4 attempts of "
                                 "50 ms each (last: timeout); check the cable, the baud rate and the "
                                 "controller firmware; no valve was energised"), err
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc")
+@pytest.mark.parametrize("preset, threads", [(None, 1), ("2", 2)])
+def test_the_command_starts_no_blas_threads_unless_told(preset, threads, tmp_path):
+    """numpy's OpenBLAS starts a thread per core as it loads (they spin between calls):
+    the command loads it with one, and a user's own OPENBLAS_NUM_THREADS stands."""
+    import os
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    code = ("import os, sys\nfrom modarm.cli import main\nassert main(['list']) == 0\n"
+            "import numpy\nprint(len(os.listdir('/proc/self/task')), file=sys.stderr)\n")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         cwd=str(tmp_path), timeout=120)
+    assert out.returncode == 0, out.stderr
+    if (os.cpu_count() or 1) < 2 and preset is not None:
+        return                  # one core: OpenBLAS starts no second thread either way
+    assert int(out.stderr.strip().splitlines()[-1]) == threads

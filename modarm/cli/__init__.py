@@ -140,6 +140,12 @@ def _compile_notice():
 
 
 def main(argv: list[str] | None = None) -> int:
+    if "numpy" not in sys.modules:
+        # numpy's OpenBLAS starts a thread per core as it loads, and they spin between
+        # calls; modarm's solves are small and want one (physics/engine/blas.py): none
+        # started at all saves a quarter of `modarm study`'s CPU time.  A user's own
+        # OPENBLAS_NUM_THREADS stands.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from ..physics.engine import blas
     from ..physics.engine import defaults as engine_defaults
     from ..physics.engine import notify_compilation

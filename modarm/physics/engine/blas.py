@@ -6,8 +6,9 @@ and on a 2-core machine their spinning competes with the solver itself (measured
 simulated cap opening takes ~15 % more wall time and ~35 % more CPU time with
 the default threading; under load a 113-coordinate solve went from 0.3 ms to 1.7 ms).
 :func:`single_threaded` sets one thread for the duration of a ``with`` block and
-restores the previous number after; the CLI uses it for the whole process.  Without
-an OpenBLAS it does nothing.
+restores the previous number after; the CLI uses it for the whole process, and loads
+numpy with one thread to begin with (``OPENBLAS_NUM_THREADS=1`` where the environment
+does not set it: the pool is never started).  Without an OpenBLAS it does nothing.
 """
 from __future__ import annotations
 
