@@ -141,7 +141,7 @@ class Script:
 
 SCRIPTS: tuple[Script, ...] = (
     Script("scaling_bench.py", "Long arms: 8, 16 and 32 modules (tick and static solve)",
-           args=("--rounds", "3"), quick_args=("--rounds", "1", "--ticks", "20", "--statics", "2")),
+           args=("--rounds", "5"), quick_args=("--rounds", "1", "--ticks", "20", "--statics", "2")),
 )
 
 #: the scripts ``--legacy`` runs, each against the commits it names itself

@@ -6,11 +6,13 @@ Each arm alternates torsion and contraction modules (the cap opener's module ent
 vertex interfaces, hanging from a free base), generated as an arm file in a temporary
 folder.  Measured in fresh processes (one BLAS thread, as the CLI), after a warm-up:
 
-* the tick: the simulator's tick, the mean over a fill: the twist valves opened at
+* the tick: the simulator's tick, the mean over a fill (the median of 5 fills, each
+  from the same state): the twist valves opened at
   0.40 MPa from the state at 0.30 MPa, filling by the simulator's first-order law at
   100 Hz, each tick from the last one's state with its history (``move_loads``: the
-  secant guess from the states before).  On 1c72b79 this gives the 6.3x the issue
-  measured there (a 32-module tick over an 8-module one);
+  secant guess from the states before).  On 1c72b79 this gives 5.8-7.4x for a
+  32-module tick over an 8-module one (three runs on one machine), about the 6.3x the
+  issue measured there;
 * the cold tick: the load step 0.30 -> 0.305 MPa from the state at 0.30 MPa without
   history (``keep_previous=False``: Newton from the last state, no secant guess), as this
   bench measured "the tick" before; no simulator tick is made so.  A longer arm turns
@@ -71,7 +73,7 @@ def arm_yaml(k: int) -> str:
 
 
 SNIPPET = textwrap.dedent("""
-    import json, math, sys, time
+    import json, math, statistics, sys, time
     try:
         from modarm.physics.engine import blas
     except ImportError:
@@ -83,6 +85,7 @@ SNIPPET = textwrap.dedent("""
     path, model = sys.argv[1], sys.argv[2]
     ticks, cold_n, statics_n = (int(a) for a in sys.argv[3:6])
     clocks = [c for c in sys.argv[6].split(",") if c]
+    FILLS = 5     # fills timed, each from the same state: the median fill
     move = getattr(statics, "move_loads", None) or statics.follow     # earlier: follow
     arm = modarm.load_arm(path, model=model)
     plus = [g for g in arm.group_names if g.endswith("twist+")]
@@ -101,22 +104,26 @@ SNIPPET = textwrap.dedent("""
         for p in ramp:
             state = move(arm, state, p)
         assert state.ok
-    def each(f, k):
-        for _ in range(k):
-            f()
-    calls = {"tick": (fill, ticks),
-             "cold_tick": (lambda: each(lambda: move(arm, s, target, keep_previous=False), cold_n), cold_n),
-             "static": (lambda: each(lambda: statics.predict(arm, every), statics_n), statics_n)}
+    cold = lambda: move(arm, s, target, keep_previous=False)
+    static = lambda: statics.predict(arm, every)
+    # (the call, ticks per call, calls): each call timed, the median per tick
+    calls = {"tick": (fill, ticks, FILLS if ticks else 0), "cold_tick": (cold, 1, cold_n),
+             "static": (static, 1, statics_n)}
     out = {"n": arm.model.n}
     for name, clock in (("cpu", time.thread_time), ("wall", time.perf_counter)):
         if name not in clocks:
             continue
-        for what, (f, k) in calls.items():
-            if k:
-                t = clock(); f(); out[f"{what}_{name}_s"] = (clock() - t) / k
-    if not clocks:              # counted from outside (callgrind): each call once
-        for f, k in calls.values():
-            if k:
+        for what, (f, per, k) in calls.items():
+            ts = []
+            for _ in range(k):
+                t = clock(); f(); ts.append(clock() - t)
+            if ts:
+                out[f"{what}_{name}_s"] = statistics.median(ts) / per
+    if not clocks:              # counted from outside (callgrind): one fill, each call once
+        if ticks:
+            fill()
+        for f, k in ((cold, cold_n), (static, statics_n)):
+            for _ in range(k):
                 f()
     print(json.dumps(out))
 """)
@@ -240,7 +247,7 @@ def main() -> None:
             unit, factor = "ms", 1e3
         how = ("callgrind instructions per call" if args.callgrind else
                f"{args.clock} time, medians of {args.rounds} alternating processes, each the "
-               f"mean over a fill of {args.ticks} ticks, {args.ticks} cold ticks, {args.statics} static solves")
+               f"median of 5 fills of {args.ticks} ticks (per tick), {args.ticks} cold ticks, {args.statics} static solves")
         print(f"arms of {', '.join(map(str, sizes))} alternating torsion/contraction modules, "
               f"model {args.model}; {how}")
         med = {t.label: {k: {w: statistics.median(results[t.label][k][w]) for w in whats} for k in sizes}
