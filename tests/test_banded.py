@@ -218,6 +218,38 @@ def test_an_indefinite_matrix_is_indefinite_to_every_factorization(long_arm):
         assert gs @ d < 0
 
 
+def test_an_indefinite_newton_step_is_the_band_lu_solve_in_both_engines(long_arm):
+    """Where the envelope's Cholesky fails (H indefinite) Newton's LU step is LAPACK's
+    band LU (``dgbsv``) on the profile's band, not the dense LU (a long arm's static
+    solve's last n³): the dense solution to 1e-9, and the native kernel's step the
+    Python engine's to rounding (both hand dgbsv the same band)."""
+    from modarm.physics.engine.python import direction
+    env = long_arm.model.assembly.structure
+    lib = native.kernel()
+    n = long_arm.model.n
+    fast = native.NativeFactor(lib, n, env)
+    Hs, _ = _scaled_hessians(long_arm)[2]
+    w = np.linalg.eigvalsh(Hs)
+    bad = Hs - (w[0] + 1e-6 * np.abs(w).max()) * np.eye(n)     # the lowest < 0
+    lam, v = np.linalg.eigh(bad)
+    up = lam > 1e-6 * np.abs(lam).max()                         # well above zero
+    assert lam[0] < 0 and up.sum() > n // 2 and env.solve(bad, v[:, 0]) is None
+    profile = env.choose(bad)
+    along = v[:, up] @ np.linspace(1.0, 2.0, up.sum())
+    for rhs in (along, np.sin(np.arange(n) + 1.0)):
+        exact = np.linalg.solve(bad, rhs)
+        _close(env.lu_solve(bad, rhs, profile), exact)
+    # a gradient along the positive eigenvectors: the LU step is downhill, and taken
+    gs = bad @ along
+    exact = np.linalg.solve(bad, gs)
+    d_native = fast.direction(bad, gs)
+    assert d_native is not None and fast.profile_used == env.profiles.index(profile)
+    _close(-d_native, exact)
+    d_python = direction(bad, gs, np.inf, 64, env)
+    _close(d_native, d_python, 1e-13)
+    assert gs @ d_native < 0
+
+
 def test_the_eigen_shifted_direction_by_the_band_is_the_dense_ones(long_arm):
     """Where H is indefinite Newton goes along (H + σI)⁻¹ g: on the envelope by the band's
     eigenvalues (``dsbev``) and Cholesky factor, the same vector as the dense

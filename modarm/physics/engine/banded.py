@@ -26,7 +26,9 @@ dense, where the envelope saves nothing).  Both engines use the same profiles: t
 Python engine through LAPACK's banded Cholesky (``dpbtrf``/``dpbtrs``) on the profile's
 band, ``native.c`` through its own envelope loops.  The factorization of a symmetric
 permutation of a matrix succeeds exactly where the matrix is positive definite, so the
-stability test (Cholesky of Hs − ε·I) keeps its meaning.
+stability test (Cholesky of Hs − ε·I) keeps its meaning.  Where it fails (H indefinite)
+Newton's LU solve is LAPACK's band LU (``dgbsv``) on the same band, in both engines: the
+dense LU was a long arm's static solve's last n³ cost.
 """
 from __future__ import annotations
 
@@ -54,6 +56,8 @@ _PBTRF = lapack("dpbtrf", 6)
 _PBTRS = lapack("dpbtrs", 9)
 #: JOBZ, UPLO, N, KD, AB, LDAB, W, Z, LDZ, WORK, INFO
 _SBEV = lapack("dsbev", 11)
+#: N, KL, KU, NRHS, AB, LDAB, IPIV, B, LDB, INFO
+_GBSV = lapack("dgbsv", 10)
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,7 +170,7 @@ class Envelope:
 
     def __init__(self, n: int, blocks):
         self.n = n
-        self._bands: dict[int, tuple] = {}
+        self._bands: dict[object, tuple] = {}
         if n < ENVELOPE_MIN:
             self.profiles: tuple[Profile, ...] = ()
             return
@@ -265,6 +269,48 @@ class Envelope:
            x.ctypes.data, ctypes.byref(nn), ctypes.byref(info), 1)
         if info.value != 0:
             return None
+        out = np.empty_like(x)
+        out[perm] = x
+        return out
+
+    def _general_band_of(self, k: int) -> tuple:
+        """Profile k's band as LAPACK's general band storage for ``dgbsv`` (kl = ku = kd,
+        (3 kd + 1) x n, column major): each envelope entry and its mirror, as the flat
+        indices they go to and come from (native.c's ``band_lu`` stores the same)."""
+        key = ("general", k)
+        got = self._bands.get(key)
+        if got is None:
+            p, n = self.profiles[k], self.n
+            kd = p.band
+            ld = 3 * kd + 1
+            rows = np.repeat(np.arange(n), np.arange(n) - p.first + 1)
+            cols = np.concatenate([np.arange(f, i + 1) for i, f in enumerate(p.first.tolist())])
+            src = np.concatenate([p.perm[rows] * n + p.perm[cols], p.perm[cols] * n + p.perm[rows]])
+            dst = np.concatenate([2 * kd + rows - cols + cols * ld, 2 * kd + cols - rows + rows * ld])
+            got = self._bands[key] = (kd, ld, src, dst)
+        return got
+
+    def lu_solve(self, A: np.ndarray, b: np.ndarray, profile: Profile) -> np.ndarray | None:
+        """A⁻¹ b by LAPACK's band LU with partial pivoting (``dgbsv``) on ``profile``'s
+        band, which holds ``A`` (symmetric, indefinite: where the Cholesky fails): the
+        dense LU's solution in n·kd² work instead of n³.  None without LAPACK's ``dgbsv``
+        (the caller solves densely); raises ``numpy.linalg.LinAlgError`` where ``A`` is
+        singular (a pivot exactly zero), as the dense solve does."""
+        if _GBSV is None:
+            return None
+        k = self.profiles.index(profile)
+        kd, ld, src, dst = self._general_band_of(k)
+        n, perm = self.n, profile.perm
+        AB = np.zeros(ld * n)
+        AB[dst] = A.reshape(-1)[src]
+        x = np.array(b, float)[perm]
+        fn, int_t = _GBSV
+        ipiv = np.zeros(n, np.int64 if int_t is ctypes.c_int64 else np.int32)
+        nn, kk, one, ldab, info = int_t(n), int_t(kd), int_t(1), int_t(ld), int_t(0)
+        fn(ctypes.byref(nn), ctypes.byref(kk), ctypes.byref(kk), ctypes.byref(one), AB.ctypes.data,
+           ctypes.byref(ldab), ipiv.ctypes.data, x.ctypes.data, ctypes.byref(nn), ctypes.byref(info), 1)
+        if info.value != 0:
+            raise np.linalg.LinAlgError("singular matrix")
         out = np.empty_like(x)
         out[perm] = x
         return out

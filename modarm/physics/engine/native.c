@@ -134,6 +134,10 @@ typedef void (*gesv32_t)(const int32_t *, const int32_t *, double *, const int32
                          double *, const int32_t *, int32_t *);
 typedef void (*gesv64_t)(const int64_t *, const int64_t *, double *, const int64_t *, int64_t *,
                          double *, const int64_t *, int64_t *);
+typedef void (*gbsv32_t)(const int32_t *, const int32_t *, const int32_t *, const int32_t *,
+                         double *, const int32_t *, int32_t *, double *, const int32_t *, int32_t *);
+typedef void (*gbsv64_t)(const int64_t *, const int64_t *, const int64_t *, const int64_t *,
+                         double *, const int64_t *, int64_t *, double *, const int64_t *, int64_t *);
 typedef void (*posv32_t)(const char *, const int32_t *, const int32_t *, double *, const int32_t *,
                          double *, const int32_t *, int32_t *, size_t);
 typedef void (*posv64_t)(const char *, const int64_t *, const int64_t *, double *, const int64_t *,
@@ -349,6 +353,43 @@ static int solve_cholesky(newton_t *w, int64_t n)
     return info == 0;
 }
 
+/* A z = gs by LAPACK's band LU (dgbsv) on profile k's band, A = (H * ss) permuted
+ * (P A P^T)(P z) = P gs, z into w->dz: the LU solve of an indefinite H on a long arm's
+ * envelope in n.kd^2 instead of the dense n^3.  The band holds the envelope (the profile
+ * holds H: zero outside it) and its mirror; banded.py's Envelope.lu_solve builds the
+ * same storage for the Python engine.  0 where a pivot is exactly zero. */
+static int band_lu(newton_t *w, int64_t k, int64_t n)
+{
+    const int64_t *perm = w->prof_perm + k * n, *first = w->prof_first + k * n;
+    const int64_t kd = w->prof_kd[k], ld = 3 * kd + 1;
+    double *AB = w->AB;
+    memset(AB, 0, (size_t)(ld * n) * sizeof(double));
+    for (int64_t i = 0; i < n; i++) {
+        const int64_t pi = perm[i];
+        for (int64_t j = first[i]; j <= i; j++) {
+            const int64_t pj = perm[j], lo = pi * n + pj, up = pj * n + pi;
+            AB[2 * kd + i - j + j * ld] = w->H[lo] * w->ss[lo];   /* row i, column j */
+            AB[2 * kd + j - i + i * ld] = w->H[up] * w->ss[up];   /* row j, column i */
+        }
+        w->pv[i] = w->gs[pi];
+    }
+    int ok;
+    if (w->lapack64) {
+        int64_t nn = n, kk = kd, one = 1, ldab = ld, info = 0;
+        ((gbsv64_t)w->gbsv)(&nn, &kk, &kk, &one, AB, &ldab, (int64_t *)w->ipiv, w->pv, &nn, &info);
+        ok = info == 0;
+    } else {
+        int32_t nn = (int32_t)n, kk = (int32_t)kd, one = 1, ldab = (int32_t)ld, info = 0;
+        ((gbsv32_t)w->gbsv)(&nn, &kk, &kk, &one, AB, &ldab, (int32_t *)w->ipiv, w->pv, &nn, &info);
+        ok = info == 0;
+    }
+    if (!ok)
+        return 0;
+    for (int64_t i = 0; i < n; i++)
+        w->dz[perm[i]] = w->pv[i];
+    return 1;
+}
+
 /* The scaled Newton direction into w->dz; 0 when newton.py must choose it (H singular
  * or indefinite: its eigen-shifted direction). */
 static int direction(newton_t *w, int64_t n)
@@ -369,7 +410,10 @@ static int direction(newton_t *w, int64_t n)
         memcpy(w->dz, w->gs, (size_t)n * sizeof(double));
         ok = solve_cholesky(w, n);
     }
-    if (!ok) {
+    if (!ok && prof >= 0 && w->gbsv) {
+        if (!band_lu(w, prof, n))
+            return 0;
+    } else if (!ok) {
         for (int64_t i = 0; i < n; i++)
             for (int64_t j = 0; j < n; j++)
                 w->A[j * n + i] = w->H[i * n + j] * w->ss[i * n + j];

@@ -76,7 +76,10 @@
     F_I(n_prof) F_P(const int64_t *, prof_perm) F_P(const int64_t *, prof_first)           \
     F_P(const int64_t *, prof_zero_seg) F_P(const int64_t *, prof_zero)                     \
     F_P(double *, pv)                                 /* work: a permuted vector (n) */  \
-    F_I(prof_used)                                    /* out: the last factorisation's */
+    F_I(prof_used)                                    /* out: the last factorisation's */\
+    /* where the envelope's Cholesky fails (H indefinite), LAPACK's band LU (dgbsv) on  \
+     * the profile's band: each profile's half-width, the band's storage (work) */     \
+    F_P(void *, gbsv) F_P(const int64_t *, prof_kd) F_P(double *, AB)
 
 /* A simulator tick's first attempt: the states before, the tests, the outputs. */
 #define MODARM_FOLLOW_FIELDS(F_I, F_D, F_P, F_S)                                                \

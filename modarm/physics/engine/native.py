@@ -265,6 +265,9 @@ def _newton_space(n: int) -> tuple["_Newton", dict]:
     potrf = lapack("dpotrf", 5)
     w.potrf = (ctypes.cast(potrf[0], ctypes.c_void_p).value
                if potrf is not None and (potrf[1] is ctypes.c_int64) == bool(w.lapack64) else None)
+    gbsv = lapack("dgbsv", 10)
+    w.gbsv = (ctypes.cast(gbsv[0], ctypes.c_void_p).value
+              if gbsv is not None and (gbsv[1] is ctypes.c_int64) == bool(w.lapack64) else None)
     return w, nw
 
 
@@ -280,7 +283,10 @@ def _set_profiles(w: "_Newton", nw: dict, structure, n: int) -> None:
     nw["prof_first"] = _i64(np.concatenate([p.first for p in profiles]))
     nw["prof_zero_seg"] = _i64(np.concatenate([[0], np.cumsum([len(p.zero) for p in profiles])]))
     nw["prof_zero"] = _i64(np.concatenate([p.zero for p in profiles] + [np.zeros(1, np.int64)]))
-    for k in ("prof_perm", "prof_first", "prof_zero_seg", "prof_zero"):
+    # the band LU's half-width per profile and its storage ((3 kd + 1) x n, the widest)
+    nw["prof_kd"] = _i64([p.band for p in profiles])
+    nw["AB"] = np.zeros(max((3 * p.band + 1) * n for p in profiles))
+    for k in ("prof_perm", "prof_first", "prof_zero_seg", "prof_zero", "prof_kd", "AB"):
         setattr(w, k, nw[k].ctypes.data)
 
 

@@ -122,7 +122,9 @@ def direction(Hs: np.ndarray, gs: np.ndarray, step_limit: float, cholesky_min: i
         dz = -dz
     else:
         try:
-            dz = -_solve(Hs, gs)
+            # on the envelope by its band's LU (native.c's band_lu), else densely
+            lu = None if profile is None else structure.lu_solve(Hs, gs, profile)
+            dz = -(_solve(Hs, gs) if lu is None else lu)
         except np.linalg.LinAlgError:
             dz = gs * 0.0
     if not gs @ dz < 0:   # False for NaN too (a singular H)
