@@ -26,6 +26,12 @@ from .options import EngineOptions
 #: -march/-ffast-math gcc neither fuses nor reorders floating-point operations).  A
 #: 3D module takes about twice as long to compile (7 -> 14 s, once per machine).
 CFLAGS = ("-O2", "-shared", "-fPIC")
+#: the native kernel (``native.c``) at -O3: its loops (the small LU and Cholesky
+#: factorisations, the scatter, the dynamic step's residual) are vectorised there
+#: (measured: about a fifth fewer of the kernel's own instructions a simulator tick,
+#: the same numbers bit for bit: without -march/-ffast-math, no fused or reordered
+#: floating-point operations, and reductions stay scalar).
+KERNEL_CFLAGS = ("-O3", "-shared", "-fPIC")
 
 
 def compiler(options: EngineOptions) -> str | None:
@@ -199,9 +205,11 @@ def compile_lock(folder: Path, lib_name: str, wait: bool = True):
         os.close(fd)                            # releases the lock
 
 
-def gcc(cc: str, source: Path, out: Path, timeout: float, budget: MemoryBudget | None = None) -> None:
-    """Compile the C file ``source`` to the shared object ``out`` with ``CFLAGS``
-    (within ``budget`` where one is given: :func:`compiler_memory` of it reserved).
+def gcc(cc: str, source: Path, out: Path, timeout: float, budget: MemoryBudget | None = None,
+        flags: tuple[str, ...] = CFLAGS) -> None:
+    """Compile the C file ``source`` to the shared object ``out`` with ``flags``
+    (:data:`CFLAGS`; the kernel's: :data:`KERNEL_CFLAGS`), within ``budget`` where one
+    is given (:func:`compiler_memory` of it reserved).
 
     Raises
     ------
@@ -212,11 +220,11 @@ def gcc(cc: str, source: Path, out: Path, timeout: float, budget: MemoryBudget |
     held = budget.reserve(compiler_memory(source)) if budget is not None else contextlib.nullcontext()
     with held:
         try:
-            subprocess.run([cc, *CFLAGS, str(source), "-o", str(out), "-lm"], check=True,
+            subprocess.run([cc, *flags, str(source), "-o", str(out), "-lm"], check=True,
                            capture_output=True, timeout=timeout)
         except subprocess.SubprocessError as exc:
             raise OSError(f"{cc} failed on {source.name}: {exc}") from None
 
 
-__all__ = ["CFLAGS", "compiler", "record_of", "file_digest", "verified", "install", "compile_function",
+__all__ = ["CFLAGS", "KERNEL_CFLAGS", "compiler", "record_of", "file_digest", "verified", "install", "compile_function",
            "compile_lock", "gcc", "LOCK_WAIT_S", "MemoryBudget", "compiler_memory", "available_memory"]

@@ -35,7 +35,7 @@ import numpy as np
 
 from .arrays import unique
 from .blas import lapack
-from .build import CFLAGS, compile_lock, compiler, gcc, install, verified
+from .build import KERNEL_CFLAGS, compile_lock, compiler, gcc, install, verified
 from .cache import library_of, load_verified
 from .options import EngineOptions, resolve
 from .protocol import (DynamicCode, DynamicStep, NewtonCode, NewtonRun, NewtonSettings, StepAttempt,
@@ -135,7 +135,7 @@ def _kernel(jit: Path, policy: str, cc: str | None, options: EngineOptions) -> c
         source = kernel_source()
     except OSError:                    # not installed with its package data
         return None
-    key = hashlib.sha256((source + " ".join(CFLAGS) + cc).encode()).hexdigest()[:24]
+    key = hashlib.sha256((source + " ".join(KERNEL_CFLAGS) + cc).encode()).hexdigest()[:24]
     lib = jit / f"modarm_native_{key}.so"
     if not verified(lib):
         if verified(lib) is False:
@@ -152,7 +152,7 @@ def _kernel(jit: Path, policy: str, cc: str | None, options: EngineOptions) -> c
                         src = Path(tmp) / "native.c"
                         src.write_text(source)
                         out = Path(tmp) / lib.name
-                        gcc(cc, src, out, timeout=300)
+                        gcc(cc, src, out, timeout=300, flags=KERNEL_CFLAGS)
                         install(out, lib)
         except OSError:
             return None

@@ -25,7 +25,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from .build import MemoryBudget, available_memory, compile_function, compile_lock, gcc, install, verified
+from .build import (KERNEL_CFLAGS, MemoryBudget, available_memory, compile_function, compile_lock, gcc,
+                    install, verified)
 from .queue import IDLE_S, pending, queue_dir, worker_lock
 
 
@@ -53,7 +54,7 @@ def _compile_entry(entry: Path, jit: Path, cc: str, budget: MemoryBudget | None 
                     src = Path(tmp) / "kernel.c"
                     src.write_text(entry.read_text())
                     out = Path(tmp) / lib.name
-                    gcc(cc, src, out, timeout=600, budget=budget)
+                    gcc(cc, src, out, timeout=600, budget=budget, flags=KERNEL_CFLAGS)
                     install(out, lib)
             else:
                 import casadi as ca
