@@ -142,6 +142,8 @@ class Script:
 SCRIPTS: tuple[Script, ...] = (
     Script("scaling_bench.py", "Long arms: 8, 16 and 32 modules (tick and static solve)",
            args=("--rounds", "5"), quick_args=("--rounds", "1", "--ticks", "20", "--statics", "2")),
+    Script("sink_share.py", "The .rrd's share of a tick, inside one process",
+           args=("--rounds", "5", "--pairs", "4"), quick_args=("--rounds", "1", "--pairs", "1")),
 )
 
 #: the scripts ``--legacy`` runs, each against the commits it names itself
@@ -360,7 +362,9 @@ def fmt(x: float | None, unit: str) -> str:
 
 
 def rerun_share(results: list[Result], targets_apply: bool) -> list[str]:
-    """The .rrd writer's share of a tick: 1 - (real time with it) / (without it)."""
+    """The .rrd writer's share of a tick from two rows of separate processes: 1 - (real
+    time with it) / (without it).  Too coarse to judge by (processes differ by more than
+    the share); ``bench/sink_share.py`` measures it inside one process and is judged."""
     by = {r.probe.name: r for r in results}
     plain, rec = by.get(PROBES[1].name), by.get(PROBES[2].name)
     if not plain or not rec:
@@ -373,8 +377,8 @@ def rerun_share(results: list[Result], targets_apply: bool) -> list[str]:
         return []
     t, b = shares["today"], shares["base"]
     ratio = t / b if b > 0 else None
-    target = judged("<= 0.5x", ratio) if targets_apply else "—"
-    return [f"| the .rrd's share of a tick (1 − rows 3 / 2) | — | {t:.0%} | {b:.0%} "
+    target = "<= 0.5x: judged by bench/sink_share.py below" if targets_apply else "—"
+    return [f"| the .rrd's share of a tick (1 − rows 3 / 2, across processes) | — | {t:.0%} | {b:.0%} "
             f"| {'—' if ratio is None else f'{ratio:.2f}'} | {target} | — |"]
 
 
