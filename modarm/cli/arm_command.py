@@ -65,8 +65,11 @@ def cmd_arm(args) -> int:
         hold = HELD_LATERAL_STIFFNESS
     loads = Loads(torque_nmm=torque, force_n=force, gravity=not args.no_gravity,
                   force_vec=force_vec, torque_vec=torque_vec, hold_lateral=hold)
+    # the masses and damping only where the modes need them (the dynamics module and its
+    # dataclasses are not imported by a plain solve)
     result = api.solve(arm, pressures, loads, stability=not args.no_stability,
-                       modes=args.modes or 0, dynamics=api.dynamics_config(loaded))
+                       modes=args.modes or 0,
+                       dynamics=api.dynamics_config(loaded) if args.modes else None)
     print(result.summary())
     if args.json:
         write_json(args.json, result.as_dict())

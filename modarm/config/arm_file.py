@@ -270,8 +270,12 @@ def load_arm(path: str, materials: str | None = None) -> LoadedArm:
                 raise error_at(spec, f"valves.{vid}.groups[{k}]", f"group '{g}' is already fed by "
                                f"valve {group_valve[g]}")
             group_valve[g] = vid
-    from .control import load_sensors
-    sensors = load_sensors(spec, spec.sensors, [m.name for m in modules], list(spec.valves))
+    sensors = []
+    if spec.sensors:
+        # the closed loop's plugins (sensors, estimators, controllers: two dozen
+        # dataclasses) are imported by an arm that has sensors, not by every arm
+        from .control import load_sensors
+        sensors = load_sensors(spec, spec.sensors, [m.name for m in modules], list(spec.valves))
     return LoadedArm(spec, path, modules, group_valve, contact_mm, sensors)
 
 

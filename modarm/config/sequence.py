@@ -19,7 +19,6 @@ from ..tasks import Task, load_task
 from ..control.steps import PlantSpec
 from ..shipped import resolve as resolve_shipped
 from .arm_file import LoadedArm, load_arm, shipped_file
-from .control import control_plan, parse_control_step
 from ..checks import MAX_PLAN_STEPS, MAX_RUN_S, range_text
 from .loader import Deferred, check, error_at, load_deferred, load_file, positive
 
@@ -200,13 +199,19 @@ def load_sequence(path: str, arm_path_override: str | None = None) -> LoadedSequ
     controls = []
     for index, here, step in pending:
         if step.control is not None:
+            from .control import parse_control_step
             k = index - shift
             in_force: dict[str, ValveCommand] = {}
             for earlier in plan[:k]:
                 in_force.update(earlier.commands)
             controls.append(parse_control_step(spec, here, step.control, arm, k, plan[k].name,
                                                plan[k].commands, in_force, arm.sensors))
-    control = control_plan(spec, controls, arm, spec.estimator, spec.plant)
+    control = None
+    if controls or spec.estimator or spec.plant is not None:
+        # the closed loop's plugins are imported by a sequence that has one (or names
+        # its estimator or plant), not by every open-loop sequence
+        from .control import control_plan
+        control = control_plan(spec, controls, arm, spec.estimator, spec.plant)
     return LoadedSequence(spec, path, arm, plan, task, targets, control=control)
 
 
