@@ -516,6 +516,36 @@ def test_the_worker_compiles_within_its_memory_budget(tmp_path):
         build.COMPILER_BYTES_PER_SOURCE_BYTE * 99000
 
 
+def test_the_build_folders_of_killed_compilations_are_swept_and_live_ones_kept(tmp_path):
+    """A compilation killed in its temporary folder (Ctrl-C during a first run) leaves
+    ``.build-*`` with its C file behind: the worker removes those older than any
+    compilation can run, and leaves a folder in use, the cache's libraries and anything
+    not named as a build folder alone."""
+    import os
+    import time
+    from modarm.physics.engine import build, worker
+    jit = tmp_path / "jit"
+    old, live = jit / ".build-killed", jit / ".build-running"
+    for d in (old, live):
+        d.mkdir(parents=True)
+        (d / "f.c").write_text("int f(void) { return 0; }\n")
+    (jit / "kept.so").write_text("a library")
+    (jit / "build-notes").mkdir()
+    then = time.time() - build.STALE_BUILD_S - 60
+    for path in (old / "f.c", old):
+        os.utime(path, (then, then))
+    # a folder whose own time is old but that holds a file written just now is in use
+    os.utime(live, (then, then))
+    assert build.sweep_stale_builds(jit) == 1
+    assert not old.exists() and (live / "f.c").exists()
+    assert (jit / "kept.so").exists() and (jit / "build-notes").is_dir()
+    # the worker sweeps when it takes the folder, with nothing queued
+    os.utime(live / "f.c", (then, then))
+    assert worker.run(jit, 1, "gcc", build.MemoryBudget(1 << 30)) == 0
+    assert not live.exists()
+    assert build.sweep_stale_builds(tmp_path / "absent") == 0
+
+
 # ------------------------------------------------------------------ set-up cost
 @pytest.mark.parametrize("seed", range(3))
 def test_unique_is_numpys(seed):

@@ -145,6 +145,34 @@ class MemoryBudget:
                 self._cond.notify_all()
 
 
+#: a build folder (``.build-*``) untouched this long belongs to no running compilation:
+#: every compilation ends within its timeout (at most 600 s), so this is twice that
+STALE_BUILD_S = 1200.0
+
+
+def sweep_stale_builds(jit: Path, older_than_s: float = STALE_BUILD_S) -> int:
+    """Remove the build folders a killed compilation left in the cache folder ``jit``
+    (``.build-*`` whose newest entry is older than ``older_than_s``); returns how many.
+    A compilation in a temporary folder is removed with it when its process ends, but
+    not when the process is killed (Ctrl-C during a first run, an OOM kill): without
+    this, each such kill leaves its C file and half-built object behind for good."""
+    now = time.time()
+    removed = 0
+    try:
+        folders = [d for d in jit.iterdir() if d.name.startswith(".build-") and d.is_dir()]
+    except OSError:
+        return 0
+    for d in folders:
+        try:
+            newest = max([d.stat().st_mtime] + [f.stat().st_mtime for f in d.iterdir()])
+        except OSError:
+            continue                        # gone meanwhile, or not ours to read
+        if now - newest > older_than_s:
+            shutil.rmtree(d, ignore_errors=True)
+            removed += not d.exists()
+    return removed
+
+
 def compile_function(fn: ca.Function, lib: Path, cc: str, budget: MemoryBudget | None = None) -> None:
     """Generate ``fn``'s C and compile it into ``lib`` (verified and recorded), through a
     temporary file in ``lib``'s folder.  The caller holds ``lib``'s compile lock.
@@ -163,6 +191,7 @@ def compile_function(fn: ca.Function, lib: Path, cc: str, budget: MemoryBudget |
         out = Path(tmp) / lib.name
         gcc(cc, c_file, out, timeout=600, budget=budget)
         install(out, lib)
+    sweep_stale_builds(lib.parent)
 
 
 #: the longest a process waits for another's compilation of the same Function, s
@@ -226,5 +255,5 @@ def gcc(cc: str, source: Path, out: Path, timeout: float, budget: MemoryBudget |
             raise OSError(f"{cc} failed on {source.name}: {exc}") from None
 
 
-__all__ = ["CFLAGS", "KERNEL_CFLAGS", "compiler", "record_of", "file_digest", "verified", "install", "compile_function",
+__all__ = ["CFLAGS", "KERNEL_CFLAGS", "STALE_BUILD_S", "sweep_stale_builds", "compiler", "record_of", "file_digest", "verified", "install", "compile_function",
            "compile_lock", "gcc", "LOCK_WAIT_S", "MemoryBudget", "compiler_memory", "available_memory"]

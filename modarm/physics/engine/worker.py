@@ -26,7 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .build import (KERNEL_CFLAGS, MemoryBudget, available_memory, compile_function, compile_lock, gcc,
-                    install, verified)
+                    install, sweep_stale_builds, verified)
 from .queue import IDLE_S, pending, queue_dir, worker_lock
 
 
@@ -75,6 +75,7 @@ def run(jit: Path, jobs: int, cc: str, budget: MemoryBudget | None = None) -> in
         with worker_lock(jit) as held:
             if not held:
                 return done              # another worker has the folder
+            sweep_stale_builds(jit)      # what killed compilations left behind
             idle_since = time.monotonic()
             with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
                 while time.monotonic() - idle_since < IDLE_S:
