@@ -33,7 +33,10 @@ another interpreter with its own install (``--python /path/to/venv/bin/python``)
 alternating processes; the snippet takes the earlier API (``follow`` for ``move_loads``)
 where today's is not there.  ``--callgrind``: instructions instead of times, under
 ``valgrind --tool=callgrind`` (a process with the calls, each made once, less one without, per call; slow, for a
-noisy machine; a large copy counts as many instructions as it moves bytes there).
+noisy machine; a large copy counts as many instructions as it moves bytes there).  Both
+processes hash alike (``PYTHONHASHSEED=0``) and collect no garbage amid the calls; their
+start-up still varies by a few million instructions from one process to the next, so
+keep the default counts (``--ticks 20`` leaves an 8-module tick's count within ±50 %).
 Never fails: it reports.
 """
 from __future__ import annotations
@@ -73,7 +76,7 @@ def arm_yaml(k: int) -> str:
 
 
 SNIPPET = textwrap.dedent("""
-    import json, math, statistics, sys, time
+    import gc, json, math, statistics, sys, time
     try:
         from modarm.physics.engine import blas
     except ImportError:
@@ -120,6 +123,10 @@ SNIPPET = textwrap.dedent("""
             if ts:
                 out[f"{what}_{name}_s"] = statistics.median(ts) / per
     if not clocks:              # counted from outside (callgrind): one fill, each call once
+        # no collection amid the calls: where a full one falls differs between the process
+        # with the calls and the one without, and one is worth many calls of a short run
+        gc.collect()
+        gc.disable()
         if ticks:
             fill()
         for f, k in ((cold, cold_n), (static, statics_n)):
@@ -182,6 +189,7 @@ class Tree:
     def instructions(self, folder: Path, k: int, model: str, counts: tuple[int, int, int]) -> int:
         """Instructions of the whole process under callgrind, each call made once."""
         cmd, env = self.command(folder, k, model, counts, clocks="")
+        env["PYTHONHASHSEED"] = "0"      # the same hashing in both processes: the same work
         out_file = folder / f"callgrind.{k}.{'.'.join(map(str, counts))}.out"
         subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out_file}"] + cmd,
                        env=env, capture_output=True, text=True, cwd=str(folder), timeout=7200)
