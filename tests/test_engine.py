@@ -389,29 +389,32 @@ def _first_run(tmp_path, policy, wait=False):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_a_first_run_uses_the_interpreter_while_the_worker_compiles(tmp_path):
+@pytest.fixture(scope="module")
+def built_cache(tmp_path_factory):
+    """One cache compiled from empty as a user's first runs compile it: the first run
+    interpreted while the background worker compiles, the second on what it compiled.
+    The first-run test reads both runs; the four kinds of damage below each start from a
+    copy of the cache (compiling it is most of their cost, made once)."""
+    folder = tmp_path_factory.mktemp("built")
+    first = _first_run(folder, "background", wait=True)
+    second = _first_run(folder, "background")
+    return folder, first, second
+
+
+def test_a_first_run_uses_the_interpreter_while_the_worker_compiles(built_cache):
     """On a clean cache nothing waits for gcc: the first run is interpreted (the Python
     engine) and queues its Functions; a detached worker compiles them; the second run
     loads compiled code (the native engine) and reports the same numbers."""
-    first = _first_run(tmp_path, "background", wait=True)
+    folder, first, second = built_cache
     assert first["engine"] == "python" and first["told"] == ["background"]
-    jit = tmp_path / "cache" / "jit"
+    jit = folder / "cache" / "jit"
     assert list((jit / "queue").iterdir()) == []
     libs = sorted(p.name for p in jit.glob("*.so"))
     assert any(n.startswith("modarm_native_") for n in libs) and len(libs) >= 8
     assert all((jit / (n + ".sum")).is_file() for n in libs)
-    second = _first_run(tmp_path, "background")
     assert second["engine"] == "native" and second["told"] == []
     assert second["rotation"] == pytest.approx(first["rotation"], rel=1e-9)
     np.testing.assert_allclose(second["psi"], first["psi"], rtol=1e-9)
-
-
-@pytest.fixture(scope="module")
-def built_cache(tmp_path_factory):
-    """One cache compiled from empty (the four kinds of damage below each start from a
-    copy of it: compiling it is most of their cost) and the run's numbers."""
-    folder = tmp_path_factory.mktemp("built")
-    return folder, _first_run(folder, "wait")
 
 
 @pytest.mark.parametrize("damage", ["truncated", "garbled", "bit-flipped", "emptied"])
@@ -420,7 +423,7 @@ def test_a_damaged_shared_object_is_rebuilt_never_loaded(tmp_path, damage, built
     recorded) is never handed to the dynamic loader (which would crash the process): it
     is rebuilt with one line saying so, and the run succeeds with the same numbers."""
     import shutil
-    folder, ok = built_cache
+    folder, _, ok = built_cache
     shutil.copytree(folder / "cache", tmp_path / "cache", symlinks=True)
     jit = tmp_path / "cache" / "jit"
     victims = [p for p in jit.glob("c3_torsion_fgh_*.so")] + list(jit.glob("modarm_native_*.so"))
