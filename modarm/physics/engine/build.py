@@ -146,8 +146,9 @@ class MemoryBudget:
 
 
 #: a build folder (``.build-*``) untouched this long belongs to no running compilation:
-#: every compilation ends within its timeout (at most 600 s), so this is twice that
-STALE_BUILD_S = 1200.0
+#: a compilation ends within its timeout (600 s) after waiting for memory behind at most
+#: one compilation per core, so a day is far beyond any of them (and litter stays small)
+STALE_BUILD_S = 86400.0
 
 
 def sweep_stale_builds(jit: Path, older_than_s: float = STALE_BUILD_S) -> int:
