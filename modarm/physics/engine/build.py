@@ -256,5 +256,6 @@ def gcc(cc: str, source: Path, out: Path, timeout: float, budget: MemoryBudget |
             raise OSError(f"{cc} failed on {source.name}: {exc}") from None
 
 
-__all__ = ["CFLAGS", "KERNEL_CFLAGS", "STALE_BUILD_S", "sweep_stale_builds", "compiler", "record_of", "file_digest", "verified", "install", "compile_function",
-           "compile_lock", "gcc", "LOCK_WAIT_S", "MemoryBudget", "compiler_memory", "available_memory"]
+__all__ = ["CFLAGS", "KERNEL_CFLAGS", "STALE_BUILD_S", "sweep_stale_builds", "compiler", "record_of",
+           "file_digest", "verified", "install", "compile_function", "compile_lock", "gcc", "LOCK_WAIT_S",
+           "MemoryBudget", "compiler_memory", "available_memory"]
