@@ -278,8 +278,7 @@ def load_type(name: str) -> type[ModuleType]:
         Unknown type (the message lists the available ones) or a plugin that does not
         derive from :class:`ModuleType` or lacks a part the arm needs.
     """
-    cls = plugins.load(plugins.MODULES, name, ModuleType)
-    where = plugins.where(plugins.MODULES, name)
+    cls, where = plugins.load_described(plugins.MODULES, name, ModuleType)
     params = getattr(cls, "Params", None)
     if not dataclasses.is_dataclass(params):
         raise ConfigError(f"{where} has no Params dataclass (the schema of its YAML params)")

@@ -16,9 +16,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Iterator, Sequence
 
 from modarm.errors import ConfigError
+from modarm.installed import entry_points
 
 if TYPE_CHECKING:
-    from importlib.metadata import EntryPoint
+    from modarm.installed import EntryPoint
 
 
 @dataclass(frozen=True)
@@ -37,11 +38,8 @@ LINKS = Kind("modarm.links", "serial protocol", "modarm.hw.link.Link")
 
 def available(kind: Kind) -> dict[str, EntryPoint]:
     """Installed plugins of ``kind``: name -> entry point (rescanned on every call, so a
-    package installed while the process runs is seen)."""
-    # imported here: importlib.metadata costs ~20 ms of every start-up (email, zipfile,
-    # ...), and commands such as `modarm study` never ask for a plugin
-    from importlib.metadata import entry_points
-    return {ep.name: ep for ep in entry_points(group=kind.group)}
+    package installed while the process runs is seen; :mod:`modarm.installed`)."""
+    return {ep.name: ep for ep in entry_points(kind.group)}
 
 
 def names(kind: Kind) -> list[str]:
@@ -93,6 +91,12 @@ def load(kind: Kind, name: str, base: type) -> type:
         Unknown name (the message lists the installed ones), an import that fails, or
         a class that does not derive from ``base``.
     """
+    return load_described(kind, name, base)[0]
+
+
+def load_described(kind: Kind, name: str, base: type) -> tuple[type, str]:
+    """:func:`load`, with :func:`where`'s ``kind 'name' (pkg:Class)`` from the same scan
+    of the installed packages (for the caller's own checks of the class)."""
     eps = available(kind)
     if name not in eps:
         known = ", ".join(sorted(eps)) or "none installed"
@@ -104,7 +108,7 @@ def load(kind: Kind, name: str, base: type) -> type:
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise ConfigError(f"{kind.what} '{name}' ({eps[name].value}) does not derive from "
                           f"{kind.base}: did you forget to subclass it?")
-    return cls
+    return cls, f"{kind.what} '{name}' ({eps[name].value})"
 
 
 def where(kind: Kind, name: str) -> str:
@@ -114,4 +118,4 @@ def where(kind: Kind, name: str) -> str:
 
 
 __all__ = ["Kind", "MODULES", "TASKS", "LINKS", "available", "names", "InstalledNames", "lazy_choices",
-           "load", "where"]
+           "load", "load_described", "where"]

@@ -118,8 +118,7 @@ def load_task(name: str) -> type[Task]:
         Unknown task (the message lists the available ones), an import that fails, a
         class not derived from :class:`Task`, or a Params that is not a frozen dataclass.
     """
-    cls = plugins.load(plugins.TASKS, name, Task)
-    where = plugins.where(plugins.TASKS, name)
+    cls, where = plugins.load_described(plugins.TASKS, name, Task)
     params = getattr(cls, "Params", None)
     if not dataclasses.is_dataclass(params) or not params.__dataclass_params__.frozen:
         raise ConfigError(f"{where} needs a frozen Params dataclass (the schema of its "

@@ -1,7 +1,7 @@
 """Install a tiny package the way pip leaves one, for plugin tests.
 
 A module on ``sys.path`` beside a ``*.dist-info`` folder whose ``entry_points.txt``
-registers its classes; importlib.metadata rescans ``sys.path`` on every call, so
+registers its classes; modarm.installed rereads ``sys.path`` on every call, so
 nothing but ``sys.path`` (and ``sys.modules`` for the module) needs resetting.
 """
 from __future__ import annotations

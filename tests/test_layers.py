@@ -34,11 +34,13 @@ ALLOWED: dict[str, set[str]] = {
     "progress": set(),   # tqdm bars, one rule for every command (modarm/progress.py)
     "plan": BASE,
     "telemetry": set(),
-    "plugins": BASE,
+    # the installed packages' entry points, read as importlib.metadata reads them
+    "installed": {"errors"},
+    "plugins": BASE | {"installed"},
     "shipped": set(),
     "__main__": {"cli"},
     "data": set(),
-    "physics": BASE,
+    "physics": BASE | {"installed"},   # the model families are entry points
     "module": BASE | {"physics", "plugins"},
     "arm": BASE | CHECKS | {"physics", "module", "telemetry", "mountings"},
     # inverse statics (modarm inverse, target steps): the arm's statics and valve map

@@ -2,7 +2,7 @@
 
 Each test installs a tiny package the way pip leaves an installed one: a module on
 ``sys.path`` beside a ``*.dist-info`` folder whose ``entry_points.txt`` registers it under
-``modarm.modules``.  importlib.metadata rescans ``sys.path`` on every call, so nothing
+``modarm.modules``.  modarm.installed rereads ``sys.path`` on every call, so nothing
 but ``sys.path`` (and ``sys.modules`` for the plugin module) needs resetting.
 """
 from __future__ import annotations

@@ -222,11 +222,14 @@ def load_arm(path: str, materials: str | None = None) -> LoadedArm:
     arm_materials = _load_materials_at(spec, "materials", materials if materials is not None
                                        else _resolve(base, spec.materials))
     modules: list[ModuleType] = []
+    types: dict[str, type[ModuleType]] = {}   # each type looked up once (a scan of the installed)
     for i, m in enumerate(spec.modules):
-        try:
-            cls = load_type(m.type)
-        except ConfigError as exc:
-            raise error_at(spec, f"modules[{i}].type", exc.detail) from None
+        cls = types.get(m.type)
+        if cls is None:
+            try:
+                cls = types[m.type] = load_type(m.type)
+            except ConfigError as exc:
+                raise error_at(spec, f"modules[{i}].type", exc.detail) from None
         params = load_deferred(m.params, cls.Params) if m.params is not None else _defaults(spec, i, cls)
         mats = (_load_materials_at(spec, f"modules[{i}].materials", _resolve(base, m.materials))
                 if m.materials and materials is None else arm_materials)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
 from ..errors import ConfigError
+from ..installed import entry_points
 
 #: the entry-point group families register under
 ENTRY_POINT_GROUP = "modarm.families"
@@ -178,9 +179,7 @@ def register(family: Family) -> Family:
 def _scan() -> None:
     """Register the entry points of ``modarm.families`` not loaded yet (built-ins
     included: they are declared exactly like a lab's)."""
-    # imported here: importlib.metadata costs ~20 ms of a start-up (see modarm.plugins)
-    from importlib.metadata import entry_points
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
+    for ep in entry_points(ENTRY_POINT_GROUP):
         if ep.name in _loaded:
             continue
         _loaded.add(ep.name)
