@@ -2,10 +2,10 @@
 
 Every plugin kind (module types, tasks, links, model families, muscle laws, ...) is an
 entry-point group.  ``importlib.metadata.entry_points`` answers the same question, but
-importing it costs about 25 ms of every start-up (email, zipfile, csv, ...), and a
-command that builds an arm asks a dozen times (each module's type, the task, the
-families): :func:`entry_points` reads the same files the same way, in a couple of ms,
-and hands over to importlib.metadata wherever its shortcut does not hold.
+importing it (email, zipfile, csv, ...) was a large share of a command's start-up, and
+each of its calls builds objects for every installed distribution:
+:func:`entry_points` reads the same files the same way, and hands over to
+importlib.metadata wherever its shortcut does not hold.
 
 What is read, as importlib.metadata (Python 3.11) reads it
 -----------------------------------------------------------

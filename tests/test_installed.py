@@ -9,6 +9,8 @@ and a broken file, which importlib.metadata refuses with a bare TypeError.
 from __future__ import annotations
 
 import importlib.metadata
+import json
+import subprocess
 import sys
 import zipfile
 from pathlib import Path
@@ -20,6 +22,24 @@ from modarm.errors import ConfigError
 
 GROUPS = ("modarm.modules", "modarm.tasks", "modarm.links", "modarm.families",
           "modarm.muscle_laws", "modarm.sensors", "console_scripts", "pytest11", "nothing.here")
+
+
+@pytest.fixture
+def path_only(monkeypatch):
+    """sys.meta_path as a fresh interpreter has it: without a finder of its own that an
+    imported package added (dask's importlib_metadata backport adds one, and takes the
+    standard finder's find_distributions away)."""
+    from importlib.machinery import PathFinder
+    monkeypatch.setattr(sys, "meta_path", [f for f in sys.meta_path if f is PathFinder or
+                                           getattr(f, "find_distributions", None) is None])
+    if not hasattr(PathFinder, "find_distributions"):
+        monkeypatch.setattr(PathFinder, "find_distributions", _stdlib_find_distributions,
+                            raising=False)
+
+
+def _stdlib_find_distributions(*args, **kwargs):
+    from importlib.metadata import MetadataPathFinder
+    return MetadataPathFinder.find_distributions(*args, **kwargs)
 
 
 def both(group: str) -> tuple[list, list]:
@@ -40,15 +60,30 @@ def dist(folder: Path, stem: str, text: str | None) -> Path:
     return info
 
 
-@pytest.mark.parametrize("group", GROUPS)
-def test_this_environment_reads_the_same(group):
-    fast, slow = both(group)
-    assert fast == slow
-    if group == "modarm.modules":
-        assert {"torsion", "contraction", "gripper"} <= {name for name, _, _ in fast}
+def test_this_environment_reads_the_same():
+    # in a fresh interpreter, as a command starts: this process has imported packages
+    # (dask's importlib_metadata backport) that put a finder of their own on the path,
+    # where the fast reading hands over (test_a_finder_of_its_own_hands_over)
+    script = (
+        "import importlib.metadata, json, sys\n"
+        "from modarm import installed\n"
+        "out = {}\n"
+        f"for g in {list(GROUPS)!r}:\n"
+        "    fast = installed._read(g)\n"
+        "    slow = importlib.metadata.entry_points(group=g)\n"
+        "    out[g] = [None if fast is None else [[e.name, e.value, e.group] for e in fast],\n"
+        "              [[e.name, e.value, e.group] for e in slow]]\n"
+        "json.dump(out, sys.stdout)\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    found = json.loads(proc.stdout)
+    for group in GROUPS:
+        fast, slow = found[group]
+        assert fast is not None, f"{group}: the fast reading handed over"
+        assert fast == slow, group
+    assert {"torsion", "contraction", "gripper"} <= {name for name, _, _ in found["modarm.modules"][0]}
 
 
-def test_laid_out_packages_read_the_same_in_the_same_order(tmp_path, monkeypatch):
+def test_laid_out_packages_read_the_same_in_the_same_order(tmp_path, monkeypatch, path_only):
     first, second = tmp_path / "first", tmp_path / "second"
     # the same distribution on two folders of the path: the first one wins
     dist(first, "Lab_Mods-1.0.dist-info",
@@ -74,14 +109,14 @@ def test_laid_out_packages_read_the_same_in_the_same_order(tmp_path, monkeypatch
     assert ("shadowed", "labmods:Never", "modarm.modules") not in fast
 
 
-def test_a_package_installed_meanwhile_is_seen(tmp_path, monkeypatch):
+def test_a_package_installed_meanwhile_is_seen(tmp_path, monkeypatch, path_only):
     monkeypatch.syspath_prepend(str(tmp_path))
     assert [e.name for e in installed.entry_points("modarm.tasks") if e.name == "late"] == []
     dist(tmp_path, "late-1.0.dist-info", "[modarm.tasks]\nlate = late:Task\n")
     assert [e.value for e in installed.entry_points("modarm.tasks") if e.name == "late"] == ["late:Task"]
 
 
-def test_an_entry_point_loads_what_it_names(tmp_path, monkeypatch):
+def test_an_entry_point_loads_what_it_names(tmp_path, monkeypatch, path_only):
     (tmp_path / "labthing.py").write_text("class Outer:\n    class Inner:\n        pass\n")
     dist(tmp_path, "labthing-1.0.dist-info", "[modarm.tasks]\nnested = labthing:Outer.Inner\n"
                                              "module = labthing\n")
@@ -96,7 +131,7 @@ def test_an_entry_point_loads_what_it_names(tmp_path, monkeypatch):
         installed.EntryPoint("bad", "not a value!", "modarm.tasks").load()
 
 
-def test_a_zip_on_the_path_is_read_by_importlib_metadata(tmp_path, monkeypatch):
+def test_a_zip_on_the_path_is_read_by_importlib_metadata(tmp_path, monkeypatch, path_only):
     archive = tmp_path / "zipped.zip"
     with zipfile.ZipFile(archive, "w") as z:
         z.writestr("zipped-1.0.dist-info/METADATA", "Metadata-Version: 2.1\nName: zipped\n")
@@ -109,7 +144,7 @@ def test_a_zip_on_the_path_is_read_by_importlib_metadata(tmp_path, monkeypatch):
         [(e.name, e.value) for e in importlib.metadata.entry_points(group="modarm.tasks")]
 
 
-def test_a_broken_entry_points_file_is_named_with_its_line(tmp_path, monkeypatch):
+def test_a_broken_entry_points_file_is_named_with_its_line(tmp_path, monkeypatch, path_only):
     info = dist(tmp_path, "broken-1.0.dist-info", "[modarm.tasks]\nfine = a:B\nno equals sign here\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     with pytest.raises(ConfigError) as ours:
@@ -121,7 +156,7 @@ def test_a_broken_entry_points_file_is_named_with_its_line(tmp_path, monkeypatch
         importlib.metadata.entry_points(group="modarm.tasks")
 
 
-def test_a_finder_of_its_own_hands_over(monkeypatch):
+def test_a_finder_of_its_own_hands_over(monkeypatch, path_only):
     class Finder:
         @staticmethod
         def find_spec(*args, **kwargs):
