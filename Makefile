@@ -14,7 +14,9 @@ $(PY):
 
 $(STAMP): $(PY) pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,plots]'
+	@# setuptools warns at every editable install that a folder named as the package
+	@# may take precedence over it: here that folder is the package itself
+	PYTHONWARNINGS="ignore:Editable installation:UserWarning" $(PY) -m pip install --quiet -e '.[test,plots]'
 	@# bytecode for the editable sources, as pip writes it for an installed package: where
 	@# PYTHONDONTWRITEBYTECODE is set, every command would compile ~70 modules (~0.1 s)
 	$(PY) -m compileall -q modarm modules tasks > /dev/null
