@@ -40,7 +40,7 @@ import sys
 from modarm.errors import ConfigError
 
 _SEPARATORS = re.compile(r"[-_.]+")
-#: importlib.metadata.EntryPoint.pattern
+#: importlib.metadata.EntryPoint.pattern, compiled at the first load
 _VALUE = None
 
 
