@@ -3,8 +3,8 @@
 Every allowed dependency between modarm's parts is listed in ``ALLOWED`` (function-local
 imports count: a local import is how a cycle hides; so do imports under
 ``if TYPE_CHECKING:``, where an upward dependency hides from the interpreter but not
-from the design).  Bottom to top: errors and the file:line service (locations),
-physics (casadi and numpy only), module types, the arm, plans and telemetry, tasks,
+from the design).  Bottom to top: errors, the file:line service (locations) and the
+installed packages' entry points (installed), physics (casadi and numpy only), module types, the arm, plans and telemetry, tasks,
 config, the run layer, hardware, the API, the CLI.  The plugin packages (``modarm_modules``,
 ``modarm_tasks``) may use anything but the CLI.
 """
