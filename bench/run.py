@@ -144,6 +144,10 @@ SCRIPTS: tuple[Script, ...] = (
            args=("--rounds", "5"), quick_args=("--rounds", "1", "--ticks", "20", "--statics", "2")),
     Script("sink_share.py", "The .rrd's share of a tick, inside one process",
            args=("--rounds", "5", "--pairs", "4"), quick_args=("--rounds", "1", "--pairs", "1")),
+    Script("native_share.py", "What the native call bounds: a run with no time outside it",
+           args=("--rounds", "5", "--runs", "4"), quick_args=("--rounds", "1", "--runs", "1")),
+    Script("study_floor.py", "modarm study against a process that imports numpy",
+           args=("--rounds", "11"), quick_args=("--rounds", "1")),
 )
 
 #: the scripts ``--legacy`` runs, each against the commits it names itself
