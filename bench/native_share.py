@@ -25,11 +25,11 @@ import ctypes
 import json
 import os
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
+
+import children  # bench/children.py (a script's folder is on its path)
 
 #: the kernel's entry points a simulated tick calls (the rest run once per solve or less)
 TIMED = ("modarm_follow_first", "modarm_dyn_step")
@@ -95,20 +95,6 @@ def child(out: Path, runs: int) -> None:
     out.write_text(json.dumps(rows))
 
 
-def measure(python: str, runs: int) -> list[dict] | None:
-    """One fresh process of ``python``; None when it failed."""
-    with tempfile.TemporaryDirectory(prefix="modarm-native-") as tmp:
-        out = Path(tmp) / "figures.json"
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", CI="1", PYTHONDONTWRITEBYTECODE="1")
-        proc = subprocess.run([python, __file__, "--child", str(out), "--runs", str(runs)], cwd=tmp,
-                              env=env, capture_output=True, text=True)
-        if proc.returncode != 0 or not out.exists():
-            tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-            print(f"  ({python}: exit {proc.returncode}: {tail})")
-            return None
-        return json.loads(out.read_text())
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5, help="alternating processes per tree")
@@ -119,13 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         child(Path(args.child), max(1, args.runs))
         return 0
-    trees = {"this tree": sys.executable}
-    if args.python:
-        trees["base"] = args.python
-    rows: dict[str, list[dict]] = {k: [] for k in trees}
-    for _ in range(max(1, args.rounds)):
-        for label, py in trees.items():
-            rows[label] += measure(py, max(1, args.runs)) or []
+    rows = children.alternate(__file__, args.python, ["--runs", str(max(1, args.runs))], args.rounds,
+                              "modarm-native-")
     print(f"the native kernel's share of a simulated run, C3 cap opening: {args.runs} runs of "
           f"each kind in each of {args.rounds} alternating processes a tree (medians)")
     med: dict[tuple[str, str], dict] = {}

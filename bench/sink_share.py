@@ -28,11 +28,11 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
+
+import children  # bench/children.py (a script's folder is on its path)
 
 #: the sink's methods the sequencer calls during a run (close comes after the last tick)
 DURING = ("step", "state", "valves", "message", "io", "confirmed", "abort")
@@ -91,20 +91,6 @@ def child(out: Path, pairs: int) -> None:
     out.write_text(json.dumps(rows))
 
 
-def measure(python: str, pairs: int) -> list[dict] | None:
-    """One fresh process of ``python`` measuring ``pairs`` pairs; None when it failed."""
-    with tempfile.TemporaryDirectory(prefix="modarm-sink-") as tmp:
-        out = Path(tmp) / "figures.json"
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", CI="1", PYTHONDONTWRITEBYTECODE="1")
-        proc = subprocess.run([python, __file__, "--child", str(out), "--pairs", str(pairs)], cwd=tmp, env=env,
-                              capture_output=True, text=True)
-        if proc.returncode != 0 or not out.exists():
-            tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-            print(f"  ({python}: exit {proc.returncode}: {tail})")
-            return None
-        return json.loads(out.read_text())
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5, help="alternating processes per tree")
@@ -115,15 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         child(Path(args.child), max(1, args.pairs))
         return 0
-    trees = {"this tree": sys.executable}
-    if args.python:
-        trees["base"] = args.python
-    rows: dict[str, list[dict]] = {k: [] for k in trees}
-    for _ in range(max(1, args.rounds)):
-        for label, py in trees.items():
-            r = measure(py, max(1, args.pairs))
-            if r is not None:
-                rows[label] += r
+    rows = children.alternate(__file__, args.python, ["--pairs", str(max(1, args.pairs))], args.rounds,
+                              "modarm-sink-")
     print(f"the .rrd's share of a tick, C3 cap opening: 1 - wall without / wall with, {args.pairs} "
           f"adjacent pairs in each of {args.rounds} alternating processes a tree (medians)")
     shares = {}
