@@ -43,3 +43,24 @@ def alternate(script: str, base_python: str | None, args: list[str], rounds: int
         for label, py in trees.items():
             rows[label] += measure(script, py, args, prefix) or []
     return rows
+
+
+def command_line(script: str, doc: str, child, per: str, per_default: int, per_help: str,
+                 prefix: str, argv: list[str] | None):
+    """The command line both alternating scripts share: ``--rounds``, ``--<per>`` (the
+    runs a process makes), ``--python BASE`` and the hidden ``--child OUT``.  As a child:
+    runs ``child(OUT, per)`` and returns None.  Otherwise: (the parsed arguments, with
+    ``per`` at least 1, and :func:`alternate`'s figures)."""
+    import argparse
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=5, help="alternating processes per tree")
+    ap.add_argument(f"--{per}", type=int, default=per_default, help=per_help)
+    ap.add_argument("--python", help="another interpreter with its own modarm install (the base)")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    setattr(args, per, max(1, getattr(args, per)))
+    if args.child:
+        child(Path(args.child), getattr(args, per))
+        return None
+    return args, alternate(script, args.python, [f"--{per}", str(getattr(args, per))], args.rounds,
+                           prefix)

@@ -20,7 +20,6 @@ runs.  Never fails: it reports.
 """
 from __future__ import annotations
 
-import argparse
 import ctypes
 import json
 import os
@@ -96,17 +95,11 @@ def child(out: Path, runs: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=5, help="alternating processes per tree")
-    ap.add_argument("--runs", type=int, default=4, help="runs of each kind a process")
-    ap.add_argument("--python", help="another interpreter with its own modarm install (the base)")
-    ap.add_argument("--child", help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-    if args.child:
-        child(Path(args.child), max(1, args.runs))
+    parsed = children.command_line(__file__, __doc__, child, "runs", 4,
+                                   "runs of each kind a process", "modarm-native-", argv)
+    if parsed is None:
         return 0
-    rows = children.alternate(__file__, args.python, ["--runs", str(max(1, args.runs))], args.rounds,
-                              "modarm-native-")
+    args, rows = parsed
     print(f"the native kernel's share of a simulated run, C3 cap opening: {args.runs} runs of "
           f"each kind in each of {args.rounds} alternating processes a tree (medians)")
     med: dict[tuple[str, str], dict] = {}

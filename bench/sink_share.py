@@ -24,7 +24,6 @@ fails: it reports.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import statistics
@@ -92,17 +91,11 @@ def child(out: Path, pairs: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=5, help="alternating processes per tree")
-    ap.add_argument("--pairs", type=int, default=4, help="runs without and with the .rrd a process")
-    ap.add_argument("--python", help="another interpreter with its own modarm install (the base)")
-    ap.add_argument("--child", help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-    if args.child:
-        child(Path(args.child), max(1, args.pairs))
+    parsed = children.command_line(__file__, __doc__, child, "pairs", 4,
+                                   "runs without and with the .rrd a process", "modarm-sink-", argv)
+    if parsed is None:
         return 0
-    rows = children.alternate(__file__, args.python, ["--pairs", str(max(1, args.pairs))], args.rounds,
-                              "modarm-sink-")
+    args, rows = parsed
     print(f"the .rrd's share of a tick, C3 cap opening: 1 - wall without / wall with, {args.pairs} "
           f"adjacent pairs in each of {args.rounds} alternating processes a tree (medians)")
     shares = {}
